@@ -1,0 +1,40 @@
+"""pantojax: a differentiable JAX model of the August Stemman BS129 pantograph.
+
+float64 is switched on at import: the model is stiff and nonsmooth, and its parameters
+span eight orders of magnitude.
+"""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+from ._config import Config as Config  # noqa: E402
+from ._config import find_config as find_config  # noqa: E402
+from ._config import load_config as load_config  # noqa: E402
+from ._config import parse_config as parse_config  # noqa: E402
+from ._errors import InputError as InputError  # noqa: E402
+from ._frame import centripetal as centripetal  # noqa: E402
+from ._frame import generalized_inertia as generalized_inertia  # noqa: E402
+from ._geometry import control_bar_height as control_bar_height  # noqa: E402
+from ._geometry import delta3 as delta3  # noqa: E402
+from ._geometry import height_range as height_range  # noqa: E402
+from ._geometry import theta1_from_height as theta1_from_height  # noqa: E402
+from ._geometry import theta2 as theta2  # noqa: E402
+from ._linear import LinearModel as LinearModel  # noqa: E402
+from ._linear import frequency_response as frequency_response  # noqa: E402
+from ._linear import linearise as linearise  # noqa: E402
+from ._linear import state_space as state_space  # noqa: E402
+from ._params import Frame as Frame  # noqa: E402
+from ._params import Head as Head  # noqa: E402
+from ._params import Pantograph as Pantograph  # noqa: E402
+from ._params import Rig as Rig  # noqa: E402
+from ._params import Smoothing as Smoothing  # noqa: E402
+from ._smooth import smooth_ramp as smooth_ramp  # noqa: E402
+from ._smooth import smooth_sign as smooth_sign  # noqa: E402
+from ._smooth import smooth_step as smooth_step  # noqa: E402
+from ._static import calibrate_preten as calibrate_preten  # noqa: E402
+from ._static import uplift as uplift  # noqa: E402
+from ._suspension import rest_deflection as rest_deflection  # noqa: E402
+from ._suspension import spring_force as spring_force  # noqa: E402
+from ._suspension import stop_law_constants as stop_law_constants  # noqa: E402
+from ._suspension import suspension_force as suspension_force  # noqa: E402

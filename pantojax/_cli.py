@@ -1,0 +1,69 @@
+"""Shared command-line plumbing: one error line and exit 2 for bad input, JSON output."""
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Sequence
+
+from ._errors import InputError
+
+
+def add_common(p: argparse.ArgumentParser, *, config: bool = True) -> None:
+    """--config, --json and --plot, which every model command takes."""
+    if config:
+        p.add_argument(
+            "--config",
+            default="bs129.yaml",
+            help="config file; a bare name is looked up in ./ then configs/ (default: %(default)s)",
+        )
+    p.add_argument("--json", action="store_true", help="print one JSON document, nothing else")
+    p.add_argument("--plot", metavar="FILE", help="write a figure (PNG, PDF or SVG)")
+
+
+def emit_json(doc) -> None:
+    json.dump(doc, sys.stdout, indent=2, allow_nan=False)
+    sys.stdout.write("\n")
+
+
+def check_new_file(path: str | None, *, overwrite: bool = False, what: str = "--plot") -> None:
+    """Refuse to overwrite a user's file unless asked."""
+    import os
+
+    if path is None:
+        return
+    if os.path.exists(path) and not overwrite:
+        raise InputError(f"{path} exists; choose another name or pass --overwrite", where=what)
+    parent = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(parent):
+        raise InputError(f"folder {os.path.dirname(path)!r} does not exist", where=what)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # usage errors are bad input too: one line, exit 2
+        self.print_usage(sys.stderr)
+        raise InputError(message, where=f"{self.prog}")
+
+
+def run_main(
+    prog: str,
+    description: str,
+    commands: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callable]],
+    argv: Sequence[str] | None = None,
+) -> int:
+    """Dispatch `prog COMMAND ...`; InputError -> `error: ...` on stderr and status 2."""
+    parser = _Parser(prog=prog, description=description)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name, (help_, build, _) in commands.items():
+        build(sub.add_parser(name, help=help_, description=help_))
+    try:
+        args = parser.parse_args(argv)
+        if args.command is None:
+            parser.print_help()
+            return 2
+        return int(commands[args.command][2](args) or 0)
+    except InputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
