@@ -37,8 +37,9 @@ def spring_force(head: Head, z: ArrayLike) -> ArrayLike:
     """Compressive spring force F_h(z) of (3.1), N; C1-continuous, decreasing in z."""
     c = stop_law_constants(head)
     # Each branch is evaluated on its own clipped argument so the unused exponential cannot
-    # overflow and poison gradients through jnp.where.
-    zii = jnp.clip(z, 0.0, head.w)
+    # overflow and poison gradients through jnp.where. Not jnp.clip: its gradient is 1/2 at
+    # the bounds, which would halve the slope exactly at z = 0 and z = w.
+    zii = jnp.where(z < 0.0, 0.0, jnp.where(z > head.w, head.w, z))
     region3 = head.brkwy - head.Kh * z
     region2 = c["F02"] - jnp.exp(c["B"] * (zii + c["z0"]))
     region1 = c["F01"] - head.Khstf * z
