@@ -495,6 +495,12 @@ def read_trace_csv(path: str | os.PathLike) -> tuple[np.ndarray, dict[str, np.nd
         )
     header_line = kept[0]
     names = [_clean_name(cell) for cell in lines[header_line - 1].split(",")]
+    if all(_FLOAT_PATTERN.match(name) for name in names):
+        raise InputError(
+            "the first line that is not a comment holds numbers; expected a header row naming "
+            f"the columns ({', '.join(('t_s',) + REQUIRED_CHANNELS)}, ...)",
+            where=f"{where}: line {header_line}",
+        )
     for j, name in enumerate(names):
         if not name:
             raise InputError(
@@ -580,8 +586,8 @@ def _check_columns(columns: Mapping[str, np.ndarray], at: Callable[[int], str]) 
         if inf.size:
             k = int(inf[0])
             raise InputError(
-                f"column {name!r} is {values[k]}; expected a finite number (or an empty cell "
-                "for a missing sample)",
+                f"column {name!r} is {float(values[k])}; expected a finite number (or an empty "
+                "cell for a missing sample)",
                 where=at(k),
             )
     for name in ("t_s", "ram_m"):
@@ -596,7 +602,8 @@ def _check_columns(columns: Mapping[str, np.ndarray], at: Callable[[int], str]) 
     if step.size:
         k = int(step[0])
         raise InputError(
-            f"t_s goes from {t[k]!r} to {t[k + 1]!r}; expected t_s strictly increasing",
+            f"t_s goes from {float(t[k])!r} to {float(t[k + 1])!r}; "
+            "expected t_s strictly increasing",
             where=at(k + 1),
         )
     for name, values in columns.items():
@@ -605,9 +612,9 @@ def _check_columns(columns: Mapping[str, np.ndarray], at: Callable[[int], str]) 
         k = int(np.nanargmax(np.abs(values)))
         if abs(values[k]) > MAX_DISPLACEMENT_M:
             raise InputError(
-                f"column {name!r} reaches {values[k]!r} m, which looks like millimetres rather "
-                f"than metres (a rig displacement stays below {MAX_DISPLACEMENT_M} m); divide "
-                "the column by 1000",
+                f"column {name!r} reaches {float(values[k])!r} m, which looks like millimetres "
+                f"rather than metres (a rig displacement stays below {MAX_DISPLACEMENT_M} m); "
+                "divide the column by 1000",
                 where=at(k),
             )
 
@@ -673,9 +680,13 @@ def write_dataset(
         if ids.count(run.id) > 1:
             raise InputError(f"duplicate run id {run.id!r}; run ids must be unique", where=where)
 
+    # Everything is checked before the folder is touched, so a failure leaves nothing behind.
+    tables = [_csv_columns(root / f"{run.id}.csv", run) for run in runs]
     _prepare_folder(root, overwrite)
-    for run in runs:
-        _write_run_csv(root / f"{run.id}.csv", run, synthetic=synthetic, provenance=provenance)
+    for run, columns in zip(runs, tables, strict=True):
+        _write_run_csv(
+            root / f"{run.id}.csv", run, columns, synthetic=synthetic, provenance=provenance
+        )
     manifest = {
         "format": FORMAT,
         "name": name,
@@ -719,8 +730,8 @@ def append_run(path: str | os.PathLike, run: Run | Mapping[str, Any], *, provena
     csv_path = root / f"{run.id}.csv"
     if csv_path.exists():
         raise InputError("already exists; not overwriting it", where=str(csv_path))
-    # The new CSV is checked before the manifest is touched, so a failure leaves no half-edit.
-    _write_run_csv(csv_path, run, synthetic=dataset.synthetic, provenance=provenance)
+    columns = _csv_columns(csv_path, run)
+    _write_run_csv(csv_path, run, columns, synthetic=dataset.synthetic, provenance=provenance)
     manifest = _read_manifest(manifest_path)
     manifest["runs"].append(_manifest_entry(run))
     if provenance.strip() and provenance.strip() not in manifest["provenance"]:
@@ -777,7 +788,8 @@ def _prepare_folder(root: Path, overwrite: bool) -> None:
     root.mkdir(parents=True, exist_ok=True)
 
 
-def _write_run_csv(csv_path: Path, run: Run, *, synthetic: bool, provenance: str) -> None:
+def _csv_columns(csv_path: Path, run: Run) -> dict[str, np.ndarray]:
+    """The columns a run's CSV will hold, checked as `load_dataset` will check them."""
     n = run.n_samples
     columns = {"t_s": run.t_s}
     for name in REQUIRED_CHANNELS:
@@ -791,7 +803,12 @@ def _write_run_csv(csv_path: Path, run: Run, *, synthetic: bool, provenance: str
                 f"channel name {name!r} cannot be a CSV column name", where=str(csv_path)
             )
     _check_columns(columns, lambda k: f"{csv_path}: run {run.id!r}, sample {k}")
+    return columns
 
+
+def _write_run_csv(
+    csv_path: Path, run: Run, columns: dict, *, synthetic: bool, provenance: str
+) -> None:
     if synthetic:
         kind = "synthetic (generated, not measured)"
     else:
@@ -802,7 +819,9 @@ def _write_run_csv(csv_path: Path, run: Run, *, synthetic: bool, provenance: str
     comment = f"# {FORMAT} run {run.id}: {kind} data; provenance: {short}"
     table = np.column_stack(list(columns.values()))
     buffer = io.StringIO()
-    np.savetxt(buffer, table, fmt="%.9g", delimiter=",")
+    # Times get more digits so that a long record stays strictly increasing once written.
+    fmt = ["%.12g"] + ["%.9g"] * (len(columns) - 1)
+    np.savetxt(buffer, table, fmt=fmt, delimiter=",")
     # Only numbers and "nan" can appear in the body, so this turns NaN into empty cells.
     body = buffer.getvalue().replace("nan", "")
     with open(csv_path, "w", encoding="utf-8", newline="\n") as f:
@@ -827,7 +846,8 @@ def _manifest_entry(run: Run) -> dict:
 
 
 def _write_manifest(manifest_path: Path, manifest: dict) -> None:
-    text = yaml.safe_dump(manifest, sort_keys=False, allow_unicode=True, width=100)
+    # A wide width keeps long provenance lines on one line, easier to read and to diff.
+    text = yaml.safe_dump(manifest, sort_keys=False, allow_unicode=True, width=4096)
     manifest_path.write_text(text, encoding="utf-8")
 
 

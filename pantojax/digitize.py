@@ -15,6 +15,7 @@ from ._data import (
     append_run,
     import_webplotdigitizer,
     import_webplotdigitizer_multi,
+    load_dataset,
     write_dataset,
 )
 from ._errors import InputError
@@ -38,8 +39,14 @@ def _pair(text: str, what: str) -> tuple[str, str]:
     return key.strip(), value.strip()
 
 
+class _Parser(argparse.ArgumentParser):
+    # A malformed command line is bad input like any other: one line, status 2.
+    def error(self, message: str):
+        raise InputError(f"{message} (see --help)")
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="python -m pantojax.digitize",
         description="Build a pantojax-traces/1 dataset (synthetic: false) from WebPlotDigitizer "
         "CSV exports, resampled onto a uniform time grid.",
@@ -121,10 +128,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns:
         The exit status: 0 on success, 2 on bad input (after one line `error: ...` on stderr).
     """
-    parser = _parser()
-    args = parser.parse_args(argv)  # argparse itself exits 2 on a malformed command line
     try:
-        return _run(args)
+        return _run(_parser().parse_args(argv))
     except InputError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -150,7 +155,10 @@ def _run(args: argparse.Namespace) -> int:
         mapping = dict(_pair(text, "--series") for text in args.series)
         files = Path(args.multi).name
         run = import_webplotdigitizer_multi(
-            args.multi, mapping, notes=_notes(args, f"{files} ({_describe(mapping)})"), **options
+            args.multi,
+            mapping,
+            notes=_notes(args, f"{files} ({_describe({c: n for n, c in mapping.items()})})"),
+            **options,
         )
     else:
         paths = {}
@@ -169,6 +177,12 @@ def _run(args: argparse.Namespace) -> int:
         f"{args.sample_rate:g} Hz (y scaled by {args.scale:g} to m)"
     )
     if args.append:
+        if load_dataset(args.out).synthetic:
+            raise InputError(
+                "the dataset is marked synthetic: true; digitised runs belong in a dataset "
+                "with synthetic: false",
+                where=args.out,
+            )
         append_run(args.out, run, provenance=provenance)
     else:
         if args.operating_height is None:
