@@ -1,0 +1,136 @@
+"""How the head is loaded: the test rig's ram, a prescribed contact force, or a wire.
+
+Every load is a Module with `head_mass(model)` and `contact_force(t, dy_h, dy_h_dot, F_c0,
+model)`, where dy_h is the head's displacement from its static rest and F_c0 the static
+contact force that holds the pantograph at its operating height. F_c presses down on the
+head (positive in contact). The time signals are Modules too (an ideal sine or a recorded
+trace), so a batch of runs is a batch of pytrees and vmaps.
+"""
+
+import diffrax
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from ._custom_types import Array, ArrayLike
+from ._params import Pantograph, _f
+from ._smooth import smooth_ramp, smooth_step
+
+
+class Signal(eqx.Module):
+    """A scalar signal of time, returning (value, rate)."""
+
+    def __call__(self, t: ArrayLike) -> tuple[Array, Array]:
+        raise NotImplementedError
+
+
+class Sine(Signal):
+    """amplitude * sin(2 pi frequency t + phase)."""
+
+    amplitude: Array = eqx.field(converter=_f)  # signal units (m or N)
+    frequency: Array = eqx.field(converter=_f)  # Hz
+    phase: Array = eqx.field(converter=_f, default=0.0)  # rad
+
+    def __call__(self, t):
+        w = 2.0 * jnp.pi * self.frequency
+        arg = w * t + self.phase
+        return self.amplitude * jnp.sin(arg), self.amplitude * w * jnp.cos(arg)
+
+
+class Trace(Signal):
+    """A recorded signal through C1 cubic Hermite interpolation (diffrax), so the ram's
+    velocity exists for the head-flex damper and the solver sees no kinks at samples."""
+
+    interp: diffrax.CubicInterpolation
+
+    def __call__(self, t):
+        return self.interp.evaluate(t), self.interp.derivative(t)
+
+
+def trace(ts: ArrayLike, values: ArrayLike) -> Trace:
+    """A `Trace` through samples (ts strictly increasing; values finite)."""
+    ts = jnp.asarray(ts, dtype=jnp.float64)
+    ys = jnp.asarray(values, dtype=jnp.float64)[:, None]
+    coeffs = diffrax.backward_hermite_coefficients(ts, ys)
+    return Trace(diffrax.CubicInterpolation(ts, coeffs))
+
+
+
+class Load(eqx.Module):
+    def head_mass(self, model: Pantograph) -> Array:
+        return model.head.mh
+
+    def input(self, t):
+        """The driving signal (value, rate) at t: ram (m), force (N) or wire (m)."""
+        raise NotImplementedError
+
+    def contact_force(self, t, dyh, dyh_dot, F_c0, model, shift=0.0, shift_rate=0.0):
+        raise NotImplementedError
+
+
+def _scalar(v):
+    return jnp.reshape(v, ())
+
+
+class RamLoad(Load):
+    """The test rig (Secs. 3.2, 3.5): the ram is rigidly attached to the head centre and
+    imposes its displacement through the head structure, a linear spring K_f (with damper
+    c_f) on the reduced head mass. Two-sided: the contact force may pull."""
+
+    ram: Signal
+
+    def head_mass(self, model):
+        return model.rig.m_red
+
+    def input(self, t):
+        r, rd = self.ram(t)
+        return _scalar(r), _scalar(rd)
+
+    def contact_force(self, t, dyh, dyh_dot, F_c0, model, shift=0.0, shift_rate=0.0):
+        r, rd = self.input(t)
+        r, rd = r + shift, rd + shift_rate
+        return F_c0 + model.rig.Kf * (dyh - r) + model.rig.cf * (dyh_dot - rd)
+
+
+class ForceLoad(Load):
+    """A prescribed contact force F_c0 + dF(t) on the full head mass m_h."""
+
+    force: Signal
+
+    def input(self, t):
+        f, fd = self.force(t)
+        return _scalar(f), _scalar(fd)
+
+    def contact_force(self, t, dyh, dyh_dot, F_c0, model, shift=0.0, shift_rate=0.0):
+        return F_c0 + self.input(t)[0]
+
+
+class WireLoad(Load):
+    """One-sided, smoothed contact with a moving wire (loss-of-contact studies).
+
+    The wire is a spring of stiffness `stiffness` (with `damping` while in contact) whose
+    rest position moves by `wire(t)`; at static rest it is pressed in by F_c0 / stiffness.
+    The contact can only push: F_c = k ramp(penetration) with the smoothed stop ramp.
+    """
+
+    wire: Signal
+    stiffness: Array = eqx.field(converter=_f)  # N/m, contact (wire) stiffness
+    damping: Array = eqx.field(converter=_f, default=0.0)  # N s/m, while in contact
+
+    def input(self, t):
+        w, wd = self.wire(t)
+        return _scalar(w), _scalar(wd)
+
+    def penetration(self, t, dyh, F_c0):
+        return dyh - self.input(t)[0] + F_c0 / self.stiffness
+
+    def contact_force(self, t, dyh, dyh_dot, F_c0, model, shift=0.0, shift_rate=0.0):
+        w, wd = self.input(t)
+        pen = dyh - (w + shift) + F_c0 / self.stiffness
+        width = model.smoothing.contact
+        spring = self.stiffness * smooth_ramp(pen, width)
+        return spring + self.damping * (dyh_dot - wd - shift_rate) * smooth_step(pen, width)
+
+
+def as_numpy(x) -> np.ndarray:
+    return np.asarray(x, dtype=np.float64)

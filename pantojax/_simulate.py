@@ -1,0 +1,313 @@
+"""Integration with diffrax: one run, and sweeps vmapped over frequencies, amplitudes and
+parameters under one jit.
+
+Solver choice (measured in benchmarks/sweep.py, see README): the model is nonsmooth but not
+stiff at the thesis's values (fastest rates: stops 2e5 N/m on a few kg, ~30 Hz; smoothed
+Coulomb friction ~300 1/s), so an explicit 5th-order Runge-Kutta (Tsit5) under a PID
+controller beats implicit solvers; rtol 1e-6 / atol 1e-9 keeps the trace error far below
+sensor noise (0.01 mm).
+"""
+
+import dataclasses
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._custom_types import Array
+from ._geometry import base_spring_stretch
+from ._loads import Load, RamLoad, Sine
+from ._params import Pantograph
+from ._rig import Effect, PantographField, make_field
+
+CHANNELS = (
+    "ram_m",
+    "head_rel_m",
+    "frame_m",
+    "base_m",
+    "accel_m_s2",
+    "head_m",
+    "contact_force_N",
+    "suspension_force_N",
+    "contact_lost",
+)
+DATASET_CHANNELS = ("ram_m", "head_rel_m", "frame_m", "base_m", "accel_m_s2")
+
+# Compilations of the core solve (one per distinct shape / static option set); tests use it.
+TRACE_COUNT = {"solve": 0}
+
+
+class SimulationError(RuntimeError):
+    """A solve that did not finish: max_steps reached or a non-finite state."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SolverOptions:
+    """Static solver settings (hashable: part of the jit cache key)."""
+
+    solver: str = "tsit5"  # tsit5 | dopri5 | dopri8 | kvaerno5
+    rtol: float = 1e-6
+    atol: float = 1e-9
+    max_steps: int = 400_000
+    adjoint: str = "recursive"  # recursive (checkpointed reverse mode) | forward | direct
+    dt0: float = 1e-4
+
+    def build(self):
+        solvers = {
+            "tsit5": diffrax.Tsit5,
+            "dopri5": diffrax.Dopri5,
+            "dopri8": diffrax.Dopri8,
+            "kvaerno5": diffrax.Kvaerno5,
+        }
+        adjoints = {
+            "recursive": diffrax.RecursiveCheckpointAdjoint,
+            "forward": diffrax.ForwardMode,
+            "direct": diffrax.DirectAdjoint,
+        }
+        if self.solver not in solvers:
+            raise ValueError(f"solver must be one of {sorted(solvers)}, got {self.solver!r}")
+        if self.adjoint not in adjoints:
+            raise ValueError(f"adjoint must be one of {sorted(adjoints)}, got {self.adjoint!r}")
+        ctrl = diffrax.PIDController(rtol=self.rtol, atol=self.atol)
+        return solvers[self.solver](), ctrl, adjoints[self.adjoint]()
+
+
+class Simulation(eqx.Module):
+    """Result of a solve (leading batch axes for sweeps).
+
+    Attributes:
+        ts: save times, s.
+        ys: state pytree at ts ({"x": (..., 4), "a": (..., n)}).
+        channels: dict name -> array at ts (see `CHANNELS`); displacements are changes from
+            static rest, positive up, as in the dataset format.
+        result: diffrax result code (0 = success; see `message`).
+        num_steps: accepted + rejected steps taken.
+        finite: whether every saved state is finite.
+    """
+
+    ts: Array
+    ys: dict
+    channels: dict
+    result: Array
+    num_steps: Array
+    finite: Array
+
+    def ok(self) -> np.ndarray:
+        return (np.asarray(self.result) == 0) & np.asarray(self.finite)
+
+
+def _solve_core(field: PantographField, y0, t0, t1, ts, opts: SolverOptions):
+    TRACE_COUNT["solve"] += 1
+    solver, ctrl, adjoint = opts.build()
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(field),
+        solver,
+        t0,
+        t1,
+        opts.dt0,
+        y0,
+        saveat=diffrax.SaveAt(ts=ts),
+        stepsize_controller=ctrl,
+        max_steps=opts.max_steps,
+        adjoint=adjoint,
+        throw=False,
+    )
+    return sol.ys, sol.result._value, sol.stats["num_steps"]
+
+
+def observe(field: PantographField, ts, ys) -> dict:
+    """Sensor channels from states, as the dataset contract defines them."""
+    eq, fr = field.eq, field.model.frame
+
+    def one(t, y):
+        _, aux = field.forces(t, y)
+        kin = aux["kin"]
+        r, _ = field.load.input(t)
+        th1, th1d, th1dd = kin.theta1, kin.theta1_dot, aux["theta1_ddot"]
+        return {
+            "ram_m": r,
+            "head_rel_m": kin.z - eq.z,
+            "frame_m": kin.y_c - eq.height,
+            "base_m": base_spring_stretch(fr, th1) - base_spring_stretch(fr, eq.theta1),
+            # vertical acceleration at the centre of the (uniform) lower link
+            "accel_m_s2": fr.r1 * (jnp.cos(th1) * th1dd - jnp.sin(th1) * th1d**2),
+            "head_m": kin.y_h - eq.y_h,
+            "contact_force_N": aux["F_c"],
+            "suspension_force_N": aux["F_h"],
+            "contact_lost": (aux["F_c"] <= 0.0).astype(jnp.float64),
+        }
+
+    ch = jax.vmap(one)(ts, ys)
+    parts = field._split(ys["a"].T)
+    for e, a in zip(field.effects, parts):
+        ch = e.observe(field.model, ch, a.T)
+    return ch
+
+
+def _run(field, y0, t0, t1, ts, opts):
+    ys, result, steps = _solve_core(field, y0, t0, t1, ts, opts)
+    finite = jnp.all(jnp.isfinite(ys["x"]))
+    ch = observe(field, ts, ys)
+    return Simulation(ts, ys, ch, result, steps, finite)
+
+
+_run_jit = eqx.filter_jit(_run)
+_run_vmap = eqx.filter_jit(
+    eqx.filter_vmap(_run, in_axes=(eqx.if_array(0), 0, None, None, None, None))
+)
+
+_MESSAGES = {
+    0: "finished",
+    1: "max_steps reached",
+    2: "step size fell below its minimum",
+    3: "implicit solver did not converge",
+    4: "stopped by an event",
+}
+
+
+def message(sim: Simulation, i=None) -> str:
+    res = np.asarray(sim.result if i is None else sim.result[i]).item()
+    fin = bool(np.asarray(sim.finite if i is None else sim.finite[i]))
+    if res == 0 and not fin:
+        return "non-finite state"
+    return _MESSAGES.get(res, f"diffrax result code {res}")
+
+
+def _check(sim: Simulation, names, opts: SolverOptions):
+    ok = np.atleast_1d(sim.ok())
+    if ok.all():
+        return
+    bad = [i for i in range(ok.size) if not ok[i]]
+    i = bad[0]
+    res = np.atleast_1d(np.asarray(sim.result))[i]
+    msg = message(sim, i if np.ndim(sim.result) else None)
+    hint = f" (max_steps={opts.max_steps}; raise it or loosen rtol)" if res == 1 else ""
+    more = f", and {len(bad) - 1} more" if len(bad) > 1 else ""
+    raise SimulationError(f"simulation of {names[i]} stopped: {msg}{hint}{more}")
+
+
+def simulate(
+    model: Pantograph,
+    load: Load,
+    *,
+    height: float,
+    duration: float | None = None,
+    ts=None,
+    sample_rate: float = 500.0,
+    y0=None,
+    t0: float = 0.0,
+    effects: tuple[Effect, ...] = (),
+    options: SolverOptions = SolverOptions(),
+    throw: bool = True,
+    name: str = "run",
+) -> Simulation:
+    """Integrate one run of the nonlinear model.
+
+    Arguments:
+        model: the pantograph parameters.
+        load: `RamLoad` (test rig), `ForceLoad` or `WireLoad`.
+        height: static operating control-bar height, m; the run starts at rest there
+            unless `y0` is given.
+        duration: seconds to simulate from `t0` (or give `ts`).
+        ts: save times (default: `sample_rate` samples per second over the duration).
+        y0: initial state ({"x": (4,), "a": (n,)}); default: static rest.
+        effects: model augmentations (see `pantojax.Effect`).
+        options: solver, tolerances, adjoint, max_steps.
+        throw: raise `SimulationError` on failure (else inspect `Simulation.ok()`).
+        name: names the run in error messages.
+
+    Returns:
+        A `Simulation`.
+    """
+    ts = _times(t0, duration, ts, sample_rate)
+    field = make_field(model, load, height, effects)
+    y0 = field.rest_state() if y0 is None else y0
+    sim = _run_jit(field, y0, ts[0], ts[-1], ts, options)
+    if throw:
+        _check(sim, [name], options)
+    return sim
+
+
+def _times(t0, duration, ts, sample_rate):
+    if ts is None:
+        if duration is None or not duration > 0:
+            raise ValueError(f"duration must be > 0 (or give ts), got {duration!r}")
+        n = int(round(duration * sample_rate)) + 1
+        ts = t0 + np.arange(n) / sample_rate
+    ts = jnp.asarray(ts, dtype=jnp.float64)
+    return ts
+
+
+def simulate_batch(
+    fields: PantographField,
+    *,
+    ts,
+    y0=None,
+    options: SolverOptions = SolverOptions(),
+    throw: bool = True,
+    names=None,
+) -> Simulation:
+    """Integrate a batch of runs in one vmapped, jit-compiled call.
+
+    Arguments:
+        fields: a `PantographField` whose array leaves carry a leading batch axis (build it
+            with `jax.vmap` over `make_field`, or use `sweep`).
+        ts: common save times.
+        y0: batched initial states (default: each member's rest).
+    """
+    ts = jnp.asarray(ts, dtype=jnp.float64)
+    if y0 is None:
+        y0 = eqx.filter_vmap(lambda f: f.rest_state())(fields)
+    sim = _run_vmap(fields, y0, ts[0], ts[-1], ts, options)
+    if throw:
+        n = int(np.shape(sim.result)[0])
+        _check(sim, names or [f"run {i}" for i in range(n)], options)
+    return sim
+
+
+def sweep(
+    model: Pantograph,
+    *,
+    frequencies,
+    amplitudes=0.005,
+    phases=0.0,
+    height: float,
+    duration: float,
+    sample_rate: float = 500.0,
+    params: dict | None = None,
+    effects: tuple[Effect, ...] = (),
+    options: SolverOptions = SolverOptions(),
+    throw: bool = True,
+) -> Simulation:
+    """The test rig driven by ideal sine rams, vmapped over runs.
+
+    `frequencies`, `amplitudes`, `phases` and each `params` entry (config key such as
+    'head.K_h' -> values) broadcast against each other to one batch.
+
+    Returns:
+        A `Simulation` with a leading batch axis.
+    """
+    from ._config import leaf_getter
+
+    params = dict(params or {})
+    arrays = [np.atleast_1d(np.asarray(v, dtype=float)) for v in (frequencies, amplitudes, phases)]
+    parrs = [np.atleast_1d(np.asarray(v, dtype=float)) for v in params.values()]
+    shape = np.broadcast_shapes(*(a.shape for a in arrays + parrs))
+    if len(shape) != 1:
+        raise ValueError("frequencies, amplitudes, phases and params must be 1-D or scalars")
+    f, a, p = (jnp.asarray(np.broadcast_to(x, shape)) for x in arrays)
+    pv = [jnp.asarray(np.broadcast_to(x, shape)) for x in parrs]
+    getters = [leaf_getter(k) for k in params]
+
+    def build(fi, ai, pi, *vals):
+        m = model
+        for get, v in zip(getters, vals):
+            m = eqx.tree_at(get, m, v)
+        return make_field(m, RamLoad(Sine(ai, fi, pi)), height, effects)
+
+    fields = eqx.filter_vmap(build)(f, a, p, *pv)
+    ts = _times(0.0, duration, None, sample_rate)
+    names = [f"run {i} ({float(f[i]):g} Hz, {float(a[i]) * 1e3:g} mm)" for i in range(shape[0])]
+    return simulate_batch(fields, ts=ts, options=options, throw=throw, names=names)
