@@ -56,3 +56,12 @@ from ._simulate import SolverOptions as SolverOptions  # noqa: E402
 from ._simulate import simulate as simulate  # noqa: E402
 from ._simulate import simulate_batch as simulate_batch  # noqa: E402
 from ._simulate import sweep as sweep  # noqa: E402
+from ._data import FORMAT as FORMAT  # noqa: E402
+from ._data import Dataset as Dataset  # noqa: E402
+from ._data import Run as Run  # noqa: E402
+from ._data import append_run as append_run  # noqa: E402
+from ._data import import_webplotdigitizer as import_webplotdigitizer  # noqa: E402
+from ._data import import_webplotdigitizer_multi as import_webplotdigitizer_multi  # noqa: E402
+from ._data import load_dataset as load_dataset  # noqa: E402
+from ._data import read_trace_csv as read_trace_csv  # noqa: E402
+from ._data import write_dataset as write_dataset  # noqa: E402
