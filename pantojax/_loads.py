@@ -121,13 +121,19 @@ class WireLoad(Load):
         w, wd = self.wire(t)
         return _scalar(w), _scalar(wd)
 
-    def penetration(self, t, dyh, F_c0):
-        return dyh - self.input(t)[0] + F_c0 / self.stiffness
+    def rest_penetration(self, F_c0, width):
+        """The penetration at which the smoothed ramp carries F_c0 (> 0): k ramp(p0) = F_c0,
+        so p0 = F_c0 / k - width^2 k / (4 F_c0); F_c0 / k alone would kick the rest state."""
+        y = F_c0 / self.stiffness
+        return y - width**2 / (4.0 * y)
+
+    def penetration(self, t, dyh, F_c0, width):
+        return dyh - self.input(t)[0] + self.rest_penetration(F_c0, width)
 
     def contact_force(self, t, dyh, dyh_dot, F_c0, model, shift=0.0, shift_rate=0.0):
         w, wd = self.input(t)
-        pen = dyh - (w + shift) + F_c0 / self.stiffness
         width = model.smoothing.contact
+        pen = dyh - (w + shift) + self.rest_penetration(F_c0, width)
         spring = self.stiffness * smooth_ramp(pen, width)
         return spring + self.damping * (dyh_dot - wd - shift_rate) * smooth_step(pen, width)
 
