@@ -1,0 +1,139 @@
+"""Window residuals of the rig model against measured traces, and their Jacobians.
+
+Fitted parameters live in bounded log space: p = exp(log lo + (log hi - log lo) sigmoid(u)),
+so every value stays positive and inside its bounds whatever step the optimiser takes.
+Each window also carries two nuisance parameters, the initial frame and relative-head rates,
+which the sensors do not measure.
+"""
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pantojax import RamLoad, SolverOptions, make_field, trace
+from pantojax._simulate import _solve_core, observe
+
+from ._windows import WindowSet
+
+
+@dataclasses.dataclass(frozen=True)
+class _Getters:
+    """Hashable holder of leaf getters (static under jit)."""
+
+    fns: tuple
+
+    def __hash__(self):
+        return hash(tuple(id(f) for f in self.fns))
+
+
+class Problem(eqx.Module):
+    """A fit problem: the base pytree (model, effects), which leaves are fitted and how.
+
+    `base` is a (Pantograph, tuple of Effects) pair; `getters[i](base)` is fitted leaf i.
+    """
+
+    base: tuple
+    log_lo: jax.Array
+    log_hi: jax.Array
+    scale: jax.Array  # (C,) 1 / typical size of each channel, 1/m
+    height: float = eqx.field(static=True)
+    getters: _Getters = eqx.field(static=True)
+    channels: tuple = eqx.field(static=True)
+    options: SolverOptions = eqx.field(static=True)
+
+    def to_params(self, u):
+        s = jax.nn.sigmoid(u)
+        return jnp.exp(self.log_lo + (self.log_hi - self.log_lo) * s)
+
+    def from_params(self, p):
+        s = (jnp.log(p) - self.log_lo) / (self.log_hi - self.log_lo)
+        s = jnp.clip(s, 1e-12, 1 - 1e-12)
+        return jnp.log(s) - jnp.log1p(-s)
+
+    def dparams_du(self, u):
+        s = jax.nn.sigmoid(u)
+        return self.to_params(u) * (self.log_hi - self.log_lo) * s * (1 - s)
+
+    def build(self, u):
+        p = self.to_params(u)
+        base = self.base
+        for i, get in enumerate(self.getters.fns):
+            base = eqx.tree_at(get, base, p[i])
+        return base
+
+
+def make_problem(model, effects, getters, bounds, *, height, channels, scale, options):
+    lo = np.log([b[0] for b in bounds])
+    hi = np.log([b[1] for b in bounds])
+    return Problem(
+        base=(model, tuple(effects)),
+        log_lo=jnp.asarray(lo),
+        log_hi=jnp.asarray(hi),
+        scale=jnp.asarray(scale, dtype=jnp.float64),
+        height=float(height),
+        getters=_Getters(tuple(getters)),
+        channels=tuple(channels),
+        options=options,
+    )
+
+
+def window_arrays(w: WindowSet) -> dict:
+    return {
+        "t": jnp.asarray(w.t),
+        "ram": jnp.asarray(w.ram),
+        "target": jnp.asarray(w.target),
+        "mask": jnp.asarray(w.mask),
+        "pos0": jnp.asarray(w.pos0),
+    }
+
+
+def simulate_window(prob: Problem, u, v, win, options=None):
+    """Model channels over one window: dict name -> (n,), plus an ok flag."""
+    model, effects = prob.build(u)
+    t = win["t"]
+    field = make_field(model, RamLoad(trace(t, win["ram"])), prob.height, effects)
+    y0 = field.state_from_positions(win["pos0"][0], win["pos0"][1], v[0], v[1])
+    ys, result, _ = _solve_core(field, y0, t[0], t[-1], t, options or prob.options)
+    ch = observe(field, t, ys)
+    ok = (result == 0) & jnp.all(jnp.isfinite(ys["x"]))
+    return ch, ok
+
+
+def window_residual(prob: Problem, u, v, win, options=None):
+    """Weighted residual (C * n,) of one window; zeros where data are missing."""
+    ch, ok = simulate_window(prob, u, v, win, options)
+    sim = jnp.stack([ch[c] for c in prob.channels])
+    r = (sim - win["target"]) * win["mask"] * prob.scale[:, None]
+    r = jnp.where(ok, r, 0.0)
+    return r.reshape(-1), ok
+
+
+@eqx.filter_jit
+def residuals(prob: Problem, u, V, W):
+    """All windows: r (K, C*n), ok (K,)."""
+    return jax.vmap(lambda v, w: window_residual(prob, u, v, w))(V, W)
+
+
+@eqx.filter_jit
+def linearize(prob: Problem, u, V, W):
+    """r (K, m), A = dr/du (K, m, P), B = dr/dv (K, m, 2), ok (K,), by forward mode."""
+    fwd = dataclasses.replace(prob.options, adjoint="forward")
+
+    def one(v, w):
+        def f(uu, vv):
+            return window_residual(prob, uu, vv, w, fwd)[0]
+
+        r, ok = window_residual(prob, u, v, w, fwd)
+        A, B = jax.jacfwd(f, argnums=(0, 1))(u, v)
+        return r, A, B, ok
+
+    return jax.vmap(one)(V, W)
+
+
+@eqx.filter_jit
+def window_channels(prob: Problem, u, V, W):
+    """Model channels for every window: dict name -> (K, n), ok (K,)."""
+    return jax.vmap(lambda v, w: simulate_window(prob, u, v, w))(V, W)

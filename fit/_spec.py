@@ -1,0 +1,230 @@
+"""The `fit:` section of a config, checked once into a frozen FitSpec.
+
+Which parameters to fit (config keys, with bounds), which dataset, how runs are split into
+fitted and held-out, and how windows are cut for multiple shooting.
+"""
+
+import dataclasses
+import difflib
+import math
+from pathlib import Path
+from typing import Any
+
+from pantojax import InputError
+from pantojax._config import Config, config_value_names, model_leaf
+
+DEFAULT_PARAMETERS = {
+    "head.K_h": (1000.0, 100000.0),
+    "head.B_h": (5.0, 5000.0),
+    "head.BRKWY": (20.0, 2000.0),
+    "rig.K_f": (2000.0, 2.0e6),
+    "rig.m_red": (0.2, 50.0),
+}
+
+_KEYS = {
+    "dataset": "path of the dataset folder (pantojax-traces/1)",
+    "parameters": "mapping config key -> {bounds: [lo, hi]} (or a list of keys)",
+    "split": "{heldout_hz: [...], fit_max_hz: f, fit_min_hz: f}",
+    "windows": "{length_s, per_run, skip_s, rate_hz}",
+    "channels": "list of fitted channels",
+    "bands_hz": "band edges for the held-out gap",
+    "optimiser": "{max_iterations, tolerance}",
+    "output": "results folder parent",
+}
+_SPLIT_KEYS = ("heldout_hz", "fit_max_hz", "fit_min_hz")
+_WINDOW_KEYS = ("length_s", "per_run", "skip_s", "rate_hz")
+_OPT_KEYS = ("max_iterations", "tolerance")
+_CHANNELS = ("frame_m", "head_rel_m", "base_m")
+
+
+@dataclasses.dataclass(frozen=True)
+class FitSpec:
+    """What to fit and how.
+
+    Attributes:
+        dataset: dataset folder.
+        parameters: config keys fitted, in order.
+        bounds: key -> (lo, hi), both > 0 (fitted in bounded log space).
+        start: key -> starting value (the config's value).
+        heldout_hz: nominal frequencies held out of the fit.
+        fit_min_hz, fit_max_hz: runs outside [min, max] are held out too.
+        window_s, windows_per_run, skip_s: multiple-shooting windows.
+        rate_hz: residual sample rate (None: the dataset's own).
+        channels: fitted channels.
+        bands_hz: band edges of the gap report.
+        max_iterations, tolerance: optimiser stopping rules.
+        output: parent folder of results folders.
+    """
+
+    dataset: Path
+    parameters: tuple[str, ...]
+    bounds: dict
+    start: dict
+    units: dict
+    heldout_hz: tuple[float, ...] = (3.0, 7.0, 11.0)
+    fit_min_hz: float = 0.0
+    fit_max_hz: float = 13.5
+    window_s: float = 0.5
+    windows_per_run: int = 6
+    skip_s: float = 1.0
+    rate_hz: float | None = None
+    channels: tuple[str, ...] = ("frame_m", "head_rel_m")
+    bands_hz: tuple[float, ...] = (5.5, 13.5)
+    max_iterations: int = 40
+    tolerance: float = 1e-6
+    output: Path = Path("results")
+
+    def role(self, frequency_hz: float) -> str:
+        f = frequency_hz
+        held = any(abs(f - h) < 1e-6 for h in self.heldout_hz)
+        inside = self.fit_min_hz <= f <= self.fit_max_hz
+        return "fit" if inside and not held else "heldout"
+
+    def band(self, frequency_hz: float) -> str:
+        edges = [0.0, *self.bands_hz, math.inf]
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            if lo <= frequency_hz < hi:
+                hi_s = "inf" if math.isinf(hi) else f"{hi:g}"
+                return f"{lo:g}-{hi_s} Hz"
+        return "?"
+
+
+def _num(where, key, v, *, positive=True, integer=False):
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise InputError(f"{key} must be a number, got {v!r}", where=where)
+    if integer and (not isinstance(v, int) or v < 1):
+        raise InputError(f"{key} must be a whole number >= 1, got {v!r}", where=where)
+    if not math.isfinite(v) or (positive and not v > 0):
+        raise InputError(f"{key} must be a finite number > 0, got {v!r}", where=where)
+    return v
+
+
+def _mapping(where, key, v, allowed):
+    if not isinstance(v, dict):
+        raise InputError(f"{key} must be a mapping, got {v!r}", where=where)
+    for k in v:
+        if k not in allowed:
+            close = difflib.get_close_matches(str(k), allowed, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise InputError(
+                f"unknown key {key}.{k}{hint} (expected one of: {', '.join(allowed)})",
+                where=where,
+            )
+    return v
+
+
+def _resolve_dataset(raw: str, config_path: str) -> Path:
+    p = Path(raw)
+    candidates = [p]
+    if not p.is_absolute():
+        cfg_dir = Path(config_path).resolve().parent
+        candidates += [cfg_dir / p, cfg_dir.parent / p]
+    for c in candidates:
+        if (c / "manifest.yaml").is_file() or (c.is_file() and c.name == "manifest.yaml"):
+            return c
+    raise InputError(
+        f"fit.dataset: no dataset (manifest.yaml) at {raw!r} (looked relative to the current"
+        " folder and to the config)",
+        where=config_path,
+    )
+
+
+def parse_fit_spec(cfg: Config, *, dataset_override: str | None = None) -> FitSpec:
+    """Check the config's `fit:` section (absent: defaults) into a FitSpec."""
+    where = cfg.path
+    raw: Any = cfg.sections.get("fit") or {}
+    _mapping(where, "fit", raw, list(_KEYS))
+    units = {
+        sec + "." + k: u for sec, keys in config_value_names().items() for k, u in keys.items()
+    }
+    ds = dataset_override or raw.get("dataset")
+    if ds is None:
+        raise InputError("missing key fit.dataset (or pass --data DIR)", where=where)
+    if not isinstance(ds, str):
+        raise InputError(f"fit.dataset must be a path, got {ds!r}", where=where)
+    dataset = _resolve_dataset(ds, where) if dataset_override is None else Path(ds)
+
+    params = raw.get("parameters", list(DEFAULT_PARAMETERS))
+    if isinstance(params, list):
+        params = {k: {} for k in params}
+    if not isinstance(params, dict) or not params:
+        raise InputError("fit.parameters must be a non-empty list or mapping", where=where)
+    bounds, start = {}, {}
+    fittable = [k for k in units if not k.startswith(("smoothing.", "operating.", "environment."))]
+    for key, body in params.items():
+        if key not in fittable:
+            close = difflib.get_close_matches(str(key), fittable, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise InputError(f"fit.parameters: unknown parameter {key!r}{hint}", where=where)
+        body = _mapping(where, f"fit.parameters.{key}", body or {}, ["bounds"])
+        value = float(model_leaf(cfg.model, key))
+        lo, hi = DEFAULT_PARAMETERS.get(key, (value / 10.0, value * 10.0))
+        if "bounds" in body:
+            b = body["bounds"]
+            if not (isinstance(b, list) and len(b) == 2):
+                raise InputError(
+                    f"fit.parameters.{key}.bounds must be [lo, hi], got {b!r}", where=where
+                )
+            lo = _num(where, f"fit.parameters.{key}.bounds[0]", b[0])
+            hi = _num(where, f"fit.parameters.{key}.bounds[1]", b[1])
+        if not lo < hi:
+            raise InputError(f"fit.parameters.{key}.bounds: lo {lo} must be < hi {hi}", where=where)
+        if not lo < value < hi:
+            raise InputError(
+                f"fit.parameters.{key}: starting value {value} (from the config) lies outside"
+                f" its bounds [{lo}, {hi}]",
+                where=where,
+            )
+        bounds[key] = (float(lo), float(hi))
+        start[key] = value
+
+    kw: dict[str, Any] = {}
+    split = _mapping(where, "fit.split", raw.get("split", {}) or {}, list(_SPLIT_KEYS))
+    if "heldout_hz" in split:
+        h = split["heldout_hz"]
+        if not isinstance(h, list):
+            raise InputError(f"fit.split.heldout_hz must be a list, got {h!r}", where=where)
+        kw["heldout_hz"] = tuple(_num(where, "fit.split.heldout_hz[]", x) for x in h)
+    for k in ("fit_max_hz", "fit_min_hz"):
+        if k in split:
+            kw[k] = float(_num(where, f"fit.split.{k}", split[k], positive=k == "fit_max_hz"))
+    win = _mapping(where, "fit.windows", raw.get("windows", {}) or {}, list(_WINDOW_KEYS))
+    if "length_s" in win:
+        kw["window_s"] = float(_num(where, "fit.windows.length_s", win["length_s"]))
+    if "per_run" in win:
+        kw["windows_per_run"] = _num(where, "fit.windows.per_run", win["per_run"], integer=True)
+    if "skip_s" in win:
+        kw["skip_s"] = float(_num(where, "fit.windows.skip_s", win["skip_s"], positive=False))
+    if "rate_hz" in win:
+        kw["rate_hz"] = float(_num(where, "fit.windows.rate_hz", win["rate_hz"]))
+    if "channels" in raw:
+        ch = raw["channels"]
+        if not isinstance(ch, list) or not ch or any(c not in _CHANNELS for c in ch):
+            raise InputError(
+                f"fit.channels must be a list drawn from {list(_CHANNELS)}, got {ch!r}", where=where
+            )
+        kw["channels"] = tuple(ch)
+    if "bands_hz" in raw:
+        b = raw["bands_hz"]
+        if not isinstance(b, list) or sorted(b) != b:
+            raise InputError(f"fit.bands_hz must be an increasing list, got {b!r}", where=where)
+        kw["bands_hz"] = tuple(float(_num(where, "fit.bands_hz[]", x)) for x in b)
+    opt = _mapping(where, "fit.optimiser", raw.get("optimiser", {}) or {}, list(_OPT_KEYS))
+    if "max_iterations" in opt:
+        kw["max_iterations"] = _num(
+            where, "fit.optimiser.max_iterations", opt["max_iterations"], integer=True
+        )
+    if "tolerance" in opt:
+        kw["tolerance"] = float(_num(where, "fit.optimiser.tolerance", opt["tolerance"]))
+    if "output" in raw:
+        if not isinstance(raw["output"], str):
+            raise InputError(f"fit.output must be a path, got {raw['output']!r}", where=where)
+        kw["output"] = Path(raw["output"])
+    return FitSpec(
+        dataset=dataset,
+        parameters=tuple(params),
+        bounds=bounds,
+        start=start,
+        units={k: units[k] for k in params},
+        **kw,
+    )

@@ -1,0 +1,117 @@
+"""Cutting runs into short windows for multiple shooting.
+
+Gradients through 20 s of a period-doubled, impacting response are useless (the loss is
+fractal in the parameters), so each run is cut into short windows, each started from the
+measured positions at its first sample, with the two unmeasured rates as per-window
+nuisance parameters, and driven by the recorded ram trace. Windows are resampled onto one
+common grid so all of them vmap together, whatever each run's own sample rate.
+"""
+
+import dataclasses
+
+import numpy as np
+
+from pantojax import Dataset, InputError
+
+
+@dataclasses.dataclass(frozen=True)
+class WindowSet:
+    """Windows of several runs, stacked (K windows, n samples, C channels)."""
+
+    t: np.ndarray  # (K, n) absolute times, s
+    ram: np.ndarray  # (K, n) ram displacement, m
+    target: np.ndarray  # (K, C, n) measured channels (NaN -> 0 where mask is 0)
+    mask: np.ndarray  # (K, C, n) 1 where a sample exists
+    pos0: np.ndarray  # (K, 2) frame_m, head_rel_m at the window start
+    rate0: np.ndarray  # (K, 2) first guess of their rates, m/s
+    run: np.ndarray  # (K,) index into run_ids
+    run_ids: tuple[str, ...]
+    channels: tuple[str, ...]
+
+    @property
+    def n_windows(self) -> int:
+        return self.t.shape[0]
+
+
+def _local_rate(t, x, i, half=4):
+    """Slope of a local quadratic fit around sample i (finite samples only)."""
+    lo, hi = max(0, i - half), min(len(t), i + half + 1)
+    tt, xx = t[lo:hi] - t[i], x[lo:hi]
+    ok = np.isfinite(xx)
+    if ok.sum() < 3:
+        return 0.0
+    c = np.polyfit(tt[ok], xx[ok], 2)
+    return float(c[1])
+
+
+def cut_windows(
+    dataset: Dataset,
+    run_ids,
+    *,
+    channels,
+    length_s: float,
+    per_run: int,
+    skip_s: float,
+    rate_hz: float | None = None,
+) -> WindowSet:
+    """Cut `per_run` evenly spaced windows of `length_s` from each run after `skip_s`.
+
+    Raises:
+        InputError: a run too short for its windows, or with no usable start sample.
+    """
+    runs = [dataset.run(r) for r in run_ids]
+    if rate_hz is None:
+        rate_hz = float(min(r.sample_rate_hz for r in runs))
+    n = int(round(length_s * rate_hz)) + 1
+    grid = np.arange(n) / rate_hz
+    out = {k: [] for k in ("t", "ram", "target", "mask", "pos0", "rate0", "run")}
+    for ri, run in enumerate(runs):
+        t = run.t_s
+        t_end = t[-1] - length_s
+        if t_end < t[0] + skip_s:
+            raise InputError(
+                f"run {run.id!r} lasts {t[-1] - t[0]:.3g} s: too short for windows of"
+                f" {length_s} s after skipping {skip_s} s (fit.windows)",
+                where=str(dataset.root or dataset.name),
+            )
+        starts = np.linspace(t[0] + skip_s, t_end, per_run) if per_run > 1 else [t[0] + skip_s]
+        fr, hr = run.channel("frame_m"), run.channel("head_rel_m")
+        for s in starts:
+            i = int(np.searchsorted(t, s))
+            while i < len(t) and not (np.isfinite(fr[i]) and np.isfinite(hr[i])):
+                i += 1
+            if i >= len(t) or t[i] + length_s > t[-1]:
+                raise InputError(
+                    f"run {run.id!r}: no sample with both frame_m and head_rel_m after"
+                    f" t = {s:.3f} s to start a window",
+                    where=str(dataset.root or dataset.name),
+                )
+            tw = t[i] + grid
+            out["t"].append(tw)
+            out["ram"].append(np.interp(tw, t, run.channel("ram_m")))
+            tg, mk = [], []
+            for c in channels:
+                x = run.channel(c)
+                ok = np.isfinite(x)
+                v = np.interp(tw, t[ok], x[ok])
+                # a grid sample counts only if its nearest recorded sample exists
+                near = np.clip(np.searchsorted(t, tw), 0, len(t) - 1)
+                m = ok[near].astype(float)
+                tg.append(np.where(m > 0, v, 0.0))
+                mk.append(m)
+            out["target"].append(tg)
+            out["mask"].append(mk)
+            out["pos0"].append([fr[i], hr[i]])
+            out["rate0"].append([_local_rate(t, fr, i), _local_rate(t, hr, i)])
+            out["run"].append(ri)
+    return WindowSet(
+        t=np.asarray(out["t"]),
+        ram=np.asarray(out["ram"]),
+        target=np.asarray(out["target"]),
+        mask=np.asarray(out["mask"]),
+        pos0=np.asarray(out["pos0"]),
+        rate0=np.asarray(out["rate0"]),
+        run=np.asarray(out["run"]),
+        run_ids=tuple(run_ids),
+        channels=tuple(channels),
+    )
