@@ -114,7 +114,7 @@ def _solve_core(field: PantographField, y0, t0, t1, ts, opts: SolverOptions):
         adjoint=adjoint,
         throw=False,
     )
-    return sol.ys, sol.result._value, sol.stats["num_steps"]
+    return sol.ts, sol.ys, sol.result._value, sol.stats["num_steps"]
 
 
 def observe(field: PantographField, ts, ys) -> dict:
@@ -146,9 +146,22 @@ def observe(field: PantographField, ts, ys) -> dict:
     return ch
 
 
+def _finite(tree) -> Array:
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)]))
+
+
 def _run(field, y0, t0, t1, ts, opts):
-    ys, result, steps = _solve_core(field, y0, t0, t1, ts, opts)
-    finite = jnp.all(jnp.isfinite(ys["x"]))
+    ts_done, ys, result, steps = _solve_core(field, y0, t0, t1, ts, opts)
+    # Samples the solve never reached are filled with inf by diffrax; only reached ones count.
+    # A NaN parameter never shows in the state (the controller rejects every step until
+    # max_steps), so the initial rate is checked too.
+    reached = jnp.isfinite(ts_done)[:, None]
+    finite = (
+        jnp.all(jnp.isfinite(ys["x"]) | ~reached)
+        & jnp.all(jnp.isfinite(ys["a"]) | ~reached)
+        & _finite(y0)
+        & _finite(field(t0, y0, None))
+    )
     ch = observe(field, ts, ys)
     return Simulation(ts, ys, ch, result, steps, finite)
 
@@ -170,8 +183,8 @@ _MESSAGES = {
 def message(sim: Simulation, i=None) -> str:
     res = np.asarray(sim.result if i is None else sim.result[i]).item()
     fin = bool(np.asarray(sim.finite if i is None else sim.finite[i]))
-    if res == 0 and not fin:
-        return "non-finite state"
+    if not fin:
+        return "non-finite state (check the parameters and the initial state for NaN or inf)"
     return _MESSAGES.get(res, f"diffrax result code {res}")
 
 
@@ -183,7 +196,8 @@ def _check(sim: Simulation, names, opts: SolverOptions):
     i = bad[0]
     res = np.atleast_1d(np.asarray(sim.result))[i]
     msg = message(sim, i if np.ndim(sim.result) else None)
-    hint = f" (max_steps={opts.max_steps}; raise it or loosen rtol)" if res == 1 else ""
+    fin = bool(np.atleast_1d(np.asarray(sim.finite))[i])
+    hint = f" (max_steps={opts.max_steps}; raise it or loosen rtol)" if res == 1 and fin else ""
     more = f", and {len(bad) - 1} more" if len(bad) > 1 else ""
     raise SimulationError(f"simulation of {names[i]} stopped: {msg}{hint}{more}")
 
