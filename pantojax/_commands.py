@@ -2,6 +2,7 @@
 exposing HELP, build(parser) and run(args)."""
 
 import importlib
+import importlib.util
 
 _NAMES = {
     "static": "static uplift F_c over control-bar height (Fig. 3.7)",
@@ -23,4 +24,10 @@ def _entry(name):
     )
 
 
-COMMANDS = {name: _entry(name) for name in _NAMES}
+# Only commands whose module is present: every parser is built at start-up, so one absent
+# module would otherwise turn every command into an import traceback.
+COMMANDS = {
+    name: _entry(name)
+    for name in _NAMES
+    if importlib.util.find_spec(f"pantojax._cmd_{name}") is not None
+}
