@@ -55,3 +55,27 @@ operating:
   # operating height of 2.0 meters" (Sec. 3.3): PRETEN is recalibrated to give this uplift at
   # the operating height. Remove the line to keep PRETEN as written above.
   calibrate_uplift: {value: 90.0, unit: N}
+
+# What `python -m fit --config bs129.yaml` fits, to which data, and how.
+fit:
+  dataset: datasets/bs129-sweep        # relative to the current folder or to this file's project
+  parameters:                          # config keys; fitted in bounded log space
+    head.K_h:   {bounds: [1000.0, 100000.0]}
+    head.B_h:   {bounds: [5.0, 5000.0]}
+    head.BRKWY: {bounds: [20.0, 2000.0]}
+    rig.K_f:    {bounds: [2000.0, 2.0e+6]}
+    rig.m_red:  {bounds: [0.2, 50.0]}
+  split:
+    heldout_hz: [3.0, 7.0, 11.0]       # held out of the fit, to measure the gap
+    fit_max_hz: 13.5                   # the lumped model's stated range (thesis: 0-13 Hz);
+                                       # runs above are held out too
+  windows:
+    length_s: 0.5                      # multiple shooting: short windows from measured positions
+    per_run: 6
+    skip_s: 1.0
+  channels: [frame_m, head_rel_m]
+  bands_hz: [5.5, 13.5]                # gap reported for < 5.5 Hz, 5.5-13.5 Hz, > 13.5 Hz
+  optimiser:
+    max_iterations: 40
+    tolerance: 1.0e-6
+  output: results

@@ -96,7 +96,7 @@ def simulate_window(prob: Problem, u, v, win, options=None):
     t = win["t"]
     field = make_field(model, RamLoad(trace(t, win["ram"])), prob.height, effects)
     y0 = field.state_from_positions(win["pos0"][0], win["pos0"][1], v[0], v[1])
-    ys, result, _ = _solve_core(field, y0, t[0], t[-1], t, options or prob.options)
+    _, ys, result, _ = _solve_core(field, y0, t[0], t[-1], t, options or prob.options)
     ch = observe(field, t, ys)
     ok = (result == 0) & jnp.all(jnp.isfinite(ys["x"]))
     return ch, ok
@@ -111,15 +111,16 @@ def window_residual(prob: Problem, u, v, win, options=None):
     return r.reshape(-1), ok
 
 
+CHUNK = 16  # windows per compiled call: one compilation serves every window set
+
+
 @eqx.filter_jit
-def residuals(prob: Problem, u, V, W):
-    """All windows: r (K, C*n), ok (K,)."""
+def _residuals(prob: Problem, u, V, W):
     return jax.vmap(lambda v, w: window_residual(prob, u, v, w))(V, W)
 
 
 @eqx.filter_jit
-def linearize(prob: Problem, u, V, W):
-    """r (K, m), A = dr/du (K, m, P), B = dr/dv (K, m, 2), ok (K,), by forward mode."""
+def _linearize(prob: Problem, u, V, W):
     fwd = dataclasses.replace(prob.options, adjoint="forward")
 
     def one(v, w):
@@ -134,6 +135,36 @@ def linearize(prob: Problem, u, V, W):
 
 
 @eqx.filter_jit
+def _window_channels(prob: Problem, u, V, W):
+    return jax.vmap(lambda v, w: simulate_window(prob, u, v, w))(V, W)
+
+
+def _chunked(fn, prob, u, V, W):
+    """Apply a vmapped window function in fixed-size chunks (the last one padded by
+    repeating its final window), so any number of windows reuses one compilation and memory
+    stays bounded."""
+    K = V.shape[0]
+    outs = []
+    for i in range(0, K, CHUNK):
+        j = min(i + CHUNK, K)
+        idx = np.minimum(np.arange(i, i + CHUNK), j - 1)
+        Vc = jnp.asarray(V)[idx]
+        Wc = jax.tree_util.tree_map(lambda x: x[idx], W)
+        out = fn(prob, jnp.asarray(u), Vc, Wc)
+        outs.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[: j - i], out))
+    return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=0), *outs)
+
+
+def residuals(prob: Problem, u, V, W):
+    """All windows: r (K, C*n), ok (K,) as numpy arrays."""
+    return _chunked(_residuals, prob, u, V, W)
+
+
+def linearize(prob: Problem, u, V, W):
+    """r (K, m), A = dr/du (K, m, P), B = dr/dv (K, m, 2), ok (K,), by forward mode."""
+    return _chunked(_linearize, prob, u, V, W)
+
+
 def window_channels(prob: Problem, u, V, W):
     """Model channels for every window: dict name -> (K, n), ok (K,)."""
-    return jax.vmap(lambda v, w: simulate_window(prob, u, v, w))(V, W)
+    return _chunked(_window_channels, prob, u, V, W)

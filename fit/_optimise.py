@@ -10,11 +10,8 @@ the nuisance rates marginalised, which is what standard errors need.
 """
 
 import dataclasses
-import json
 import math
-import os
 import time
-from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -106,7 +103,7 @@ def levenberg_marquardt(
     max_iterations: int,
     tolerance: float,
     progress=None,
-    checkpoint: Path | None = None,
+    checkpoint=None,
 ) -> LMResult:
     """Minimise 1/2 |r|^2 over (u, V) from `state`; Ctrl-C writes `checkpoint` and re-raises.
 
@@ -115,7 +112,8 @@ def levenberg_marquardt(
         W: window arrays (see `window_arrays`).
         state: starting point (fresh or resumed from a checkpoint).
         progress: called with (iteration, cost, lam, params) after each iteration.
-        checkpoint: JSON file rewritten after each accepted step.
+        checkpoint: called with the state's JSON document after each accepted step (and on
+            Ctrl-C), to keep a checkpoint.
     """
     t0 = time.perf_counter()
     u, V = jnp.asarray(state.u), jnp.asarray(state.V)
@@ -152,7 +150,7 @@ def levenberg_marquardt(
             state.u, state.V, state.lam, state.cost = np.asarray(u), np.asarray(V), lam, cost
             state.history.append({"iteration": state.iteration, "cost": cost, "lam": lam})
             if checkpoint is not None:
-                _write_json(checkpoint, state.to_json())
+                checkpoint(state.to_json())
             if progress is not None:
                 progress(state.iteration, cost, lam, np.asarray(prob.to_params(u)))
             small_step = float(np.max(np.abs(du))) < 1e-6
@@ -167,7 +165,7 @@ def levenberg_marquardt(
             r, A, B, ok = (np.asarray(x) for x in linearize(prob, u, V, W))
     except KeyboardInterrupt:
         if checkpoint is not None:
-            _write_json(checkpoint, state.to_json())
+            checkpoint(state.to_json())
         raise
     r, A, B, ok = (np.asarray(x) for x in linearize(prob, u, V, W))
     S0, _, _ = _schur(_blocks(r, A, B), 0.0)
@@ -210,9 +208,3 @@ def fit_nuisance(prob, u, V, W, *, iterations: int = 8) -> np.ndarray:
             break
         r, A, B, ok = (np.asarray(x) for x in linearize(prob, u, jnp.asarray(V), W))
     return V
-
-
-def _write_json(path: Path, doc) -> None:
-    tmp = Path(str(path) + ".tmp")
-    tmp.write_text(json.dumps(doc))
-    os.replace(tmp, path)

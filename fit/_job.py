@@ -1,0 +1,228 @@
+"""`python -m fit --config bs129.yaml`: the main job."""
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pantojax import InputError, load_config, load_dataset
+
+from ._optimise import FitFailed, LMState
+from ._report import figures, free_runs, new_results_dir, summary_lines, write_json
+from ._run import (
+    band_gaps,
+    build_problem,
+    evaluate,
+    loss_per_sample,
+    parameter_table,
+    prepare,
+    run_lm,
+    short_name,
+    total_gap,
+)
+from ._spec import parse_fit_spec
+
+CHECKPOINT = "checkpoint.json"
+
+
+def build_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--config",
+        default="bs129.yaml",
+        help="config file; a bare name is looked up in ./ then configs/ (default: %(default)s)",
+    )
+    p.add_argument("--data", metavar="DIR", help="dataset folder (overrides fit.dataset)")
+    p.add_argument(
+        "--out", metavar="DIR", help="results folder (default: a new one under fit.output)"
+    )
+    p.add_argument("--overwrite", action="store_true", help="allow writing into an existing --out")
+    p.add_argument(
+        "--resume", metavar="DIR", help="continue an interrupted fit from DIR/checkpoint.json"
+    )
+    p.add_argument("--max-iterations", type=int, help="override fit.optimiser.max_iterations")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures (faster)")
+    p.add_argument("--json", action="store_true", help="print fitted.json on stdout, nothing else")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def _log(args, msg):
+    if not args.quiet:
+        print(msg, file=sys.stderr, flush=True)
+
+
+def run(args) -> int:
+    t_start = time.perf_counter()
+    cfg = load_config(args.config)
+    spec = parse_fit_spec(cfg, dataset_override=args.data)
+    if args.max_iterations is not None:
+        if args.max_iterations < 0:
+            raise InputError(f"must be >= 0, got {args.max_iterations}", where="--max-iterations")
+        import dataclasses
+
+        spec = dataclasses.replace(spec, max_iterations=args.max_iterations)
+    ds = load_dataset(spec.dataset)
+    state = None
+    if args.resume:
+        outdir = Path(args.resume)
+        ck = outdir / CHECKPOINT
+        if not ck.is_file():
+            raise InputError(f"no {CHECKPOINT} in {args.resume}", where="--resume")
+        doc = json.loads(ck.read_text())
+        if doc.get("parameters") != list(spec.parameters) or doc.get("dataset") != str(
+            spec.dataset
+        ):
+            raise InputError(
+                f"{ck} belongs to another fit (parameters {doc.get('parameters')}, dataset"
+                f" {doc.get('dataset')})",
+                where="--resume",
+            )
+        state = LMState.from_json(doc["state"])
+        _log(args, f"resuming from {ck} at iteration {state.iteration}")
+    else:
+        stem = Path(cfg.path).stem
+        outdir = new_results_dir(spec.output, stem, args.out, args.overwrite)
+    kind = "SYNTHETIC" if ds.synthetic else "measured/digitised"
+    _log(args, f"dataset {ds.name} ({kind}, {len(ds.runs)} runs) -> results in {outdir}")
+    prep = prepare(spec, ds)
+    _log(
+        args,
+        f"fit runs: {', '.join(prep.fit_ids)}; held out: {', '.join(prep.heldout_ids) or 'none'};"
+        f" {prep.W_fit.n_windows} windows of {spec.window_s} s",
+    )
+    prob, start = build_problem(cfg, prep)
+    names = [short_name(k) for k in spec.parameters]
+
+    def progress(it, cost, lam, p):
+        vals = "  ".join(f"{n}={v:.5g}" for n, v in zip(names, p))
+        _log(args, f"  iter {it:3d}  cost {cost:.6g}  lambda {lam:.2g}  {vals}")
+
+    ck_path = outdir / CHECKPOINT
+
+    def checkpoint_writer(state_doc):
+        write_json(
+            ck_path,
+            {"parameters": list(spec.parameters), "dataset": str(spec.dataset), "state": state_doc},
+        )
+
+    _log(args, "compiling the window solver (first iteration includes compilation) ...")
+    try:
+        res = run_lm(
+            prob,
+            start,
+            prep.W_fit,
+            spec,
+            state=state,
+            progress=progress,
+            checkpoint=checkpoint_writer,
+        )
+    except KeyboardInterrupt:
+        print(
+            f"interrupted: checkpoint kept in {ck_path}; continue with"
+            f" python -m fit --config {args.config} --resume {outdir}",
+            file=sys.stderr,
+        )
+        return 130
+    except FitFailed as e:
+        raise InputError(f"{e}; check the starting values and bounds", where=cfg.path) from None
+    _log(args, f"optimiser: {res.reason} after {res.n_iterations} iterations ({res.seconds:.1f} s)")
+    units = [spec.units[k] for k in spec.parameters]
+    params, corr = parameter_table(prob, res, names, units, list(spec.parameters))
+    for n, k in zip(names, spec.parameters):
+        params[n]["start"] = spec.start[k]
+        params[n]["bounds"] = list(spec.bounds[k])
+    u = res.state.u
+    ev_fit = evaluate(prob, u, prep.W_fit, V=res.state.V, refine=False)
+    ev_held = evaluate(prob, u, prep.W_held) if prep.W_held is not None else None
+    roles = {rid: "fit" for rid in prep.fit_ids} | {rid: "heldout" for rid in prep.heldout_ids}
+    runs = []
+    for r in ds.runs:
+        ev = ev_fit if roles[r.id] == "fit" else ev_held
+        d = ev.per_run[r.id]
+        tr = sum(s["rms_residual_m"] ** 2 for s in d.values())
+        ts = sum(s["rms_signal_m"] ** 2 for s in d.values())
+        runs.append(
+            {
+                "id": r.id,
+                "frequency_hz": r.frequency_hz,
+                "role": roles[r.id],
+                "band": spec.band(r.frequency_hz),
+                "rms_residual_m": float(np.sqrt(tr / len(d))),
+                "gap": float(np.sqrt(tr / max(ts, 1e-30))),
+                "channels": d,
+            }
+        )
+    doc = {
+        "format": "pantojax-fit/1",
+        "config": cfg.path,
+        "dataset": {
+            "path": str(spec.dataset),
+            "name": ds.name,
+            "synthetic": ds.synthetic,
+            "provenance": ds.provenance,
+        },
+        "parameters": params,
+        "correlation": {"names": names, "matrix": np.round(corr, 6).tolist()},
+        "runs": runs,
+        "loss": {
+            "fit_per_sample": loss_per_sample(prob, u, res.state.V, prep.W_fit),
+            "heldout_per_sample": (
+                loss_per_sample(prob, u, ev_held.V, prep.W_held) if ev_held is not None else None
+            ),
+        },
+        "fit_gap": {"all": total_gap(ev_fit), "by_band": band_gaps(spec, ds, ev_fit)},
+        "heldout_gap": (
+            {"all": total_gap(ev_held), "by_band": band_gaps(spec, ds, ev_held)}
+            if ev_held is not None
+            else {"all": None, "by_band": {}}
+        ),
+        "optimiser": {
+            "method": "Levenberg-Marquardt, forward-mode Jacobians, nuisance initial rates"
+            " eliminated by Schur complement",
+            "iterations": res.n_iterations,
+            "converged": res.converged,
+            "reason": res.reason,
+            "seconds": res.seconds,
+            "residual_variance": res.sigma2,
+            "dof": res.dof,
+            "history": res.state.history,
+        },
+        "windows": {
+            "length_s": spec.window_s,
+            "per_run": spec.windows_per_run,
+            "skip_s": spec.skip_s,
+            "channels": list(spec.channels),
+            "channel_scale_1_m": prep.scale.tolist(),
+        },
+        "notes": {
+            "gap": "relative: residual RMS over signal RMS (signal mean removed), per window set",
+            "stderr": "Gauss-Newton covariance scaled by the residual variance, nuisance rates"
+            " marginalised; delta method from bounded log space",
+            "weakly_identified": "relative stderr > 5 % or |correlation| > 0.98 with another",
+        },
+    }
+    if not args.no_figures:
+        rate = spec.rate_hz or float(min(r.sample_rate_hz for r in ds.runs))
+        free = free_runs(prob, u, ds, [r.id for r in ds.runs], rate)
+        doc["figures"] = figures(
+            outdir,
+            ds,
+            {"fit": prep.W_fit, "heldout": prep.W_held},
+            {"fit": ev_fit, "heldout": ev_held},
+            roles,
+            free,
+            rate,
+        )
+    doc["wall_time_s"] = time.perf_counter() - t_start
+    write_json(outdir / "fitted.json", doc)
+    if ck_path.exists():
+        ck_path.unlink()
+    if args.json:
+        json.dump(doc, sys.stdout, indent=2, allow_nan=False)
+        sys.stdout.write("\n")
+    else:
+        print("\n".join(summary_lines(doc)))
+        print(f"\nwrote {outdir / 'fitted.json'} ({doc['wall_time_s']:.0f} s)")
+    return 0

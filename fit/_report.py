@@ -1,0 +1,185 @@
+"""Results folder: fitted.json, figures like the thesis's Figs 3.8-3.27, a summary table."""
+
+import json
+import math
+from pathlib import Path
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from pantojax import InputError, RamLoad, make_field, simulate_batch, trace
+
+
+def new_results_dir(parent: Path, stem: str, out: str | None, overwrite: bool) -> Path:
+    """A fresh folder; never reuses an earlier one unless asked."""
+    if out is not None:
+        d = Path(out)
+        if d.exists() and any(d.iterdir()) and not overwrite:
+            raise InputError(
+                f"results folder {out} exists and is not empty; choose another --out or pass"
+                " --overwrite",
+                where="--out",
+            )
+        d.mkdir(parents=True, exist_ok=True)
+        return d
+    parent.mkdir(parents=True, exist_ok=True)
+    d = parent / stem
+    i = 2
+    while d.exists():
+        d = parent / f"{stem}-{i}"
+        i += 1
+    d.mkdir()
+    return d
+
+
+def write_json(path: Path, doc) -> None:
+    path.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+
+
+def free_runs(prob, u, ds, ids, rate_hz: float):
+    """Each run simulated over its whole record from its measured first sample, driven by
+    the recorded ram (on a common grid): model channels and data, for spectra and figures."""
+    runs = [ds.run(r) for r in ids]
+    dur = min(r.t_s[-1] - r.t_s[0] for r in runs)
+    n = int(dur * rate_hz) + 1
+    grid = np.arange(n) / rate_hz
+    model, effects = prob.build(jnp.asarray(u))
+    data = []
+    for r in runs:
+        t = r.t_s[0] + grid
+        d = {
+            c: np.interp(t, r.t_s, _fill(r.channel(c))) for c in ("ram_m", "frame_m", "head_rel_m")
+        }
+        data.append(d)
+
+    def build(ram, f0, h0):
+        ts = jnp.asarray(grid)
+        field = make_field(model, RamLoad(trace(ts, ram)), prob.height, effects)
+        return field, field.state_from_positions(f0, h0)
+
+    rams = jnp.asarray(np.stack([d["ram_m"] for d in data]))
+    f0 = jnp.asarray([d["frame_m"][0] for d in data])
+    h0 = jnp.asarray([d["head_rel_m"][0] for d in data])
+    fields, y0 = eqx.filter_vmap(build)(rams, f0, h0)
+    sim = simulate_batch(fields, ts=grid, y0=y0, throw=False)
+    ch = {k: np.asarray(v) for k, v in sim.channels.items()}
+    return grid, data, ch, np.asarray(sim.ok())
+
+
+def _fill(x):
+    ok = np.isfinite(x)
+    if ok.all():
+        return x
+    idx = np.arange(len(x))
+    return np.interp(idx, idx[ok], x[ok])
+
+
+def amplitude_spectrum(x, rate_hz):
+    x = np.asarray(x) - np.mean(x)
+    w = np.hanning(len(x))
+    X = np.fft.rfft(x * w) * 2.0 / np.sum(w)
+    return np.fft.rfftfreq(len(x), 1.0 / rate_hz), np.abs(X)
+
+
+def figures(outdir: Path, ds, W, ev, roles, free, rate_hz) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    (outdir / "runs").mkdir(exist_ok=True)
+    (outdir / "spectra").mkdir(exist_ok=True)
+    grid, data, model_free, _ = free
+    free_ids = list(roles)
+    for wset, evn in ((W["fit"], ev["fit"]), (W["heldout"], ev["heldout"])):
+        if wset is None:
+            continue
+        for ri, rid in enumerate(wset.run_ids):
+            k = int(np.flatnonzero(wset.run == ri)[0])
+            t = wset.t[k] - wset.t[k][0]
+            fig, axs = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
+            axs[0].plot(t, wset.ram[k] * 1e3, "k-", lw=1)
+            axs[0].set_ylabel("ram (mm)")
+            for ax, c in zip(axs[1:], ("head_rel_m", "frame_m")):
+                if c in wset.channels:
+                    ci = wset.channels.index(c)
+                    ax.plot(t, wset.target[k, ci] * 1e3, "k-", lw=1, label="data")
+                    ax.plot(t, evn.model[c][k] * 1e3, "r--", lw=1, label="model")
+                ax.set_ylabel({"head_rel_m": "head rel. (mm)", "frame_m": "frame (mm)"}[c])
+            axs[1].legend(loc="upper right", fontsize=8)
+            axs[2].set_xlabel(f"time from {wset.t[k][0]:.2f} s (s)")
+            run = ds.run(rid)
+            fig.suptitle(f"{rid}: {run.frequency_hz:g} Hz ({roles[rid]}) - data vs model")
+            fig.tight_layout()
+            p = outdir / "runs" / f"{rid}.png"
+            fig.savefig(p, dpi=80)
+            plt.close(fig)
+            written.append(str(p.relative_to(outdir)))
+    for i, rid in enumerate(free_ids):
+        fig, axs = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+        for ax, c, lab in ((axs[0], "ram_m", "ram"), (axs[1], "frame_m", "frame")):
+            f, a = amplitude_spectrum(data[i][c], rate_hz)
+            ax.semilogy(f, a * 1e3, "k-", lw=1, label="data")
+            if c != "ram_m":
+                fm, am = amplitude_spectrum(model_free[c][i], rate_hz)
+                ax.semilogy(fm, am * 1e3, "r--", lw=1, label="model (free run)")
+            ax.set_ylabel(f"{lab} (mm)")
+            ax.set_xlim(0, min(60.0, rate_hz / 2))
+        axs[1].legend(fontsize=8)
+        axs[1].set_xlabel("frequency (Hz)")
+        fig.suptitle(f"{rid}: frequency content of ram and frame ({roles[rid]})")
+        fig.tight_layout()
+        p = outdir / "spectra" / f"{rid}.png"
+        fig.savefig(p, dpi=80)
+        plt.close(fig)
+        written.append(str(p.relative_to(outdir)))
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for role, mk in (("fit", "o"), ("heldout", "s")):
+        evn = ev.get(role)
+        if evn is None:
+            continue
+        for c, col in (("frame_m", "C0"), ("head_rel_m", "C1")):
+            fs, gs = [], []
+            for rid, d in evn.per_run.items():
+                if c in d:
+                    fs.append(ds.run(rid).frequency_hz)
+                    gs.append(d[c]["gap"])
+            ax.plot(
+                fs,
+                gs,
+                mk,
+                color=col,
+                label=f"{c} ({role})",
+                mfc="none" if role == "heldout" else col,
+            )
+    ax.set_xlabel("frequency (Hz)")
+    ax.set_ylabel("relative gap (residual RMS / signal RMS)")
+    ax.set_yscale("log")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    p = outdir / "residual_by_frequency.png"
+    fig.savefig(p, dpi=80)
+    plt.close(fig)
+    written.append(p.name)
+    return written
+
+
+def summary_lines(doc) -> list[str]:
+    lines = ["", f"{'parameter':<8} {'value':>12} {'stderr':>10} {'start':>12}  unit"]
+    for n, p in doc["parameters"].items():
+        flag = "  (weakly identified)" if p["weakly_identified"] else ""
+        v, se, st = p["value"], p["stderr"], p["start"]
+        lines.append(f"{n:<8} {v:>12.5g} {se:>10.3g} {st:>12.5g}  {p['unit']}{flag}")
+    lines.append("")
+    lines.append("relative gap (residual RMS / signal RMS) by band:")
+    for role in ("fit_gap", "heldout_gap"):
+        for b, row in doc[role]["by_band"].items():
+            chans = "  ".join(f"{c}={row[c]:.3f}" for c in row if c not in ("runs", "all"))
+            lines.append(f"  {role[:-4]:<8} {b:<14} all={row['all']:.3f}  {chans}")
+    return lines
+
+
+def finite(x):
+    return None if x is None or not math.isfinite(x) else x

@@ -1,0 +1,208 @@
+"""The fit job: config + dataset -> fitted parameters, standard errors, gaps by run and band.
+
+Everything here is plain orchestration over `_windows`, `_loss` and `_optimise`; the diagnosis
+reuses `prepare`, `run_lm` and `evaluate` with augmented models.
+"""
+
+import dataclasses
+import math
+import time
+
+import jax.numpy as jnp
+import numpy as np
+
+from pantojax import Config, Dataset, InputError, SolverOptions
+from pantojax._config import leaf_getter
+
+from ._loss import make_problem, residuals, window_arrays, window_channels
+from ._optimise import LMResult, LMState, fit_nuisance, levenberg_marquardt
+from ._spec import FitSpec
+from ._windows import WindowSet, cut_windows
+
+
+def short_name(key: str) -> str:
+    return key.split(".")[-1]
+
+
+@dataclasses.dataclass
+class Prepared:
+    """A fit problem cut from a dataset: windows of fitted and held-out runs."""
+
+    spec: FitSpec
+    dataset: Dataset
+    height: float
+    fit_ids: tuple
+    heldout_ids: tuple
+    W_fit: WindowSet
+    W_held: WindowSet | None
+    scale: np.ndarray
+
+
+def split_runs(spec: FitSpec, ds: Dataset):
+    fit_ids = tuple(r.id for r in ds.runs if spec.role(r.frequency_hz) == "fit")
+    held = tuple(r.id for r in ds.runs if spec.role(r.frequency_hz) == "heldout")
+    if not fit_ids:
+        raise InputError(
+            "no run is left to fit after the split (fit.split: heldout_hz, fit_min_hz,"
+            f" fit_max_hz); runs are at {sorted({r.frequency_hz for r in ds.runs})} Hz",
+            where=str(ds.root or ds.name),
+        )
+    return fit_ids, held
+
+
+def prepare(spec: FitSpec, ds: Dataset) -> Prepared:
+    fit_ids, held = split_runs(spec, ds)
+    kw = dict(
+        channels=spec.channels,
+        length_s=spec.window_s,
+        per_run=spec.windows_per_run,
+        skip_s=spec.skip_s,
+        rate_hz=spec.rate_hz or float(min(r.sample_rate_hz for r in ds.runs)),
+    )
+    W_fit = cut_windows(ds, fit_ids, **kw)
+    W_held = cut_windows(ds, held, **kw) if held else None
+    # Channels are weighted by their typical size over the fitted windows, so a fit is not
+    # dominated by whichever channel moves most; noise level is estimated afterwards.
+    rms = np.sqrt(
+        np.sum(W_fit.target**2 * W_fit.mask, axis=(0, 2)) / np.maximum(W_fit.mask.sum((0, 2)), 1)
+    )
+    scale = 1.0 / np.maximum(rms, 1e-6)
+    return Prepared(spec, ds, float(ds.operating_height_m), fit_ids, held, W_fit, W_held, scale)
+
+
+def model_getters(keys):
+    return [(lambda b, g=leaf_getter(k): g(b[0])) for k in keys]
+
+
+def build_problem(cfg: Config, prep: Prepared, *, effects=(), extra=(), options=None):
+    """The `Problem` for the configured parameters plus `extra` (name, getter, lo, hi, start)
+    effect parameters."""
+    spec = prep.spec
+    getters = model_getters(spec.parameters) + [e[1] for e in extra]
+    bounds = [spec.bounds[k] for k in spec.parameters] + [(e[2], e[3]) for e in extra]
+    prob = make_problem(
+        cfg.model,
+        effects,
+        getters,
+        bounds,
+        height=prep.height,
+        channels=spec.channels,
+        scale=prep.scale,
+        options=options or SolverOptions(),
+    )
+    start = [spec.start[k] for k in spec.parameters] + [e[4] for e in extra]
+    return prob, np.asarray(start, dtype=float)
+
+
+def run_lm(prob, start, W: WindowSet, spec: FitSpec, *, state=None, progress=None, checkpoint=None):
+    Wa = window_arrays(W)
+    if state is None:
+        u0 = np.asarray(prob.from_params(jnp.asarray(start)))
+        state = LMState(u=u0, V=W.rate0.copy(), lam=1e-2, iteration=0, cost=math.nan, history=[])
+    return levenberg_marquardt(
+        prob,
+        Wa,
+        state,
+        max_iterations=spec.max_iterations,
+        tolerance=spec.tolerance,
+        progress=progress,
+        checkpoint=checkpoint,
+    )
+
+
+def parameter_table(prob, res: LMResult, names, units, keys):
+    u = jnp.asarray(res.state.u)
+    p = np.asarray(prob.to_params(u))
+    dp = np.asarray(prob.dparams_du(u))
+    sd_u = np.sqrt(np.maximum(np.diag(res.cov_u), 0.0))
+    se = np.abs(dp) * sd_u
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = res.cov_u / np.outer(sd_u, sd_u)
+    corr = np.nan_to_num(corr)
+    out = {}
+    for i, n in enumerate(names):
+        rel = se[i] / p[i]
+        others = [abs(corr[i, j]) for j in range(len(names)) if j != i]
+        weak = bool(rel > 0.05 or (others and max(others) > 0.98))
+        out[n] = {
+            "key": keys[i],
+            "value": float(p[i]),
+            "stderr": float(se[i]),
+            "relative_stderr": float(rel),
+            "unit": units[i],
+            "weakly_identified": weak,
+        }
+    return out, corr
+
+
+@dataclasses.dataclass
+class Evaluation:
+    """Residuals of a fitted model on a window set, per run and channel."""
+
+    per_run: dict  # run id -> channel -> {rms_residual_m, rms_signal_m, gap}
+    model: dict  # channel -> (K, n) model traces
+    V: np.ndarray
+    ok: np.ndarray
+
+
+def evaluate(prob, u, W: WindowSet, *, V=None, refine=True) -> Evaluation:
+    """Residual statistics on windows, refining only the nuisance rates when `refine`."""
+    Wa = window_arrays(W)
+    V = W.rate0.copy() if V is None else V
+    if refine:
+        V = fit_nuisance(prob, u, V, Wa)
+    ch, ok = window_channels(prob, jnp.asarray(u), jnp.asarray(V), Wa)
+    ch = {k: np.asarray(v) for k, v in ch.items()}
+    ok = np.asarray(ok)
+    per_run = {}
+    for ri, rid in enumerate(W.run_ids):
+        sel = W.run == ri
+        d = {}
+        for ci, c in enumerate(W.channels):
+            m = W.mask[sel, ci]
+            res = (ch[c][sel] - W.target[sel, ci]) * m
+            sig = W.target[sel, ci] * m
+            sig = sig - np.sum(sig) / max(m.sum(), 1)
+            n = max(m.sum(), 1)
+            rr = float(np.sqrt(np.sum(res**2) / n))
+            rs = float(np.sqrt(np.sum((sig * m) ** 2) / n))
+            d[c] = {"rms_residual_m": rr, "rms_signal_m": rs, "gap": rr / max(rs, 1e-12)}
+        per_run[rid] = d
+    return Evaluation(per_run, ch, V, ok)
+
+
+def band_gaps(spec: FitSpec, ds: Dataset, ev: Evaluation) -> dict:
+    """Relative gap (residual RMS over signal RMS, pooled) by frequency band and channel."""
+    bands: dict = {}
+    for rid, d in ev.per_run.items():
+        b = spec.band(ds.run(rid).frequency_hz)
+        e = bands.setdefault(b, {"runs": [], "_res": {}, "_sig": {}})
+        e["runs"].append(rid)
+        for c, s in d.items():
+            e["_res"][c] = e["_res"].get(c, 0.0) + s["rms_residual_m"] ** 2
+            e["_sig"][c] = e["_sig"].get(c, 0.0) + s["rms_signal_m"] ** 2
+    out = {}
+    for b, e in bands.items():
+        row = {"runs": e["runs"]}
+        tr = ts = 0.0
+        for c in e["_res"]:
+            row[c] = math.sqrt(e["_res"][c] / max(e["_sig"][c], 1e-30))
+            tr, ts = tr + e["_res"][c], ts + e["_sig"][c]
+        row["all"] = math.sqrt(tr / max(ts, 1e-30))
+        out[b] = row
+    return dict(sorted(out.items(), key=lambda kv: float(kv[0].split("-")[0])))
+
+
+def total_gap(ev: Evaluation) -> float:
+    tr = sum(s["rms_residual_m"] ** 2 for d in ev.per_run.values() for s in d.values())
+    ts = sum(s["rms_signal_m"] ** 2 for d in ev.per_run.values() for s in d.values())
+    return math.sqrt(tr / max(ts, 1e-30))
+
+
+def loss_per_sample(prob, u, V, W: WindowSet) -> float:
+    r, ok = residuals(prob, jnp.asarray(u), jnp.asarray(V), window_arrays(W))
+    return float(np.sum(np.asarray(r) ** 2) / max(W.mask.sum(), 1))
+
+
+def now() -> float:
+    return time.perf_counter()
