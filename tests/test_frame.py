@@ -12,10 +12,17 @@ import numpy as np
 import pytest
 
 from pantojax import load_config
-from pantojax._frame import centripetal, conservative_torque, generalized_inertia
+from pantojax._frame import centripetal as _centripetal
+from pantojax._frame import conservative_torque as _conservative_torque
+from pantojax._frame import generalized_inertia as _generalized_inertia
 from pantojax._geometry import mass_positions
 
 ANGLES = [0.02, 0.25, 0.5, 0.8, 1.1, 1.4]
+
+# Jitted once: op-by-op autodiff through the linkage compiles many small kernels.
+generalized_inertia = jax.jit(_generalized_inertia)
+centripetal = jax.jit(_centripetal)
+conservative_torque = jax.jit(_conservative_torque)
 
 
 @pytest.fixture(scope="module")
@@ -53,23 +60,28 @@ def test_combined_centre_of_mass_a7_a8_a10(model):
     assert a["I2p"] == pytest.approx(direct, rel=1e-12)
 
 
+@jax.jit
+def _velocity_ratios(frame, th1):
+    """d/dtheta1 of the combined (m2 + mc) c.o.m. position and of the control bar's."""
+
+    def cm(t):
+        p = mass_positions(frame, t)
+        return (frame.m2 * p["m2"] + frame.mc * p["mc"]) / (frame.m2 + frame.mc)
+
+    dx, dy = jax.jacfwd(cm)(th1)
+    return dx, dy, jax.jacfwd(lambda t: mass_positions(frame, t)["mc"])(th1)
+
+
 @pytest.mark.parametrize("th1", ANGLES)
 def test_deltas_are_velocity_ratios_of_the_combined_centre_of_mass(model, th1):
     frame = model.frame
     a = appendix_a(_np(frame), th1)
-    m2, mc = float(frame.m2), float(frame.mc)
-
-    def cm(t):
-        p = mass_positions(frame, t)
-        return (m2 * p["m2"] + mc * p["mc"]) / (m2 + mc)
-
-    dx, dy = np.asarray(jax.jacfwd(cm)(jnp.asarray(th1)))
+    dx, dy, d_e = (np.asarray(v) for v in _velocity_ratios(frame, jnp.asarray(th1)))
     # delta2 (A-15): vertical speed of the combined c.o.m. per unit theta1_dot.
     assert a["d2"] == pytest.approx(dy, rel=1e-10)
     # delta1 (A-14): minus its horizontal speed (E does not move sideways).
     assert a["d1"] == pytest.approx(-dx, rel=1e-10, abs=1e-12)
     # delta3 (A-16): the control bar's vertical speed.
-    d_e = np.asarray(jax.jacfwd(lambda t: mass_positions(frame, t)["mc"])(jnp.asarray(th1)))
     assert d_e[0] == pytest.approx(0.0, abs=1e-12)
     assert a["d3"] == pytest.approx(d_e[1], rel=1e-10)
 
