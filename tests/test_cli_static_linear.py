@@ -159,3 +159,29 @@ def test_help(capsys, command):
     assert info.value.code == 0
     out = capsys.readouterr().out
     assert "--heights" in out and "--range" in out and "--overwrite" in out
+
+
+def test_vmapped_curves_match_single_evaluations_and_are_fast():
+    import time
+
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from pantojax import linearise, load_config, uplift
+    from pantojax._cmd_linear import linear_curve
+    from pantojax._cmd_static import uplift_curve
+
+    model = load_config("bs129.yaml").model
+    hs = jnp.linspace(0.3, 3.4, 300)
+    F = uplift_curve(model, hs).block_until_ready()
+    lin = linear_curve(model, hs)
+    single = eqx.filter_jit(linearise)
+    for i in (0, 123, 299):
+        assert float(F[i]) == pytest.approx(float(uplift(model, hs[i])), rel=1e-12)
+        one = single(model, hs[i])
+        assert float(lin.K_F[i]) == pytest.approx(float(one.K_F), abs=1e-9)
+        assert float(lin.M_F[i]) == pytest.approx(float(one.M_F), rel=1e-12)
+    t = time.perf_counter()
+    uplift_curve(model, hs).block_until_ready()
+    linear_curve(model, hs).K_F.block_until_ready()
+    assert time.perf_counter() - t < 1.0  # 300 heights, after compilation (a few ms)
