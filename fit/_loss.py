@@ -7,6 +7,7 @@ which the sensors do not measure.
 """
 
 import dataclasses
+import os
 
 import equinox as eqx
 import jax
@@ -14,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pantojax import RamLoad, SolverOptions, make_field, trace
+from pantojax._runtime import classic_cpu_runtime
 from pantojax._simulate import _solve_core, observe
 
 from ._windows import WindowSet
@@ -112,11 +114,19 @@ def window_residual(prob: Problem, u, v, win, options=None):
 
 
 CHUNK = 16  # windows per compiled call: one compilation serves every window set
+# Sequential map under the classic CPU runtime, lockstep vmap otherwise (see pantojax._runtime).
+_MAP = os.environ.get("PANTOJAX_WINDOW_MAP") or ("map" if classic_cpu_runtime() else "vmap")
+
+
+def _map(f, *xs):
+    if _MAP == "vmap":
+        return jax.vmap(f)(*xs)
+    return jax.lax.map(lambda a: f(*a), xs)
 
 
 @eqx.filter_jit
 def _residuals(prob: Problem, u, V, W):
-    return jax.vmap(lambda v, w: window_residual(prob, u, v, w))(V, W)
+    return _map(lambda v, w: window_residual(prob, u, v, w), V, W)
 
 
 @eqx.filter_jit
@@ -131,12 +141,12 @@ def _linearize(prob: Problem, u, V, W):
         A, B = jax.jacfwd(f, argnums=(0, 1))(u, v)
         return r, A, B, ok
 
-    return jax.vmap(one)(V, W)
+    return _map(one, V, W)
 
 
 @eqx.filter_jit
 def _window_channels(prob: Problem, u, V, W):
-    return jax.vmap(lambda v, w: simulate_window(prob, u, v, w))(V, W)
+    return _map(lambda v, w: simulate_window(prob, u, v, w), V, W)
 
 
 def _chunked(fn, prob, u, V, W):

@@ -4,7 +4,11 @@ float64 is switched on at import: the model is stiff and nonsmooth, and its para
 span eight orders of magnitude.
 """
 
-import jax
+from ._runtime import prefer_classic_cpu_runtime
+
+prefer_classic_cpu_runtime()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -12,6 +16,15 @@ from ._config import Config as Config  # noqa: E402
 from ._config import find_config as find_config  # noqa: E402
 from ._config import load_config as load_config  # noqa: E402
 from ._config import parse_config as parse_config  # noqa: E402
+from ._data import FORMAT as FORMAT  # noqa: E402
+from ._data import Dataset as Dataset  # noqa: E402
+from ._data import Run as Run  # noqa: E402
+from ._data import append_run as append_run  # noqa: E402
+from ._data import import_webplotdigitizer as import_webplotdigitizer  # noqa: E402
+from ._data import import_webplotdigitizer_multi as import_webplotdigitizer_multi  # noqa: E402
+from ._data import load_dataset as load_dataset  # noqa: E402
+from ._data import read_trace_csv as read_trace_csv  # noqa: E402
+from ._data import write_dataset as write_dataset  # noqa: E402
 from ._errors import InputError as InputError  # noqa: E402
 from ._frame import centripetal as centripetal  # noqa: E402
 from ._frame import generalized_inertia as generalized_inertia  # noqa: E402
@@ -24,26 +37,17 @@ from ._linear import LinearModel as LinearModel  # noqa: E402
 from ._linear import frequency_response as frequency_response  # noqa: E402
 from ._linear import linearise as linearise  # noqa: E402
 from ._linear import state_space as state_space  # noqa: E402
-from ._params import Frame as Frame  # noqa: E402
-from ._params import Head as Head  # noqa: E402
-from ._params import Pantograph as Pantograph  # noqa: E402
-from ._params import Rig as Rig  # noqa: E402
-from ._params import Smoothing as Smoothing  # noqa: E402
-from ._smooth import smooth_ramp as smooth_ramp  # noqa: E402
-from ._smooth import smooth_sign as smooth_sign  # noqa: E402
-from ._smooth import smooth_step as smooth_step  # noqa: E402
-from ._static import calibrate_preten as calibrate_preten  # noqa: E402
-from ._static import uplift as uplift  # noqa: E402
-from ._suspension import rest_deflection as rest_deflection  # noqa: E402
-from ._suspension import spring_force as spring_force  # noqa: E402
-from ._suspension import stop_law_constants as stop_law_constants  # noqa: E402
-from ._suspension import suspension_force as suspension_force  # noqa: E402
 from ._loads import ForceLoad as ForceLoad  # noqa: E402
 from ._loads import RamLoad as RamLoad  # noqa: E402
 from ._loads import Sine as Sine  # noqa: E402
 from ._loads import Trace as Trace  # noqa: E402
 from ._loads import WireLoad as WireLoad  # noqa: E402
 from ._loads import trace as trace  # noqa: E402
+from ._params import Frame as Frame  # noqa: E402
+from ._params import Head as Head  # noqa: E402
+from ._params import Pantograph as Pantograph  # noqa: E402
+from ._params import Rig as Rig  # noqa: E402
+from ._params import Smoothing as Smoothing  # noqa: E402
 from ._rig import Effect as Effect  # noqa: E402
 from ._rig import EffectTerms as EffectTerms  # noqa: E402
 from ._rig import Equilibrium as Equilibrium  # noqa: E402
@@ -56,12 +60,12 @@ from ._simulate import SolverOptions as SolverOptions  # noqa: E402
 from ._simulate import simulate as simulate  # noqa: E402
 from ._simulate import simulate_batch as simulate_batch  # noqa: E402
 from ._simulate import sweep as sweep  # noqa: E402
-from ._data import FORMAT as FORMAT  # noqa: E402
-from ._data import Dataset as Dataset  # noqa: E402
-from ._data import Run as Run  # noqa: E402
-from ._data import append_run as append_run  # noqa: E402
-from ._data import import_webplotdigitizer as import_webplotdigitizer  # noqa: E402
-from ._data import import_webplotdigitizer_multi as import_webplotdigitizer_multi  # noqa: E402
-from ._data import load_dataset as load_dataset  # noqa: E402
-from ._data import read_trace_csv as read_trace_csv  # noqa: E402
-from ._data import write_dataset as write_dataset  # noqa: E402
+from ._smooth import smooth_ramp as smooth_ramp  # noqa: E402
+from ._smooth import smooth_sign as smooth_sign  # noqa: E402
+from ._smooth import smooth_step as smooth_step  # noqa: E402
+from ._static import calibrate_preten as calibrate_preten  # noqa: E402
+from ._static import uplift as uplift  # noqa: E402
+from ._suspension import rest_deflection as rest_deflection  # noqa: E402
+from ._suspension import spring_force as spring_force  # noqa: E402
+from ._suspension import stop_law_constants as stop_law_constants  # noqa: E402
+from ._suspension import suspension_force as suspension_force  # noqa: E402
