@@ -15,26 +15,51 @@ import jax.numpy as jnp
 import numpy as np
 
 from pantojax import RamLoad, SolverOptions, make_field, trace
+from pantojax._config import leaf_getter
 from pantojax._runtime import classic_cpu_runtime
 from pantojax._simulate import _solve_core, observe
 
 from ._windows import WindowSet
 
 
+def _resolve(item):
+    """A getter on the (model, effects) base: a config key such as 'rig.K_f' reads the model;
+    'effects[i].name' reads field `name` of effect i; a callable is used as given."""
+    if callable(item):
+        return item
+    if item.startswith("effects["):
+        i, name = item[len("effects[") :].split("].")
+        return lambda b, i=int(i), name=name: getattr(b[1][i], name)
+    get = leaf_getter(item)
+    return lambda b: get(b[0])
+
+
 @dataclasses.dataclass(frozen=True)
 class _Getters:
-    """Hashable holder of leaf getters (static under jit)."""
+    """Which leaves are fitted, static under jit. Named getters (strings) compare by name, so
+    two problems fitting the same leaves share one compilation."""
 
-    fns: tuple
+    items: tuple
+
+    @property
+    def fns(self):
+        return tuple(_resolve(i) for i in self.items)
+
+    def _key(self):
+        return tuple(i if isinstance(i, str) else ("callable", id(i)) for i in self.items)
 
     def __hash__(self):
-        return hash(tuple(id(f) for f in self.fns))
+        return hash(self._key())
+
+    def __eq__(self, other):
+        return isinstance(other, _Getters) and self._key() == other._key()
 
 
 class Problem(eqx.Module):
     """A fit problem: the base pytree (model, effects), which leaves are fitted and how.
 
-    `base` is a (Pantograph, tuple of Effects) pair; `getters[i](base)` is fitted leaf i.
+    `base` is a (Pantograph, tuple of Effects) pair; fitted leaf i is named by `getters`
+    (a config key, 'effects[i].field', or a callable on the base).
     """
 
     base: tuple

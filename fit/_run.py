@@ -12,7 +12,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from pantojax import Config, Dataset, InputError, SolverOptions
-from pantojax._config import leaf_getter
 
 from ._loss import make_problem, residuals, window_arrays, window_channels
 from ._optimise import LMResult, LMState, fit_nuisance, levenberg_marquardt
@@ -70,15 +69,11 @@ def prepare(spec: FitSpec, ds: Dataset) -> Prepared:
     return Prepared(spec, ds, float(ds.operating_height_m), fit_ids, held, W_fit, W_held, scale)
 
 
-def model_getters(keys):
-    return [(lambda b, g=leaf_getter(k): g(b[0])) for k in keys]
-
-
 def build_problem(cfg: Config, prep: Prepared, *, effects=(), extra=(), options=None):
     """The `Problem` for the configured parameters plus `extra` (name, getter, lo, hi, start)
-    effect parameters."""
+    effect parameters; a getter is 'effects[i].field' or a callable on (model, effects)."""
     spec = prep.spec
-    getters = model_getters(spec.parameters) + [e[1] for e in extra]
+    getters = list(spec.parameters) + [e[1] for e in extra]
     bounds = [spec.bounds[k] for k in spec.parameters] + [(e[2], e[3]) for e in extra]
     prob = make_problem(
         cfg.model,
