@@ -110,7 +110,8 @@ class WireLoad(Load):
 
     The wire is a spring of stiffness `stiffness` (with `damping` while in contact) whose
     rest position moves by `wire(t)`; at static rest it is pressed in by F_c0 / stiffness.
-    The contact can only push: F_c = k ramp(penetration) with the smoothed stop ramp.
+    The contact can only push: F_c = max(k ramp(penetration) + c v step(penetration), 0)
+    with the smoothed stop ramp and step.
     """
 
     wire: Signal
@@ -135,7 +136,10 @@ class WireLoad(Load):
         width = model.smoothing.contact
         pen = dyh - (w + shift) + self.rest_penetration(F_c0, width)
         spring = self.stiffness * smooth_ramp(pen, width)
-        return spring + self.damping * (dyh_dot - wd - shift_rate) * smooth_step(pen, width)
+        damper = self.damping * (dyh_dot - wd - shift_rate) * smooth_step(pen, width)
+        # The damper alone would pull while the head leaves the wire fast (tens of N at
+        # 1 Hz, 10 cm with stops): a contact can only push.
+        return jnp.maximum(spring + damper, 0.0)
 
 
 def as_numpy(x) -> np.ndarray:
