@@ -34,6 +34,39 @@ def centripetal(frame: Frame, th1: ArrayLike) -> ArrayLike:
     return 0.5 * jax.grad(lambda t: generalized_inertia(frame, t))(th1)
 
 
+def inertia_terms(frame: Frame, th1: ArrayLike) -> tuple[ArrayLike, ArrayLike]:
+    """(I, C) in closed form: what the vector field evaluates at every solver stage.
+
+    The same I as `generalized_inertia` and C as `centripetal` (those stay the reference;
+    tests compare them), written out by hand: their nested autodiff through arccos left the
+    compiled vector field ~8x slower per evaluation and slower to compile (see
+    benchmarks/README.md). With q1 = -th2', q1' = l1 (c1 s2 + s1 c2 q1) / (l2 s2^2); the
+    upper link's c.o.m. moves at (vx, vy) th1' and the control bar at delta3 th1'.
+    """
+    l1, l2, r2 = frame.l1, frame.l2, frame.r2
+    s1, c1 = jnp.sin(th1), jnp.cos(th1)
+    th2 = theta2(frame, th1)
+    s2, c2 = jnp.sin(th2), jnp.cos(th2)
+    q = l1 * s1 / (l2 * s2)
+    dq = l1 * (c1 * s2 + s1 * c2 * q) / (l2 * s2 * s2)
+    d3 = l1 * c1 - l2 * c2 * q
+    dd3 = -l1 * s1 - l2 * c2 * dq - l2 * s2 * q * q
+    vx = -l1 * s1 + q * r2 * s2
+    vy = l1 * c1 - q * r2 * c2
+    dvx = -l1 * c1 + dq * r2 * s2 - q * q * r2 * c2
+    dvy = -l1 * s1 - dq * r2 * c2 - q * q * r2 * s2
+    inertia = (
+        frame.I1
+        + frame.m1 * frame.r1**2
+        + frame.mk * l1**2
+        + frame.I2 * q**2
+        + frame.m2 * (vx**2 + vy**2)
+        + frame.mc * d3**2
+    )
+    cent = frame.I2 * q * dq + frame.m2 * (vx * dvx + vy * dvy) + frame.mc * d3 * dd3
+    return inertia, cent
+
+
 def potential(frame: Frame, g: ArrayLike, th1: ArrayLike) -> ArrayLike:
     """Gravity on the four frame masses plus the base spring, J (zero of gravity at G).
 

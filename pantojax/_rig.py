@@ -9,7 +9,7 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from ._custom_types import Array
-from ._frame import centripetal, conservative_torque, generalized_inertia, pivot_friction_torque
+from ._frame import conservative_torque, inertia_terms, pivot_friction_torque
 from ._geometry import control_bar_height, delta3, theta1_from_height
 from ._loads import Load
 from ._params import Pantograph
@@ -158,7 +158,8 @@ class PantographField(eqx.Module):
             - Fh_total * d3
             + torque
         )
-        th1dd = (Q - centripetal(fr, th1) * th1d**2) / generalized_inertia(fr, th1)
+        inertia, cent = inertia_terms(fr, th1)
+        th1dd = (Q - cent * th1d**2) / inertia
         yhdd = (Fh_total - mhead * m.g - Fc + head) / mhead
         rate = (
             jnp.concatenate([tm.rate for tm in terms]) if terms else jnp.zeros((0,))
