@@ -86,7 +86,8 @@ class Effect(eqx.Module):
     """An augmentation of the model, exactly off at a known parameter value.
 
     Subclasses override `n_states` (a static count), `terms` and optionally `observe`.
-    `shift` terms are evaluated first from the state alone (`input_shift`).
+    `shift` terms are evaluated first from the state alone (`input_shift`), or from the state
+    and the load's input signal (`input_shift_from`, for a delayed or re-timed ram).
     """
 
     def n_states(self) -> int:
@@ -94,6 +95,11 @@ class Effect(eqx.Module):
 
     def input_shift(self, model, a, t) -> tuple[Array, Array]:
         return jnp.zeros(()), jnp.zeros(())
+
+    def input_shift_from(self, model, a, t, load: Load) -> tuple[Array, Array]:
+        """`input_shift` for effects that also read the load's signal: `load.input(t)` is its
+        (value, rate) at any time t. Default: `input_shift(model, a, t)`."""
+        return self.input_shift(model, a, t)
 
     def terms(self, model: Pantograph, kin: Kinematics, a: Array, F_h, F_c) -> EffectTerms:
         z = jnp.zeros(())
@@ -140,7 +146,7 @@ class PantographField(eqx.Module):
         shift = jnp.zeros(())
         shift_rate = jnp.zeros(())
         for e, a in zip(self.effects, a_parts):
-            s, sr = e.input_shift(m, a, t)
+            s, sr = e.input_shift_from(m, a, t, self.load)
             shift, shift_rate = shift + s, shift_rate + sr
         mhead = self.load.head_mass(m)
         Fc = self.load.contact_force(t, yh - self.eq.y_h, yhd, self.eq.F_c, m, shift, shift_rate)
