@@ -69,6 +69,13 @@ def prepare(spec: FitSpec, ds: Dataset) -> Prepared:
     return Prepared(spec, ds, float(ds.operating_height_m), fit_ids, held, W_fit, W_held, scale)
 
 
+def window_solver_options(window_s: float) -> SolverOptions:
+    """Solver settings for windows: the default solver, with max_steps sized to the window
+    (the sweep needs ~1600 steps per simulated second at 20 Hz; 20000/s leaves a wide margin
+    and stops a trial step at absurd parameters quickly)."""
+    return SolverOptions(max_steps=int(max(4096, math.ceil(20000 * window_s))))
+
+
 def build_problem(cfg: Config, prep: Prepared, *, effects=(), extra=(), options=None):
     """The `Problem` for the configured parameters plus `extra` (name, getter, lo, hi, start)
     effect parameters; a getter is 'effects[i].field' or a callable on (model, effects)."""
@@ -83,7 +90,7 @@ def build_problem(cfg: Config, prep: Prepared, *, effects=(), extra=(), options=
         height=prep.height,
         channels=spec.channels,
         scale=prep.scale,
-        options=options or SolverOptions(),
+        options=options or window_solver_options(spec.window_s),
     )
     start = [spec.start[k] for k in spec.parameters] + [e[4] for e in extra]
     return prob, np.asarray(start, dtype=float)

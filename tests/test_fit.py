@@ -1,0 +1,193 @@
+"""The fit: parameter recovery on data made by the fitted model itself, the command end to
+end, checkpoint/resume, and every bad-input path."""
+
+import dataclasses
+import json
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import yaml
+
+import pantojax as pj
+from fit.__main__ import main
+from fit._optimise import LMState, levenberg_marquardt
+from fit._run import build_problem, prepare, run_lm
+from fit._spec import parse_fit_spec
+from pantojax._config import find_config, leaf_getter
+
+TRUTH = {"head.K_h": 9200.0, "head.B_h": 280.0, "head.BRKWY": 250.0, "rig.K_f": 55000.0,
+         "rig.m_red": 5.0}
+# 30 % off, in both directions
+START = {"head.K_h": 1.3, "head.B_h": 0.7, "head.BRKWY": 1.3, "rig.K_f": 0.7, "rig.m_red": 1.3}
+FREQS = (4.0, 6.0, 9.0, 12.0, 7.0)
+
+
+def _config_doc():
+    return yaml.safe_load(find_config("bs129.yaml").read_text())
+
+
+def _model_with(values):
+    m = pj.load_config("bs129.yaml").model
+    for k, v in values.items():
+        m = eqx.tree_at(leaf_getter(k), m, jnp.asarray(v))
+    return m
+
+
+@pytest.fixture(scope="module")
+def selfmade(tmp_path_factory):
+    """A dataset made by the rig model itself at TRUTH, with 0.01 mm sensor noise."""
+    root = tmp_path_factory.mktemp("selfmade")
+    sw = pj.sweep(_model_with(TRUTH), frequencies=FREQS, amplitudes=0.0015, height=2.0,
+                  duration=3.0)
+    rng = np.random.default_rng(7)
+    t = np.asarray(sw.ts[0])
+    runs = []
+    for i, f in enumerate(FREQS):
+        ch = {k: np.asarray(sw.channels[k][i]) + rng.normal(0.0, 1e-5, t.shape)
+              for k in ("ram_m", "head_rel_m", "frame_m")}
+        runs.append(pj.Run(id=f"f{int(f):02d}", file=None, frequency_hz=f, amplitude_m=0.0015,
+                           t_s=t, channels=ch))
+    ds = root / "ds"
+    pj.write_dataset(ds, "selfmade", runs, description="made by the fitted model itself",
+                     synthetic=True, provenance="pantojax rig model + 0.01 mm noise (tests)",
+                     operating_height_m=2.0)
+    doc = _config_doc()
+    for k, factor in START.items():
+        sec, key = k.split(".")
+        doc[sec][key]["value"] = TRUTH[k] * factor
+    doc["fit"]["dataset"] = str(ds)
+    doc["fit"]["split"] = {"heldout_hz": [7.0], "fit_max_hz": 13.5}
+    doc["fit"]["windows"] = {"length_s": 0.5, "per_run": 3, "skip_s": 0.5}
+    doc["fit"]["output"] = str(root / "results")
+    cfg = root / "selfmade.yaml"
+    cfg.write_text(yaml.safe_dump(doc))
+    return {"root": root, "dataset": ds, "config": cfg, "doc": doc}
+
+
+def test_recovers_parameters_from_30_percent_off(selfmade, capsys):
+    rc = main(["--config", str(selfmade["config"]), "--json", "--quiet"])
+    out = capsys.readouterr()
+    assert rc == 0, out.err
+    doc = json.loads(out.out)
+    for key, true in TRUTH.items():
+        p = doc["parameters"][key.split(".")[1]]
+        err = abs(p["value"] - true)
+        if p["weakly_identified"]:
+            assert err < 3 * p["stderr"], (key, p)
+        else:
+            assert err < 0.02 * true, (key, p, true)
+    roles = {r["id"]: r["role"] for r in doc["runs"]}
+    assert roles["f07"] == "heldout" and roles["f06"] == "fit"
+    assert doc["heldout_gap"]["all"] < 0.05  # the model itself: only noise is left
+    assert doc["dataset"]["synthetic"] is True
+    c = np.asarray(doc["correlation"]["matrix"])
+    assert np.allclose(np.diag(c), 1.0) and np.allclose(c, c.T)
+    results = sorted((selfmade["root"] / "results").iterdir())
+    assert len(results) == 1
+    folder = results[0]
+    assert json.loads((folder / "fitted.json").read_text())["parameters"] == doc["parameters"]
+    assert (folder / "residual_by_frequency.png").is_file()
+    assert (folder / "runs" / "f06.png").is_file() and (folder / "spectra" / "f07.png").is_file()
+    assert not (folder / "checkpoint.json").exists()
+
+
+def test_never_overwrites_an_earlier_results_folder(selfmade, capsys):
+    args = ["--config", str(selfmade["config"]), "--quiet", "--no-figures", "--max-iterations", "0"]
+    assert main(args) == 0
+    assert main(args) == 0
+    names = sorted(p.name for p in (selfmade["root"] / "results").iterdir())
+    assert names[-2:] == ["selfmade-2", "selfmade-3"] or names == ["selfmade", "selfmade-2"]
+    out = selfmade["root"] / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("keep me")
+    capsys.readouterr()
+    assert main(args + ["--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--out" in err and "not empty" in err and "Traceback" not in err
+    assert (out / "notes.txt").read_text() == "keep me"
+
+
+def _small_problem(selfmade):
+    cfg = pj.load_config(str(selfmade["config"]))
+    spec = parse_fit_spec(cfg)
+    prep = prepare(spec, pj.load_dataset(spec.dataset))
+    return cfg, spec, prep
+
+
+def test_interrupt_keeps_a_checkpoint_and_resume_finishes_identically(selfmade):
+    cfg, spec, prep = _small_problem(selfmade)
+    spec = dataclasses.replace(spec, max_iterations=4)
+    prob, start = build_problem(cfg, prep)
+    full = run_lm(prob, start, prep.W_fit, spec)
+    saved = []
+
+    def stop_at_two(it, *_):
+        if it == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_lm(prob, start, prep.W_fit, spec, progress=stop_at_two, checkpoint=saved.append)
+    assert saved and saved[-1]["iteration"] == 2
+    state = LMState.from_json(json.loads(json.dumps(saved[-1])))
+    resumed = run_lm(prob, start, prep.W_fit, spec, state=state)
+    assert resumed.n_iterations == full.n_iterations
+    np.testing.assert_allclose(resumed.state.u, full.state.u, rtol=0, atol=1e-12)
+
+
+def test_levenberg_marquardt_reports_a_failed_start(selfmade):
+    cfg, spec, prep = _small_problem(selfmade)
+    prob, start = build_problem(cfg, prep)
+    from fit._loss import window_arrays
+    from fit._optimise import FitFailed
+
+    u = np.asarray(prob.from_params(jnp.asarray(start)))
+    V = np.full_like(prep.W_fit.rate0, np.nan)
+    with pytest.raises(FitFailed, match="could not be simulated"):
+        levenberg_marquardt(prob, window_arrays(prep.W_fit), LMState(u, V, 1e-2, 0, 0.0, []),
+                            max_iterations=1, tolerance=1e-6)
+
+
+def _bad(selfmade, tmp_path, edit):
+    doc = json.loads(json.dumps(selfmade["doc"]))
+    edit(doc)
+    p = tmp_path / "bad.yaml"
+    p.write_text(yaml.safe_dump(doc))
+    return p
+
+
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (lambda d: d["fit"].update(dataset="no/such/folder"), "fit.dataset"),
+        (lambda d: d["fit"].update(parameters={"head.K_hh": {}}), "did you mean 'head.K_h'"),
+        (lambda d: d["fit"].update(parameters={"head.K_h": {"bounds": [5.0]}}), "bounds"),
+        (lambda d: d["fit"].update(parameters={"head.K_h": {"bounds": [1.0, 10.0]}}),
+         "outside its bounds"),
+        (lambda d: d["fit"].update(split={"heldout_hz": [4.0, 6.0, 7.0, 9.0, 12.0]}),
+         "no run is left to fit"),
+        (lambda d: d["fit"].update(windows={"length_s": 10.0}), "too short for windows"),
+        (lambda d: d["fit"].update(windows={"per_rum": 3}), "did you mean 'per_run'"),
+        (lambda d: d["fit"].update(channels=["frame_mm"]), "fit.channels"),
+        (lambda d: d["fit"].update(optimiser={"max_iterations": 0.5}), "whole number"),
+    ],
+)
+def test_bad_fit_config_exits_2_with_one_line(selfmade, tmp_path, capsys, edit, match):
+    cfg = _bad(selfmade, tmp_path, edit)
+    assert main(["--config", str(cfg), "--quiet", "--no-figures"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error:") and match in err[0], err
+
+
+def test_bad_command_line_exits_2(selfmade, tmp_path, capsys):
+    cfg = str(selfmade["config"])
+    for argv, match in (
+        (["--config", cfg, "--resume", str(tmp_path)], "checkpoint.json"),
+        (["--config", cfg, "--max-iterations", "-1"], "--max-iterations"),
+        (["--config", "missing.yaml"], "not found"),
+        (["--config", cfg, "--bogus"], "unrecognized"),
+    ):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert match in err and "Traceback" not in err, (argv, err)
