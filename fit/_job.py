@@ -200,7 +200,11 @@ def run(args) -> int:
             "gap": "relative: residual RMS over signal RMS (signal mean removed), per window set",
             "stderr": "Gauss-Newton covariance scaled by the residual variance, nuisance rates"
             " marginalised; delta method from bounded log space",
-            "weakly_identified": "relative stderr > 5 % or |correlation| > 0.98 with another",
+            "stderr_robust": "sandwich covariance clustered by window: also holds when the"
+            " residuals are model error rather than white noise; neither covers the bias of a"
+            " model that lacks physics the data carry (see python -m fit diagnose)",
+            "weakly_identified": "relative stderr (the larger of the two) > 5 % or"
+            " |correlation| > 0.98 with another",
         },
     }
     if not args.no_figures:

@@ -58,6 +58,7 @@ class LMState:
 class LMResult:
     state: LMState
     cov_u: np.ndarray  # (P, P) Gauss-Newton covariance of u (nuisance marginalised)
+    cov_u_robust: np.ndarray  # (P, P) sandwich covariance, clustered by window
     sigma2: float  # residual variance per weighted sample
     dof: int
     converged: bool
@@ -168,15 +169,25 @@ def levenberg_marquardt(
             checkpoint(state.to_json())
         raise
     r, A, B, ok = (np.asarray(x) for x in linearize(prob, u, V, W))
-    S0, _, _ = _schur(_blocks(r, A, B), 0.0)
+    blocks = _blocks(r, A, B)
+    S0, _, Binv = _schur(blocks, 0.0)
     n = int(np.sum(np.asarray(W["mask"])))
     K, P = V.shape[0], u.shape[0]
     dof = max(n - P - 2 * K, 1)
     sigma2 = float(np.sum(r * r)) / dof
-    cov = sigma2 * np.linalg.pinv(S0)
+    S0inv = np.linalg.pinv(S0)
+    cov = sigma2 * S0inv
+    # Residuals within a window are correlated whenever the model is wrong (not just noisy),
+    # which the Gauss-Newton covariance ignores; a sandwich estimate clustered by window
+    # (each window's profiled score g_k) does not. Small-sample factor K / (K - P).
+    _, AtB, _, Atr, Btr = blocks
+    g = Atr - np.einsum("kpi,kij,kj->kp", AtB, Binv, Btr)
+    meat = np.einsum("kp,kq->pq", g, g) * K / max(K - P, 1)
+    cov_robust = S0inv @ meat @ S0inv
     return LMResult(
         state=state,
         cov_u=cov,
+        cov_u_robust=cov_robust,
         sigma2=sigma2,
         dof=dof,
         converged=converged,

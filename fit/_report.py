@@ -167,11 +167,14 @@ def figures(outdir: Path, ds, W, ev, roles, free, rate_hz) -> list[str]:
 
 
 def summary_lines(doc) -> list[str]:
-    lines = ["", f"{'parameter':<8} {'value':>12} {'stderr':>10} {'start':>12}  unit"]
+    lines = [
+        "",
+        f"{'parameter':<8} {'value':>12} {'stderr':>10} {'robust':>10} {'start':>12}  unit",
+    ]
     for n, p in doc["parameters"].items():
         flag = "  (weakly identified)" if p["weakly_identified"] else ""
-        v, se, st = p["value"], p["stderr"], p["start"]
-        lines.append(f"{n:<8} {v:>12.5g} {se:>10.3g} {st:>12.5g}  {p['unit']}{flag}")
+        v, se, sr, st = p["value"], p["stderr"], p["stderr_robust"], p["start"]
+        lines.append(f"{n:<8} {v:>12.5g} {se:>10.3g} {sr:>10.3g} {st:>12.5g}  {p['unit']}{flag}")
     lines.append("")
     lines.append("relative gap (residual RMS / signal RMS) by band:")
     for role in ("fit_gap", "heldout_gap"):

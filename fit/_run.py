@@ -118,18 +118,20 @@ def parameter_table(prob, res: LMResult, names, units, keys):
     dp = np.asarray(prob.dparams_du(u))
     sd_u = np.sqrt(np.maximum(np.diag(res.cov_u), 0.0))
     se = np.abs(dp) * sd_u
+    se_robust = np.abs(dp) * np.sqrt(np.maximum(np.diag(res.cov_u_robust), 0.0))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = res.cov_u / np.outer(sd_u, sd_u)
     corr = np.nan_to_num(corr)
     out = {}
     for i, n in enumerate(names):
-        rel = se[i] / p[i]
+        rel = max(se[i], se_robust[i]) / p[i]
         others = [abs(corr[i, j]) for j in range(len(names)) if j != i]
         weak = bool(rel > 0.05 or (others and max(others) > 0.98))
         out[n] = {
             "key": keys[i],
             "value": float(p[i]),
             "stderr": float(se[i]),
+            "stderr_robust": float(se_robust[i]),
             "relative_stderr": float(rel),
             "unit": units[i],
             "weakly_identified": weak,
