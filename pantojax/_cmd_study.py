@@ -671,7 +671,7 @@ def _run_sensitivity(args) -> int:
         for i, r in enumerate(res.ranking(m)[: args.top]):
             rms, big = r["rms_elasticity"], r["largest_elasticity"]
             print(
-                f"  {i + 1:2d}. {r['parameter']:16s} {_fmt(rms):>9}  {_fmt(big):>9} at "
+                f"  {i + 1:2d}. {r['parameter']:16s} {_fmt(rms, sign=False):>9}  {_fmt(big):>9} at "
                 f"{r['at_frequency_hz']:g}"
             )
     print(f"({res.settings['elapsed_s']:.0f} s)")
@@ -680,8 +680,8 @@ def _run_sensitivity(args) -> int:
     return 0
 
 
-def _fmt(x):
-    return "-" if x is None else f"{x:+.3f}"
+def _fmt(x, sign=True):
+    return "-" if x is None else (f"{x:+.3f}" if sign else f"{x:.3f}")
 
 
 def _run_scale(args) -> int:
