@@ -1,5 +1,5 @@
-"""Integration with diffrax: one run, and sweeps vmapped over frequencies, amplitudes and
-parameters under one jit.
+"""Integration with diffrax: one run, and sweeps over frequencies, amplitudes and
+parameters under one jit (run one after another with lax.map on CPU, vmapped elsewhere).
 
 Solver choice (measured in benchmarks/sweep.py, see README): the model is nonsmooth but not
 stiff at the thesis's values (fastest rates: stops 2e5 N/m on a few kg, ~30 Hz; smoothed
@@ -53,6 +53,10 @@ class SolverOptions:
     max_steps: int = 400_000
     adjoint: str = "recursive"  # recursive (checkpointed reverse mode) | forward | direct
     dt0: float = 1e-4
+    # How simulate_batch runs a batch: "map" (lax.map, one run after another), "vmap" (in
+    # lockstep until the slowest lane finishes) or "auto": map on CPU, where it measured
+    # 1.7-5x faster for the 17-run sweep (benchmarks/README.md), vmap on accelerators.
+    batch: str = "auto"
 
     def build(self):
         solvers = {
@@ -70,6 +74,8 @@ class SolverOptions:
             raise ValueError(f"solver must be one of {sorted(solvers)}, got {self.solver!r}")
         if self.adjoint not in adjoints:
             raise ValueError(f"adjoint must be one of {sorted(adjoints)}, got {self.adjoint!r}")
+        if self.batch not in ("auto", "map", "vmap"):
+            raise ValueError(f"batch must be 'auto', 'map' or 'vmap', got {self.batch!r}")
         ctrl = diffrax.PIDController(rtol=self.rtol, atol=self.atol)
         return solvers[self.solver](), ctrl, adjoints[self.adjoint]()
 
@@ -166,10 +172,23 @@ def _run(field, y0, t0, t1, ts, opts):
     return Simulation(ts, ys, ch, result, steps, finite)
 
 
+def _run_batch(fields, y0, t0, t1, ts, opts):
+    mode = opts.batch
+    if mode == "auto":
+        mode = "map" if jax.default_backend() == "cpu" else "vmap"
+    if mode == "vmap":
+        run = eqx.filter_vmap(_run, in_axes=(eqx.if_array(0), 0, None, None, None, None))
+        return run(fields, y0, t0, t1, ts, opts)
+    dynamic, static = eqx.partition(fields, eqx.is_array)
+
+    def one(args):
+        return _run(eqx.combine(args[0], static), args[1], t0, t1, ts, opts)
+
+    return jax.lax.map(one, (dynamic, y0))
+
+
 _run_jit = eqx.filter_jit(_run)
-_run_vmap = eqx.filter_jit(
-    eqx.filter_vmap(_run, in_axes=(eqx.if_array(0), 0, None, None, None, None))
-)
+_run_vmap = eqx.filter_jit(_run_batch)
 
 _MESSAGES = {
     0: "finished",
@@ -263,7 +282,7 @@ def simulate_batch(
     throw: bool = True,
     names=None,
 ) -> Simulation:
-    """Integrate a batch of runs in one vmapped, jit-compiled call.
+    """Integrate a batch of runs in one jit-compiled call (see `SolverOptions.batch`).
 
     Arguments:
         fields: a `PantographField` whose array leaves carry a leading batch axis (build it
@@ -295,7 +314,7 @@ def sweep(
     options: SolverOptions = SolverOptions(),
     throw: bool = True,
 ) -> Simulation:
-    """The test rig driven by ideal sine rams, vmapped over runs.
+    """The test rig driven by ideal sine rams, batched over runs (`SolverOptions.batch`).
 
     `frequencies`, `amplitudes`, `phases` and each `params` entry (config key such as
     'head.K_h' -> values) broadcast against each other to one batch.

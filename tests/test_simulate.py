@@ -306,6 +306,16 @@ def test_sweep_over_params_matches_separate_runs(model):
     assert not np.allclose(sim.channels["head_rel_m"][0], sim.channels["head_rel_m"][2])
 
 
+def test_vmapped_and_mapped_batches_agree(model):
+    kw = dict(height=HEIGHT, frequencies=[3.0, 7.0], **GRID)
+    mapped = pj.sweep(model, options=pj.SolverOptions(batch="map"), **kw)
+    vmapped = pj.sweep(model, options=pj.SolverOptions(batch="vmap"), **kw)
+    for name in ("frame_m", "head_rel_m"):
+        np.testing.assert_allclose(mapped.channels[name], vmapped.channels[name], atol=3e-6)
+    with pytest.raises(ValueError, match="batch must be"):
+        pj.sweep(model, options=pj.SolverOptions(batch="parallel"), **kw)
+
+
 # ---------------------------------------------------------------------------------------
 # Failures are reported, never returned silently
 
