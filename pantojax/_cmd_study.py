@@ -234,6 +234,16 @@ def _common(
     )
 
 
+def _batch_opt(p):
+    p.add_argument(
+        "--batch",
+        choices=("vmap", "map"),
+        default="vmap",
+        help="inside a chunk: vmap (lockstep, for accelerators) or map (one point after "
+        "another, often faster on a CPU) (default: %(default)s)",
+    )
+
+
 def _solver_opts(p):
     p.add_argument("--rtol", type=float, default=1e-6, help="solver rtol (default: %(default)g)")
     p.add_argument("--atol", type=float, default=1e-9, help="solver atol (default: %(default)g)")
@@ -277,6 +287,7 @@ def build(p: argparse.ArgumentParser) -> None:
         default=32,
         help="points per compiled vmapped solve (default: %(default)s)",
     )
+    _batch_opt(g)
     _solver_opts(g)
 
     c = sub.add_parser(
@@ -398,6 +409,7 @@ def build(p: argparse.ArgumentParser) -> None:
         default=64,
         help="points per compiled vmapped solve (default: %(default)s)",
     )
+    _batch_opt(k)
     _solver_opts(k)
 
 
@@ -487,6 +499,7 @@ def _run_grid(args) -> int:
         hold_uplift=_hold(args, cfg),
         chunk_size=chunk,
         options=opts,
+        batch=args.batch,
         progress=lambda d, t: say(f"  chunk {d}/{t}"),
     )
     res.settings["config"] = cfg.path
@@ -724,6 +737,7 @@ def _run_scale(args) -> int:
         stiffness=args.stiffness,
         damping=args.damping,
         options=opts,
+        batch=args.batch,
         progress=lambda d, t: say(f"  chunk {d}/{t}") if d % 10 == 0 or d == t else None,
     )
     res.settings["config"] = cfg.path
@@ -766,8 +780,9 @@ def _run_scale(args) -> int:
             f"{r['frequencies']} frequencies), chunks of {r['chunk_size']}"
         )
         print(
-            f"time {r['elapsed_s']:.1f} s (compile about {r['compile_s_estimate'] or 0:.0f}"
-            f" s), {r['points_per_s']:.1f} points/s; peak memory {r['peak_rss_mb']:.0f} MB "
+            f"time {r['elapsed_s']:.1f} s wall, {r['cpu_s']:.1f} s CPU (compile about "
+            f"{r['compile_s_estimate'] or 0:.0f} s), {r['points_per_s']:.1f} points/s, batch "
+            f"{r['batch']}; peak memory {r['peak_rss_mb']:.0f} MB "
             f"(before {r['rss_before_mb']:.0f} MB)"
         )
         for w in written:

@@ -191,6 +191,7 @@ class _Spec:
     hold_uplift: float | None
     options: SolverOptions
     keep: tuple[str, ...]
+    batch: str = "vmap"
 
 
 def _point_setup(model, spec: _Spec, pv, height, stiffness, damping):
@@ -294,11 +295,13 @@ def sharp_metrics(ch: Mapping[str, Array], mask: Array, contact: str, p0=None) -
 
 def _chunk(model, effects, spec, pv, f, a, height, stiffness, damping, ts, settle):
     TRACE_COUNT["chunk"] += 1
-    return jax.vmap(
-        lambda p, fi, ai: _point(
-            model, effects, spec, p, fi, ai, height, stiffness, damping, ts, settle
-        )
-    )(pv, f, a)
+
+    def one(p, fi, ai):
+        return _point(model, effects, spec, p, fi, ai, height, stiffness, damping, ts, settle)
+
+    if spec.batch == "map":
+        return jax.lax.map(lambda x: one(*x), (pv, f, a))
+    return jax.vmap(one)(pv, f, a)
 
 
 _chunk_jit = eqx.filter_jit(_chunk)
@@ -426,6 +429,7 @@ def run_points(
     chunk_size: int = 32,
     options: SolverOptions = SolverOptions(),
     keep: Sequence[str] = (),
+    batch: str = "vmap",
     progress: Callable[[int, int], None] | None = None,
 ) -> StudyResult:
     """Solve a list of study points, chunked and vmapped.
@@ -451,6 +455,9 @@ def run_points(
         chunk_size: points per compiled vmapped solve.
         options: solver settings.
         keep: channels to return as traces (of `TRACE_CHANNELS`, or "separation_m").
+        batch: how a chunk runs its points inside its one compiled call: "vmap" (in
+            lockstep, what accelerators want) or "map" (`jax.lax.map`, one after another:
+            on a CPU no lane waits for the slowest; docs/studies.md compares them).
         progress: called as progress(chunks done, chunks) after each chunk.
 
     Returns:
@@ -469,6 +476,8 @@ def run_points(
         raise ValueError(f"sample_rate must be > 0, got {sample_rate!r}")
     if not (isinstance(chunk_size, int) and chunk_size >= 1):
         raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+    if batch not in ("vmap", "map"):
+        raise ValueError(f"batch must be 'vmap' or 'map', got {batch!r}")
     for k in keep:
         if k not in (*TRACE_CHANNELS, "separation_m"):
             raise ValueError(f"keep: unknown channel {k!r}")
@@ -497,7 +506,7 @@ def run_points(
     n_chunks = -(-n // chunk_size)
     idx = np.concatenate([order, np.repeat(order[-1:], n_chunks * chunk_size - n)])
     ts = jnp.asarray(np.arange(int(round(duration * sample_rate)) + 1) / sample_rate)
-    spec = _Spec(keys, contact, suspension, hold_uplift, options, tuple(keep))
+    spec = _Spec(keys, contact, suspension, hold_uplift, options, tuple(keep), batch)
     args = (
         jnp.asarray(height, dtype=jnp.float64),
         jnp.asarray(float(stiffness)),
@@ -548,6 +557,7 @@ def run_points(
         "points": int(n),
         "chunk_size": int(chunk_size),
         "chunks": int(n_chunks),
+        "batch": batch,
         "solver": dataclasses.asdict(options),
         "effects": [type(e).__name__ for e in effects],
         "elapsed_s": elapsed,
@@ -813,8 +823,13 @@ class SensitivityResult:
         over the sweep (an elasticity of a near-zero metric is large and says little)."""
         E = self.elasticity[metric].copy()
         M = np.abs(self.metrics[metric])
-        E[M < floor * np.nanmax(M)] = np.nan
-        score = np.sqrt(np.nanmean(E**2, axis=0))
+        if np.any(np.isfinite(M)):
+            E[M < floor * np.nanmax(M)] = np.nan
+        valid = np.isfinite(E)
+        count = valid.sum(axis=0)
+        sq = np.where(valid, E, 0.0) ** 2
+        # NaN where no frequency is left (a metric that is zero over the whole sweep)
+        score = np.where(count > 0, np.sqrt(sq.sum(axis=0) / np.maximum(count, 1)), np.nan)
         peak_i = np.nanargmax(np.abs(np.where(np.isnan(E), 0.0, E)), axis=0)
         order = np.argsort(-np.nan_to_num(score, nan=-1.0), kind="stable")
         return [
@@ -1697,6 +1712,14 @@ def random_parameter_sets(
     return {k: float(get_value(model, k)) * np.exp(rng.uniform(lo, hi, n)) for k in keys}
 
 
+def cpu_seconds() -> float:
+    """User plus system CPU time of this process so far, s (resource.getrusage)."""
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
 def peak_rss_mb() -> float:
     """The process's peak resident memory so far, MB (resource.getrusage)."""
     import resource
@@ -1727,7 +1750,9 @@ def scale_study(
     vmapped call, timed, with the process's peak memory.
 
     Returns:
-        (result, resources): resources holds points, elapsed_s (solves, compile included),
+        (result, resources): resources holds points, elapsed_s (wall clock, compile
+        included), cpu_s (this process's user + system CPU time: wall time on a shared
+        machine also counts other jobs),
         compile_s (the first chunk's extra time over a later one, estimated), points_per_s,
         rss_before_mb and peak_rss_mb.
     """
@@ -1740,7 +1765,7 @@ def scale_study(
         if progress is not None:
             progress(done, total)
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), cpu_seconds()
     res = run_study(
         model,
         height=height,
@@ -1755,7 +1780,7 @@ def scale_study(
         progress=tick,
         **kwargs,
     )
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, cpu_seconds() - c0
     steps = np.diff([t0, *times])
     compile_s = float(steps[0] - np.median(steps[1:])) if steps.size > 1 else None
     resources = {
@@ -1763,7 +1788,9 @@ def scale_study(
         "frequencies": int(np.size(frequencies)),
         "points": len(res),
         "chunk_size": int(chunk_size),
+        "batch": res.settings["batch"],
         "elapsed_s": elapsed,
+        "cpu_s": cpu,
         "compile_s_estimate": compile_s,
         "points_per_s": len(res) / elapsed,
         "rss_before_mb": rss0,

@@ -441,4 +441,14 @@ def test_cli_scale_reports_time_and_memory(capsys):
     assert rc == 0 and err == ""
     r = json.loads(out)["resources"]
     assert r["points"] == 4 * 17 and r["all_ok"]
-    assert r["elapsed_s"] > 0 and r["peak_rss_mb"] >= r["rss_before_mb"] > 0
+    assert r["elapsed_s"] > 0 and r["cpu_s"] > 0
+    assert r["peak_rss_mb"] >= r["rss_before_mb"] > 0
+
+
+@pytest.mark.slow
+def test_map_batching_gives_the_vmapped_rows(grid, model):
+    res, _ = grid
+    mapped = st.run_grid(model, height=HEIGHT, batch="map", **GRID)
+    assert mapped.settings["batch"] == "map"
+    for k in st.METRICS:
+        np.testing.assert_allclose(mapped.columns[k], res.columns[k], rtol=1e-4, atol=1e-7)
