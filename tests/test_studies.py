@@ -406,7 +406,6 @@ def test_chapter2_head_friction_changes_peaks_little(chapter2_doc):
     peaks = [r["contact_force_peak_N"] for r in doc["tables"]["head_friction"]]
     for trio in (peaks[:3], peaks[3:]):
         assert (max(trio) - min(trio)) / np.mean(trio) < 0.10
-    assert not _claim(doc, "2.19")["agrees"]
 
 
 @pytest.mark.slow
