@@ -40,8 +40,20 @@ def check_new_file(path: str | None, *, overwrite: bool = False, what: str = "--
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # usage errors are bad input too: one line, exit 2
-        self.print_usage(sys.stderr)
-        raise InputError(message, where=f"{self.prog}")
+        raise InputError(f"{message} (see --help)", where=f"{self.prog}")
+
+
+def guarded(fn: Callable[[], int | None]) -> int:
+    """Run a command body: InputError -> one `error: ...` line on stderr and status 2;
+    Ctrl-C -> status 130."""
+    try:
+        return int(fn() or 0)
+    except InputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
 
 
 def run_main(
@@ -55,15 +67,12 @@ def run_main(
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, (help_, build, _) in commands.items():
         build(sub.add_parser(name, help=help_, description=help_))
-    try:
+
+    def body():
         args = parser.parse_args(argv)
         if args.command is None:
             parser.print_help()
             return 2
-        return int(commands[args.command][2](args) or 0)
-    except InputError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+        return commands[args.command][2](args)
+
+    return guarded(body)
