@@ -1,0 +1,434 @@
+"""A catalogue of candidate unmodelled effects, for the sim-to-real gap diagnosis.
+
+Each candidate is a physical augmentation of the rig model that is *exactly* off at a known
+value of one "amplitude" leaf (its trajectories are then bit-for-bit those of the baseline),
+with a first derivative of the outputs at that value that is finite and, in general,
+nonzero, so a score (Lagrange-multiplier) test at the fitted baseline can see it without
+refitting. Most are small `pantojax.Effect` Modules that add a force, a state or a sensor
+transform through the rig's effect hook; four are leaves the model already has (impact
+damping, head and frame Coulomb friction, the stop law's transition width).
+
+| name | physics | amplitude leaf (off value); + also refitted |
+| --- | --- | --- |
+| `link_mode` | upper-link bending mode at the control bar (Sec. 3.5) | m_l, kg (0); + f_l |
+| `head_mode` | head-structure mode on the reduced head mass (Sec. 3.5) | m_s, kg (0); + f_s |
+| `stop_element` | a true stop instead of the stiffening spring (Sec. 3.5) | head.w, m (config) |
+| `impact_damping` | extra damping moving into the stops (Fig. 3.5) | head.B_imp, N s/m (0) |
+| `head_friction` | head-suspension Coulomb friction off its estimate | head.B_hc, N (config) |
+| `frame_friction` | base-pivot Coulomb friction off its estimate (Ch.4) | frame.B_bc, Nm (config) |
+| `ram_delay` | the head sees the ram late or early | delay, s (0) |
+| `time_base` | the ram record's time base scaled by (1 + eps) | eps (0) |
+| `sensor_lag_frame` | first-order lag of the frame DCDT | tau, s (0) |
+| `sensor_lag_head` | first-order lag of the head LVDT | tau, s (0) |
+
+The two modes have no natural frequency at which they are "off", so the score test is run
+on a grid of frequencies (`mode_grid`), each grid point one tested column; the refit starts
+at the best one and fits the frequency too. Both modes *redistribute* mass that the lumped
+model already counts rigidly (the link's mass is in the frame, the flexible members' in
+m_red), as a modal model of a flexible member does: a mode far above the excitation then
+moves rigidly and changes nothing, one far below decouples and leaves its mass behind.
+Their damping ratio is fixed (`MODE_ZETA`).
+
+Signed parameters (the ram delay) are stored as a positive leaf plus a fixed offset, because
+the fit works in bounded log space.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pantojax import Effect, EffectTerms
+from pantojax._config import model_leaf
+from pantojax._frame import conservative_torque, inertia_terms, pivot_friction_torque
+from pantojax._geometry import delta3, theta1_from_height
+from pantojax._params import _f
+
+MODE_ZETA = 0.05  # damping ratio of the candidate modes (light structural damping)
+DELAY_OFFSET_S = 0.02  # leaf = delay + offset, so the delay may be negative down to -offset
+
+
+def _zero():
+    return jnp.zeros(())
+
+
+def _size(x) -> int:
+    return int(np.prod(jnp.shape(x)))
+
+
+class LinkMode(Effect):
+    """Bending modes of the frame links seen at the control bar, each a modal mass m on a
+    spring tuned to f (damping ratio zeta) relative to the bar.
+
+    States: q, q' (the modal masses' deflections relative to the bar, m and m/s), starting
+    at zero. The modal mass is taken out of the frame's rigid control-bar mass (the lumped
+    model already counts it), so the frame's equation becomes
+    (I - M d3^2) th1'' + (C - M d3 d3') th1'^2 = Q + d3 sum(F), with F = m (w^2 q + 2 zeta w q')
+    the modes' spring forces on the bar; it enters the rig as the torque that turns the
+    baseline acceleration into that one. `m_kg`, `f_hz` may be arrays (a bank of modes).
+    Exact alone; with other effects active, their torques and suspension forces are left out
+    of the redistributed inertia (a second-order error).
+    """
+
+    m_kg: jax.Array = eqx.field(converter=_f)  # kg, modal mass(es)
+    f_hz: jax.Array = eqx.field(converter=_f)  # Hz, natural frequency on a fixed bar
+    zeta: jax.Array = eqx.field(converter=_f, default=MODE_ZETA)  # 1, modal damping ratio
+
+    def n_states(self) -> int:
+        return 2 * _size(self.m_kg)
+
+    def terms(self, model, kin, a, F_h, F_c):
+        fr, sm = model.frame, model.smoothing
+        n = _size(self.m_kg)
+        m = jnp.reshape(self.m_kg, (n,))
+        f = jnp.broadcast_to(jnp.reshape(self.f_hz, (-1,)), (n,))
+        zeta = jnp.broadcast_to(jnp.reshape(self.zeta, (-1,)), (n,))
+        q, qd = a[:n], a[n:]
+        w = 2.0 * jnp.pi * f
+        F = m * (w**2 * q + 2.0 * zeta * w * qd)
+        M, Fs = jnp.sum(m), jnp.sum(F)
+        th1, th1d = kin.theta1, kin.theta1_dot
+        d3, dd3 = jax.jvp(lambda t: delta3(fr, t), (th1,), (jnp.ones_like(th1),))
+        inertia, cent = inertia_terms(fr, th1)
+        Q0 = (
+            conservative_torque(fr, model.g, th1)
+            - pivot_friction_torque(fr, th1d, sm.frame_rate)
+            - F_h * d3
+        )
+        # I (th1''_mode - th1''_rigid), written so that it is exactly 0 when m = 0
+        num = inertia * Fs + M * (inertia * dd3 * th1d**2 + d3 * (Q0 - cent * th1d**2))
+        den = inertia - M * d3**2
+        torque = d3 * num / den
+        th1dd = (Q0 + torque - cent * th1d**2) / inertia
+        ycdd = d3 * th1dd + dd3 * th1d**2
+        qdd = -(w**2) * q - 2.0 * zeta * w * qd - ycdd
+        z = _zero()
+        return EffectTerms(torque, z, z, z, z, jnp.concatenate([qd, qdd]))
+
+
+class HeadMode(Effect):
+    """Bending modes of the head structure carried by the reduced head mass m_red: modal
+    mass m on a spring tuned to f relative to the head mass.
+
+    States: q, q' relative to the head mass, starting at zero. The modal mass comes out of
+    m_red (the rig's lumped head mass), so the head's equation becomes
+    (m_red - M) y_h'' = F_h - m_red g - F_c + sum(m (w^2 q + 2 zeta w q')) (the modal mass's
+    weight hangs on its spring). For the test rig, whose head mass is `model.rig.m_red`.
+    """
+
+    m_kg: jax.Array = eqx.field(converter=_f)  # kg, modal mass(es), < m_red
+    f_hz: jax.Array = eqx.field(converter=_f)  # Hz
+    zeta: jax.Array = eqx.field(converter=_f, default=MODE_ZETA)  # 1
+
+    def n_states(self) -> int:
+        return 2 * _size(self.m_kg)
+
+    def terms(self, model, kin, a, F_h, F_c):
+        n = _size(self.m_kg)
+        m = jnp.reshape(self.m_kg, (n,))
+        f = jnp.broadcast_to(jnp.reshape(self.f_hz, (-1,)), (n,))
+        zeta = jnp.broadcast_to(jnp.reshape(self.zeta, (-1,)), (n,))
+        q, qd = a[:n], a[n:]
+        w = 2.0 * jnp.pi * f
+        F = m * (w**2 * q + 2.0 * zeta * w * qd)
+        M, Fs = jnp.sum(m), jnp.sum(F)
+        mh = model.rig.m_red
+        N = F_h - mh * model.g - F_c
+        head = (mh * Fs + M * N) / (mh - M)  # exactly 0 when m = 0
+        yhdd = (N + head) / mh
+        qdd = -(w**2) * q - 2.0 * zeta * w * qd - yhdd
+        z = _zero()
+        return EffectTerms(z, head, z, z, z, jnp.concatenate([qd, qdd]))
+
+
+class RamDelay(Effect):
+    """The head sees the ram `delay` seconds late (negative: early): a servo lag, or a skew
+    between the ram's recorder channel and the responses. delay = shifted_s - offset_s."""
+
+    shifted_s: jax.Array = eqx.field(converter=_f)  # s, delay + offset_s (> 0)
+    offset_s: float = eqx.field(static=True, default=DELAY_OFFSET_S)
+
+    def input_shift_from(self, model, a, t, load):
+        tau = self.shifted_s - self.offset_s
+        r1, rd1 = load.input(t - tau)
+        r0, rd0 = load.input(t)
+        return r1 - r0, rd1 - rd0
+
+
+class TimeBase(Effect):
+    """The ram record runs on a time base scaled by kappa = 1 + eps against the responses:
+    within a window the head sees r(t0 + kappa (t - t0)). State: a clock, t - t0."""
+
+    kappa: jax.Array = eqx.field(converter=_f)  # 1, time-scale factor (off at 1)
+
+    def n_states(self) -> int:
+        return 1
+
+    def input_shift_from(self, model, a, t, load):
+        eps = self.kappa - 1.0
+        r1, rd1 = load.input(t + eps * a[0])
+        r0, rd0 = load.input(t)
+        return r1 - r0, self.kappa * rd1 - rd0
+
+    def terms(self, model, kin, a, F_h, F_c):
+        z = _zero()
+        return EffectTerms(z, z, z, z, z, jnp.ones((1,)))
+
+
+class SensorLag(Effect):
+    """A first-order lag tau of one sensor, to first order in tau: the channel reads
+    x - tau dx/dt (the lag's transfer function 1 / (1 + tau s) ~ 1 - tau s). dx/dt comes from
+    central differences of the saved samples, timed by a clock state."""
+
+    tau_s: jax.Array = eqx.field(converter=_f)  # s, lag time constant (off at 0)
+    channel: str = eqx.field(static=True, default="frame_m")
+
+    def n_states(self) -> int:
+        return 1
+
+    def terms(self, model, kin, a, F_h, F_c):
+        z = _zero()
+        return EffectTerms(z, z, z, z, z, jnp.ones((1,)))
+
+    def observe(self, model, channels, a):
+        out = dict(channels)
+        x, t = channels[self.channel], a[..., 0]
+        if jnp.ndim(x) == 0 or jnp.shape(x)[-1] < 3:
+            return out
+        dt_c = t[2:] - t[:-2]
+        mid = (x[2:] - x[:-2]) / jnp.where(dt_c > 0, dt_c, 1.0)
+        dt0, dt1 = t[1] - t[0], t[-1] - t[-2]
+        first = (x[1] - x[0]) / jnp.where(dt0 > 0, dt0, 1.0)
+        last = (x[-1] - x[-2]) / jnp.where(dt1 > 0, dt1, 1.0)
+        dx = jnp.concatenate([first[None], mid, last[None]])
+        out[self.channel] = x - self.tau_s * dx
+        return out
+
+
+# --------------------------------------------------------------------------------------------
+# The catalogue
+
+
+@dataclasses.dataclass(frozen=True)
+class Leaf:
+    """One parameter of a candidate: a leaf of the (model, effects) base.
+
+    Attributes:
+        key: a config key ('head.B_imp') or 'effects[{i}].field' with {i} the effect's slot.
+        name: short name for reports.
+        unit: physical unit.
+        off: leaf value at which the effect is exactly off.
+        lo, hi: refit bounds on the leaf (> 0; the fit works in bounded log space).
+        one_sided: only leaf > off is physical (a mass, a damper, a lag).
+        offset: physical value = leaf - offset (signed parameters).
+    """
+
+    key: str
+    name: str
+    unit: str
+    off: float
+    lo: float
+    hi: float
+    one_sided: bool
+    offset: float = 0.0
+
+    def physical(self, leaf: float) -> float:
+        return float(leaf) - self.offset
+
+    def at(self, slot: int) -> str:
+        return self.key.format(i=slot)
+
+
+@dataclasses.dataclass(frozen=True)
+class Candidate:
+    """One candidate effect (a family of columns when it has a frequency grid).
+
+    Attributes:
+        name: identifier used in the JSON document.
+        title: one line for reports.
+        physics: what it is, in a sentence.
+        amplitude: the leaf the score test perturbs (exactly off at `amplitude.off`).
+        extra: leaves refitted with it (a mode's frequency).
+        grid: for modes: the frequencies (Hz) at which the score test is run.
+        make: builds the effect (None for model leaves): make(amplitude_leaf, grid_values).
+    """
+
+    name: str
+    title: str
+    physics: str
+    amplitude: Leaf
+    extra: tuple = ()
+    grid: tuple = ()
+    make: object = None
+
+    @property
+    def is_model_leaf(self) -> bool:
+        return self.make is None
+
+    @property
+    def n_columns(self) -> int:
+        return max(len(self.grid), 1)
+
+    def bank(self):
+        """The effect at its off value, with the whole grid (for the score test)."""
+        if self.make is None:
+            return None
+        if not self.grid:
+            return self.make(self.amplitude.off, None)
+        return self.make(np.full(self.n_columns, self.amplitude.off), np.asarray(self.grid))
+
+    def single(self, amplitude: float, grid_value: float | None = None):
+        """The effect with one amplitude (and one grid value), for a refit."""
+        if self.make is None:
+            return None
+        return self.make(amplitude, grid_value)
+
+
+def mode_grid(f_min_hz: float, f_max_hz: float, rate_hz: float, ratio: float = 1.2):
+    """Candidate mode frequencies: geometric, from 0.7 x the lowest excitation (>= 2 Hz) to
+    1.6 x the highest (its harmonics), below a fifth of the residual sample rate."""
+    lo = max(2.0, 0.7 * f_min_hz)
+    hi = min(1.6 * f_max_hz, rate_hz / 5.0)
+    if hi <= lo:
+        return (round(lo, 3),)
+    n = int(math.floor(math.log(hi / lo) / math.log(ratio))) + 1
+    return tuple(round(lo * ratio**k, 3) for k in range(n))
+
+
+def catalogue(
+    model,
+    *,
+    height: float,
+    grid: tuple,
+    fitted_keys=(),
+) -> list[Candidate]:
+    """The candidates for a baseline `model` at operating `height` (m).
+
+    Arguments:
+        model: the baseline `Pantograph` (its configured values are the off values of the
+            model-leaf candidates).
+        height: static control-bar height, m (bounds the link mode's mass).
+        grid: mode frequencies for the score test, Hz (see `mode_grid`).
+        fitted_keys: config keys the baseline already fits; candidates on them are dropped.
+
+    Returns:
+        The list of `Candidate`s, in a fixed order.
+    """
+    th1 = theta1_from_height(model.frame, jnp.asarray(height, dtype=jnp.float64))
+    inertia, _ = inertia_terms(model.frame, th1)
+    M_F = float(inertia / delta3(model.frame, th1) ** 2)
+    m_red = float(model.rig.m_red)
+    grid = tuple(float(g) for g in grid)
+    f_lo, f_hi = min(grid) / 1.5, max(grid) * 1.5
+    out = [
+        Candidate(
+            "link_mode",
+            "link structural mode at the control bar",
+            "a bending mode of the frame links (modal mass on a tuned spring at the control"
+            " bar, mass taken from the rigid frame)",
+            Leaf("effects[{i}].m_kg", "m_l", "kg", 0.0, 1e-3, 0.5 * M_F, True),
+            (Leaf("effects[{i}].f_hz", "f_l", "Hz", 0.0, f_lo, f_hi, False),),
+            grid,
+            lambda m, f: LinkMode(m, f),
+        ),
+        Candidate(
+            "head_mode",
+            "head-structure flexibility (mode on the head mass)",
+            "a bending mode of the head structure (modal mass on a tuned spring, carried by"
+            " the reduced head mass)",
+            Leaf("effects[{i}].m_kg", "m_s", "kg", 0.0, 1e-4, 0.6 * m_red, True),
+            (Leaf("effects[{i}].f_hz", "f_s", "Hz", 0.0, f_lo, f_hi, False),),
+            grid,
+            lambda m, f: HeadMode(m, f),
+        ),
+    ]
+
+    def leaf(key, name, unit, lo_factor, hi_factor, floor, ceiling):
+        v = float(model_leaf(model, key))
+        if v > 0:
+            return Leaf(key, name, unit, v, max(v * lo_factor, floor), v * hi_factor, False)
+        return Leaf(key, name, unit, 0.0, floor, ceiling, True)
+
+    model_cands = [
+        (
+            "stop_element",
+            "true stop element (sharper stop transition)",
+            "the suspension's Region II transition width w: w -> 0 is a true stop element"
+            " instead of the stiffening spring of Eq. (3.1)",
+            leaf("head.w", "w", "m", 0.01, 5.0, 1e-6, 5e-3),
+        ),
+        (
+            "impact_damping",
+            "impact-region damping",
+            "extra viscous damping while the head moves into the stops (Fig. 3.5)",
+            leaf("head.B_imp", "B_imp", "Ns/m", 0.01, 100.0, 0.1, 2e4),
+        ),
+        (
+            "head_friction",
+            "head-suspension Coulomb friction",
+            "Coulomb friction in the head suspension away from its configured value",
+            leaf("head.B_hc", "B_hc", "N", 0.01, 20.0, 0.01, 200.0),
+        ),
+        (
+            "frame_friction",
+            "frame Coulomb friction",
+            "Coulomb friction at the base pivot away from its configured value",
+            leaf("frame.B_bc", "B_bc", "Nm", 0.01, 50.0, 0.01, 50.0),
+        ),
+    ]
+    for name, title, physics, lf in model_cands:
+        if lf.key in fitted_keys:
+            continue
+        out.append(Candidate(name, title, physics, lf))
+    out += [
+        Candidate(
+            "ram_delay",
+            "ram timing (actuator lag or recorder skew)",
+            "the head sees the recorded ram late (or early) by a fixed delay",
+            Leaf(
+                "effects[{i}].shifted_s",
+                "delay",
+                "s",
+                DELAY_OFFSET_S,
+                DELAY_OFFSET_S - 0.015,
+                DELAY_OFFSET_S + 0.015,
+                False,
+                DELAY_OFFSET_S,
+            ),
+            make=lambda x, _=None: RamDelay(x),
+        ),
+        Candidate(
+            "time_base",
+            "time-base error of the ram record",
+            "the ram channel's time axis is scaled by (1 + eps) against the responses",
+            Leaf("effects[{i}].kappa", "eps", "1", 1.0, 0.97, 1.03, False, 1.0),
+            make=lambda x, _=None: TimeBase(x),
+        ),
+        Candidate(
+            "sensor_lag_frame",
+            "frame sensor (DCDT) lag",
+            "a first-order lag of the frame displacement sensor",
+            Leaf("effects[{i}].tau_s", "tau_frame", "s", 0.0, 1e-5, 0.03, True),
+            make=lambda x, _=None: SensorLag(x, "frame_m"),
+        ),
+        Candidate(
+            "sensor_lag_head",
+            "head sensor (LVDT) lag",
+            "a first-order lag of the relative head displacement sensor",
+            Leaf("effects[{i}].tau_s", "tau_head", "s", 0.0, 1e-5, 0.03, True),
+            make=lambda x, _=None: SensorLag(x, "head_rel_m"),
+        ),
+    ]
+    return out
+
+
+def by_name(cands, name: str) -> Candidate:
+    for c in cands:
+        if c.name == name:
+            return c
+    raise KeyError(name)
