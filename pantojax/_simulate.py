@@ -184,7 +184,16 @@ def _run_batch(fields, y0, t0, t1, ts, opts):
     def one(args):
         return _run(eqx.combine(args[0], static), args[1], t0, t1, ts, opts)
 
+    if _SCAN_REMAT:
+        one = jax.checkpoint(one)
     return jax.lax.map(one, (dynamic, y0))
+
+
+# jax 0.6's reverse mode through lax.map of diffrax's checkpointed solve (a custom_vjp
+# inside scan) returns wrong cotangents: 3-11 % off the sum of single-run gradients on
+# break-away runs, while forward mode and vmap agree (measured; jax 0.10 is right).
+# Rematerialising each run in the backward pass avoids it, at one more forward per run.
+_SCAN_REMAT = tuple(int(v) for v in jax.__version__.split(".")[:2]) < (0, 7)
 
 
 _run_jit = eqx.filter_jit(_run)

@@ -276,6 +276,35 @@ def test_forward_mode_jacobian_matches_reverse_mode(grad_problem):
     np.testing.assert_allclose(2 * J.T @ r, grad, rtol=1e-5, atol=1e-6 * np.linalg.norm(grad))
 
 
+@pytest.mark.slow  # ~30 s: two reverse passes through 2 s runs
+def test_reverse_mode_through_a_batch_is_the_sum_of_single_runs(model):
+    # A regression test: jax 0.6 differentiated lax.map of the solve wrongly (4 % here)
+    # once a run took more steps than the adjoint keeps checkpoints (894 for max_steps
+    # 400 000), so the runs are 2 s long (~3000 steps).
+    freqs = [6.0, 20.0]
+    ts = jnp.linspace(0.0, 2.0, 501)
+
+    def batch_loss(kh, batch):
+        m = _set(model, head__K_h=kh)
+        fields = eqx.filter_vmap(lambda f: pj.make_field(m, pj.RamLoad(pj.Sine(0.005, f)), HEIGHT))(
+            jnp.asarray(freqs)
+        )
+        sim = pj.simulate_batch(fields, ts=ts, options=pj.SolverOptions(batch=batch), throw=False)
+        return jnp.sum(sim.channels["frame_m"] ** 2) + jnp.sum(sim.channels["head_rel_m"] ** 2)
+
+    def single_loss(kh, f):
+        sim = pj.simulate(_set(model, head__K_h=kh), pj.RamLoad(pj.Sine(0.005, f)),
+                          height=HEIGHT, ts=ts, throw=False)  # fmt: skip
+        return jnp.sum(sim.channels["frame_m"] ** 2) + jnp.sum(sim.channels["head_rel_m"] ** 2)
+
+    kh = jnp.asarray(9580.0)
+    mapped = jax.jit(jax.grad(lambda k: batch_loss(k, "map")))(kh)
+    single = jax.jit(jax.grad(single_loss))
+    total = sum(single(kh, f) for f in freqs)
+    # (the step sequences differ by rounding, which moves the result by ~1e-3)
+    assert float(mapped) == pytest.approx(float(total), rel=1e-2)
+
+
 # ---------------------------------------------------------------------------------------
 # Sweeps: compilation, parameters
 
