@@ -49,6 +49,18 @@ from pantojax._frame import conservative_torque, inertia_terms, pivot_friction_t
 from pantojax._geometry import delta3, theta1_from_height
 from pantojax._params import _f
 
+NAMES = (
+    "link_mode",
+    "head_mode",
+    "stop_element",
+    "impact_damping",
+    "head_friction",
+    "frame_friction",
+    "ram_delay",
+    "time_base",
+    "sensor_lag_frame",
+    "sensor_lag_head",
+)  # the catalogue's candidates, in its order
 MODE_ZETA = 0.05  # damping ratio of the candidate modes (light structural damping)
 DELAY_OFFSET_S = 0.02  # leaf = delay + offset, so the delay may be negative down to -offset
 

@@ -1,0 +1,1172 @@
+"""Sim-to-real gap diagnosis: where the fitted model misses the data, which catalogued effect
+explains it, and how far the gap shrinks when that effect is added.
+
+Stages (docs/diagnose.md gives the reasoning and every threshold):
+
+1. Baseline: the configured fit (`fit._run`), or a `fitted.json` read back.
+2. Where: every run's windows (fitted and held-out, nuisance rates refined) are broken down
+   by run, channel, harmonic of the run's excitation (f/2, f, 2f, 3f, 4f) and phase of the
+   cycle (head on its stops, broken away, model and data disagreeing about contact); the
+   residual left after a first-order refinement of each window's four initial conditions
+   is tested for whiteness (Ljung-Box) and for correlation with the ram, and set against a
+   noise floor estimated from the data (a difference-based estimator).
+3. Which: every catalogue column (`fit._effects`) is scored at the fitted baseline by a
+   score (Lagrange-multiplier) test, with the baseline's parameters and every window's
+   initial conditions projected out; no refit. The leading candidates are then refitted
+   with the baseline parameters on a training split and compared on held-out runs.
+4. How far: the held-out gap before and after, by band and channel.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import statistics
+import time
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pantojax import InputError
+from pantojax._config import model_leaf
+
+from . import _effects
+from ._loss import (
+    _chunked,
+    _map,
+    _resolve,
+    make_problem,
+    residuals,
+    window_arrays,
+    window_channels,
+    window_residual,
+)
+from ._optimise import FitFailed
+from ._run import (
+    band_gaps,
+    evaluate,
+    prepare,
+    run_lm,
+    short_name,
+    total_gap,
+    window_solver_options,
+)
+from ._spec import FitSpec
+from ._windows import WindowSet, cut_windows
+
+# --------------------------------------------------------------------------------------------
+# Thresholds (each documented in docs/diagnose.md; all may be set in the config's
+# `diagnose:` section)
+
+DEFAULTS = {
+    # family-wise level of the score tests, Bonferroni over every tested column
+    "alpha": 0.01,
+    # family-wise level of the noise tests (whiteness, ram cross-correlation), Bonferroni
+    # over run-channels (and lags)
+    "alpha_noise": 0.01,
+    # Ljung-Box lags per window
+    "ljung_box_lags": 10,
+    # candidates refitted, best scores first (only significant ones)
+    "top_k": 3,
+    # a candidate "accounts for the gap" when it removes at least this share of the excess
+    # held-out residual power (residual power above the noise floor)
+    "explained_fraction": 0.7,
+    # the held-out gap must be at least this share of excess power over the noise floor for
+    # a refit to be judged at all (else the held-out runs carry no gap)
+    "min_excess_fraction": 0.05,
+    # LM iterations of each refit
+    "refit_iterations": 15,
+    # every diagnosis window starts this long before its scored part, so that states the
+    # sensors do not see (a mode's deflection) settle from their zero start; s
+    "burn_in_s": 0.5,
+    # mode grid spacing (ratio of neighbouring frequencies)
+    "grid_ratio": 1.2,
+    # difference order of the noise estimator
+    "noise_difference_order": 3,
+    # Monte Carlo realisations of the ram sensor's noise pushed through the fitted model
+    "noise_realisations": 3,
+    # held-out runs for the refit comparison, Hz (None: every second held-out run)
+    "test_hz": None,
+}
+_INT_KEYS = (
+    "ljung_box_lags",
+    "top_k",
+    "refit_iterations",
+    "noise_difference_order",
+    "noise_realisations",
+)
+
+
+def parse_options(cfg) -> dict:
+    """The config's `diagnose:` section checked against DEFAULTS."""
+    raw = cfg.sections.get("diagnose") or {}
+    where = cfg.path
+    if not isinstance(raw, dict):
+        raise InputError(f"diagnose must be a mapping, got {raw!r}", where=where)
+    out = dict(DEFAULTS)
+    for k, v in raw.items():
+        if k not in DEFAULTS:
+            raise InputError(
+                f"unknown key diagnose.{k} (expected one of: {', '.join(DEFAULTS)})", where=where
+            )
+        if k == "test_hz":
+            if v is not None and (
+                not isinstance(v, list) or not all(isinstance(x, int | float) for x in v)
+            ):
+                raise InputError(f"diagnose.test_hz must be a list of Hz, got {v!r}", where=where)
+            out[k] = None if v is None else [float(x) for x in v]
+            continue
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise InputError(f"diagnose.{k} must be a number, got {v!r}", where=where)
+        if k in _INT_KEYS and (int(v) != v or v < 1):
+            raise InputError(f"diagnose.{k} must be a whole number >= 1, got {v!r}", where=where)
+        if k in ("alpha", "alpha_noise", "explained_fraction", "min_excess_fraction") and not (
+            0 < v < 1
+        ):
+            raise InputError(f"diagnose.{k} must lie in (0, 1), got {v!r}", where=where)
+        if k == "grid_ratio" and not v > 1.01:
+            raise InputError(f"diagnose.grid_ratio must exceed 1.01, got {v!r}", where=where)
+        out[k] = int(v) if k in _INT_KEYS else float(v)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Small statistics (no scipy at run time)
+
+
+def chi2_sf(x: float, k: float) -> float:
+    """P(chi2_k > x): exact for k = 1, 2; Wilson-Hilferty otherwise (|error| < 1e-3 in p for
+    k >= 10, which is all the Ljung-Box tests use)."""
+    if x <= 0:
+        return 1.0
+    if k == 1:
+        return math.erfc(math.sqrt(x / 2.0))
+    if k == 2:
+        return math.exp(-x / 2.0)
+    z = ((x / k) ** (1.0 / 3.0) - (1.0 - 2.0 / (9.0 * k))) / math.sqrt(2.0 / (9.0 * k))
+    return 0.5 * math.erfc(z / math.sqrt(2.0))
+
+
+def chi2_1_isf(p: float) -> float:
+    """The chi2_1 value exceeded with probability p."""
+    z = statistics.NormalDist().inv_cdf(1.0 - p / 2.0)
+    return z * z
+
+
+def noise_sigma(x: np.ndarray, order: int = 3) -> float:
+    """Difference-based noise estimate of a sampled series (Hall et al. 1990 style): the
+    order-d difference of white noise has variance C(2d, d) sigma^2, while a smooth signal's
+    shrinks like (w dt)^(2d)."""
+    x = np.asarray(x, dtype=float)
+    if x.size <= order + 2:
+        return float("nan")
+    d = np.diff(x, n=order)
+    return float(np.sqrt(np.mean(d * d) / math.comb(2 * order, order)))
+
+
+def ljung_box(x: np.ndarray, lags: int) -> float:
+    """Ljung-Box Q of one series for lags 1..lags."""
+    x = np.asarray(x, dtype=float)
+    x = x - x.mean()
+    n = x.size
+    den = float(np.dot(x, x))
+    if den <= 0 or n <= lags + 2:
+        return 0.0
+    q = 0.0
+    for k in range(1, lags + 1):
+        rho = float(np.dot(x[k:], x[:-k])) / den
+        q += rho * rho / (n - k)
+    return n * (n + 2) * q
+
+
+def estimate_frequency(run) -> float:
+    """The run's excitation frequency, Hz: the manifest's actual_frequency_hz when given,
+    else the ram spectrum's peak near the nominal frequency (parabolic interpolation)."""
+    if run.actual_frequency_hz is not None:
+        return float(run.actual_frequency_hz)
+    t, r = run.t_s, run.channel("ram_m")
+    ok = np.isfinite(r)
+    rate = run.sample_rate_hz
+    grid = t[0] + np.arange(int((t[-1] - t[0]) * rate)) / rate
+    x = np.interp(grid, t[ok], r[ok])
+    x = (x - x.mean()) * np.hanning(x.size)
+    n = 8 * x.size
+    X = np.abs(np.fft.rfft(x, n))
+    f = np.fft.rfftfreq(n, 1.0 / rate)
+    f0 = run.frequency_hz
+    sel = (f > 0.7 * f0) & (f < 1.3 * f0)
+    if not sel.any():
+        return float(f0)
+    i = int(np.flatnonzero(sel)[np.argmax(X[sel])])
+    if 0 < i < X.size - 1:
+        a, b, c = np.log(X[i - 1 : i + 2] + 1e-300)
+        den = a - 2 * b + c
+        shift = 0.5 * (a - c) / den if den != 0 else 0.0
+        return float(f[i] + shift * (f[1] - f[0]))
+    return float(f[i])
+
+
+# --------------------------------------------------------------------------------------------
+# Windows
+
+
+def concat_windows(*sets) -> WindowSet:
+    """Window sets of distinct runs stacked into one (same grid and channels)."""
+    sets = [s for s in sets if s is not None]
+    run_ids, runs = [], []
+    for s in sets:
+        runs.append(s.run + len(run_ids))
+        run_ids += list(s.run_ids)
+    return WindowSet(
+        t=np.concatenate([s.t for s in sets]),
+        ram=np.concatenate([s.ram for s in sets]),
+        target=np.concatenate([s.target for s in sets]),
+        mask=np.concatenate([s.mask for s in sets]),
+        pos0=np.concatenate([s.pos0 for s in sets]),
+        rate0=np.concatenate([s.rate0 for s in sets]),
+        run=np.concatenate(runs),
+        run_ids=tuple(run_ids),
+        channels=sets[0].channels,
+    )
+
+
+def _cut(spec: FitSpec, ds, ids, rate_hz, burn_in_s: float = 0.0) -> WindowSet | None:
+    """Windows of `spec`'s length plus a leading burn-in whose samples are masked out."""
+    if not ids:
+        return None
+    W = cut_windows(
+        ds,
+        list(ids),
+        channels=spec.channels,
+        length_s=spec.window_s + burn_in_s,
+        per_run=spec.windows_per_run,
+        skip_s=spec.skip_s,
+        rate_hz=rate_hz,
+    )
+    nb = int(round(burn_in_s * rate_hz))
+    if nb == 0:
+        return W
+    mask = W.mask.copy()
+    mask[:, :, :nb] = 0.0
+    return dataclasses.replace(W, mask=mask, target=W.target * mask)
+
+
+# --------------------------------------------------------------------------------------------
+# The score pass: residual Jacobians w.r.t. globals, nuisance rates, initial positions and
+# the candidates' amplitude leaves (linear, at their off values), by forward mode
+
+
+def _set_leaves(base, setters, theta):
+    i = 0
+    for key, shape, off in setters:
+        n = int(np.prod(shape)) if shape else 1
+        val = jnp.asarray(off) + jnp.reshape(theta[i : i + n], shape)
+        base = eqx.tree_at(_resolve(key), base, val)
+        i += n
+    return base
+
+
+@eqx.filter_jit
+def _score_lin(prob, u, theta, setters, V, W):
+    fwd = dataclasses.replace(prob.options, adjoint="forward")
+
+    def one(v, w):
+        def f(uu, vv, p0, th):
+            p2 = eqx.tree_at(lambda p: p.base, prob, _set_leaves(prob.base, setters, th))
+            return window_residual(p2, uu, vv, {**w, "pos0": p0}, fwd)[0]
+
+        p2 = eqx.tree_at(lambda p: p.base, prob, _set_leaves(prob.base, setters, theta))
+        r, ok = window_residual(p2, u, v, w, fwd)
+        A, B, C, E = jax.jacfwd(f, argnums=(0, 1, 2, 3))(u, v, w["pos0"], theta)
+        return r, A, B, C, E, ok
+
+    return _map(one, V, W)
+
+
+def score_jacobians(prob, u, V, W: WindowSet, setters):
+    """r (K, m), A (K, m, P), B (K, m, 2), C (K, m, 2), E (K, m, J), ok (K,)."""
+    n_theta = sum(int(np.prod(s)) if s else 1 for _, s, _ in setters)
+    theta = jnp.zeros((n_theta,))
+    setters = tuple((k, tuple(s), float(o)) for k, s, o in setters)
+
+    def fn(p, uu, Vc, Wc):
+        return _score_lin(p, uu, theta, setters, Vc, Wc)
+
+    return _chunked(fn, prob, u, V, window_arrays(W))
+
+
+def _orth(X, tol=1e-10):
+    """Orthonormal basis of X's columns (rank-revealing SVD)."""
+    if X.shape[1] == 0:
+        return X
+    U, s, _ = np.linalg.svd(X, full_matrices=False)
+    keep = s > tol * max(s[0], 1e-300)
+    return U[:, keep]
+
+
+def project(r, A, B, C, E, n_samples):
+    """Residual and candidate columns with the globals (A) and every window's four initial
+    conditions (B: rates, C: positions) projected out; all arrays already whitened.
+
+    Returns:
+        rt (K, m), Et (K, m, J): projected; dof: residual degrees of freedom.
+    """
+    K, m = r.shape
+    At, Et, rt = np.empty_like(A), np.empty_like(E), np.empty_like(r)
+    nuis = 0
+    for k in range(K):
+        Q = _orth(np.concatenate([B[k], C[k]], axis=1))
+        nuis += Q.shape[1]
+        At[k] = A[k] - Q @ (Q.T @ A[k])
+        Et[k] = E[k] - Q @ (Q.T @ E[k])
+        rt[k] = r[k] - Q @ (Q.T @ r[k])
+    Ag = _orth(At.reshape(K * m, -1))
+    Ef = Et.reshape(K * m, -1)
+    Ef = Ef - Ag @ (Ag.T @ Ef)
+    rf = rt.reshape(-1)
+    rf = rf - Ag @ (Ag.T @ rf)
+    dof = n_samples - nuis - Ag.shape[1]
+    return rf.reshape(K, m), Ef.reshape(K, m, -1), max(dof, 1)
+
+
+# --------------------------------------------------------------------------------------------
+# The noise model: white sensor noise on each response channel plus the ram sensor's noise
+# propagated through the fitted model (the model is driven by the *measured* ram, so its
+# noise reaches the residual, filtered by the rig's dynamics: colored, not white)
+
+
+@dataclasses.dataclass
+class NoiseModel:
+    """Per run (index) and channel (index), in the residual's scaled units.
+
+    sigma_out: white sensor noise (difference-based estimate on the residual).
+    gamma_ram: autocovariance (lags 0 .. n-1) of the ram noise's response, by Monte Carlo.
+    sigma_ram_m: the ram sensor's noise, m (per run).
+    """
+
+    sigma_out: np.ndarray  # (R, C)
+    gamma_ram: np.ndarray  # (R, C, n)
+    sigma_ram_m: np.ndarray  # (R,)
+
+    def variance(self) -> np.ndarray:
+        return self.sigma_out**2 + self.gamma_ram[..., 0]
+
+
+def _ram_noise(W: WindowSet, freqs, rate, order):
+    """The ram sensor's noise, m (one value, repeated per run): difference-based estimate on
+    what is left after a least-squares fit of each window's harmonics of f / 2 (below
+    0.4 x rate), median over all windows."""
+    est = []
+    for ri, rid in enumerate(W.run_ids):
+        f = freqs[rid]
+        for k in np.flatnonzero(W.run == ri):
+            t = W.t[k] - W.t[k][0]
+            cols = [np.ones_like(t)]
+            j = 1
+            while j * f / 2 < 0.4 * rate and len(cols) < t.size // 3:
+                w = 2 * np.pi * j * f / 2 * t
+                cols += [np.cos(w), np.sin(w)]
+                j += 1
+            X = np.stack(cols, axis=1)
+            coef, *_ = np.linalg.lstsq(X, W.ram[k], rcond=None)
+            est.append(noise_sigma(W.ram[k] - X @ coef, order))
+    return np.full(len(W.run_ids), float(np.median(est)) if est else 0.0)
+
+
+def noise_model(prob, u, V, W: WindowSet, freqs, rate, opts, model_ch=None) -> NoiseModel:
+    """Estimate the noise model on a window set at a fitted model (see `NoiseModel`)."""
+    Wa = window_arrays(W)
+    if model_ch is None:
+        model_ch, _ = window_channels(prob, jnp.asarray(u), jnp.asarray(V), Wa)
+        model_ch = {k: np.asarray(v) for k, v in model_ch.items()}
+    scale = np.asarray(prob.scale)
+    order = opts["noise_difference_order"]
+    R, C, n = len(W.run_ids), len(W.channels), W.t.shape[1]
+    # a sensor's noise is the sensor's, the same in every run: pooled over all windows
+    sigma_out = np.zeros((R, C))
+    for ci, c in enumerate(W.channels):
+        est = []
+        for k in range(W.t.shape[0]):
+            m = W.mask[k, ci] > 0
+            if m.sum() > order + 2:
+                est.append(noise_sigma((model_ch[c][k][m] - W.target[k, ci][m]) * scale[ci], order))
+        sigma_out[:, ci] = float(np.median(est)) if est else 0.0
+    s_ram = _ram_noise(W, freqs, rate, order)
+    gamma = np.zeros((R, C, n))
+    counts = np.zeros((R, C))
+    d_ram = np.zeros((R, C))  # what the difference estimator sees of the ram noise's response
+    rng = np.random.default_rng(opts.get("seed", 0))
+    if np.any(s_ram > 0):
+        for _ in range(int(opts["noise_realisations"])):
+            noise = rng.normal(size=W.ram.shape) * s_ram[W.run][:, None]
+            Wp = dict(Wa, ram=jnp.asarray(W.ram + noise))
+            ch, _ = window_channels(prob, jnp.asarray(u), jnp.asarray(V), Wp)
+            for ci, c in enumerate(W.channels):
+                p = (np.asarray(ch[c]) - model_ch[c]) * scale[ci] * W.mask[:, ci]
+                for k in range(W.t.shape[0]):
+                    m = W.mask[k, ci] > 0
+                    x = p[k][m]
+                    if x.size < 2:
+                        continue
+                    ac = np.correlate(x, x, mode="full")[x.size - 1 :] / x.size
+                    gamma[W.run[k], ci, : ac.size] += ac
+                    d_ram[W.run[k], ci] += noise_sigma(x, order) ** 2
+                    counts[W.run[k], ci] += 1
+    gamma = gamma / np.maximum(counts, 1)[..., None]
+    d_ram = d_ram / np.maximum(counts, 1)
+    # the residual's difference-based variance counts the ram noise's response too
+    sigma_out = np.sqrt(np.maximum(sigma_out**2 - d_ram, 0.1 * sigma_out**2))
+    return NoiseModel(sigma_out, gamma, s_ram)
+
+
+def _whiteners(W: WindowSet, noise: NoiseModel):
+    """Per window and channel: the scored sample indices and the Cholesky factor of their
+    noise covariance (Toeplitz of the ram-noise response plus white sensor noise)."""
+    out = {}
+    n = W.t.shape[1]
+    lags = np.abs(np.subtract.outer(np.arange(n), np.arange(n)))
+    for k in range(W.t.shape[0]):
+        ri = W.run[k]
+        for ci in range(len(W.channels)):
+            idx = np.flatnonzero(W.mask[k, ci] > 0)
+            if idx.size == 0:
+                out[k, ci] = (idx, None)
+                continue
+            g = noise.gamma_ram[ri, ci]
+            S = g[lags[np.ix_(idx, idx)]] + max(noise.sigma_out[ri, ci], 1e-12) ** 2 * np.eye(
+                idx.size
+            )
+            try:
+                L = np.linalg.cholesky(S)
+            except np.linalg.LinAlgError:
+                L = np.linalg.cholesky(S + 1e-9 * np.trace(S) / idx.size * np.eye(idx.size))
+            out[k, ci] = (idx, L)
+    return out
+
+
+def whiten(W: WindowSet, noise: NoiseModel, *arrays):
+    """Apply the noise model's whitening to residual-shaped arrays (K, C*n, ...)."""
+    K, C, n = W.t.shape[0], len(W.channels), W.t.shape[1]
+    wh = _whiteners(W, noise)
+    outs = []
+    for a in arrays:
+        a = np.asarray(a)
+        b = np.zeros_like(a)
+        for (k, ci), (idx, L) in wh.items():
+            if L is None:
+                continue
+            rows = ci * n + idx
+            b[k, ci * n : ci * n + idx.size] = np.linalg.solve(L, a[k, rows])
+        outs.append(b)
+    del K, C
+    return outs
+
+
+# --------------------------------------------------------------------------------------------
+# Baseline
+
+
+@dataclasses.dataclass
+class Baseline:
+    prob: object
+    u: np.ndarray
+    values: dict  # key -> fitted value
+    source: str
+    iterations: int
+    seconds: float
+
+
+def _problem(model, effects, keys, bounds, prep, options):
+    return make_problem(
+        model,
+        effects,
+        list(keys),
+        list(bounds),
+        height=prep.height,
+        channels=prep.spec.channels,
+        scale=prep.scale,
+        options=options,
+    )
+
+
+def fitted_values(path: str, spec: FitSpec) -> dict:
+    """Fitted parameter values (config key -> value) from a `fitted.json`."""
+    p = Path(path)
+    try:
+        doc = json.loads(p.read_text())
+    except OSError as e:
+        raise InputError(f"cannot read fitted results: {e.strerror}", where=path) from None
+    except json.JSONDecodeError as e:
+        raise InputError(f"not valid JSON (line {e.lineno}: {e.msg})", where=path) from None
+    params = doc.get("parameters") if isinstance(doc, dict) else None
+    if not isinstance(params, dict):
+        raise InputError("no 'parameters' mapping (expected a fitted.json)", where=path)
+    by_key = {}
+    for name, entry in params.items():
+        if isinstance(entry, dict) and "value" in entry:
+            by_key[entry.get("key", name)] = entry["value"]
+    out = {}
+    for key in spec.parameters:
+        v = by_key.get(key, by_key.get(short_name(key)))
+        if v is None:
+            raise InputError(
+                f"parameters has no value for {key} (the config fits {list(spec.parameters)})",
+                where=path,
+            )
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise InputError(f"parameters.{key}.value must be a finite number, got {v!r}", path)
+        lo, hi = spec.bounds[key]
+        if not lo < v < hi:
+            raise InputError(
+                f"parameters.{key}.value = {v} lies outside the config's bounds [{lo}, {hi}]",
+                where=path,
+            )
+        out[key] = float(v)
+    return out
+
+
+def baseline_fit(cfg, prep, W_fit, options, *, fitted=None, log=print) -> Baseline:
+    """The configured parameters fitted on the configured fit runs (in the diagnosis's
+    windows), or read from a `fitted.json`."""
+    spec = prep.spec
+    keys = spec.parameters
+    prob = _problem(cfg.model, (), keys, [spec.bounds[k] for k in keys], prep, options)
+    if fitted is not None:
+        vals = fitted_values(fitted, spec)
+        u = np.asarray(prob.from_params(jnp.asarray([vals[k] for k in keys])))
+        return Baseline(prob, u, vals, f"read from {fitted}", 0, 0.0)
+    log(f"baseline fit: {', '.join(short_name(k) for k in keys)} on {len(prep.fit_ids)} runs ...")
+    start = np.asarray([spec.start[k] for k in keys])
+    try:
+        res = run_lm(prob, start, W_fit, spec)
+    except FitFailed as e:
+        raise InputError(f"{e}; check the starting values and bounds", where=cfg.path) from None
+    p = np.asarray(prob.to_params(jnp.asarray(res.state.u)))
+    vals = {k: float(v) for k, v in zip(keys, p)}
+    log(f"  {res.reason} after {res.n_iterations} iterations ({res.seconds:.0f} s)")
+    return Baseline(prob, res.state.u, vals, "fitted", res.n_iterations, res.seconds)
+
+
+def fixed_model(prob, u):
+    """The (model, effects) base with the fitted leaves of `u` written in."""
+    return prob.build(jnp.asarray(u))
+
+
+# --------------------------------------------------------------------------------------------
+# Where
+
+
+_HARMONICS = (("f/2", 0.5), ("f", 1.0), ("3f/2", 1.5), ("2f", 2.0), ("3f", 3.0), ("4f", 4.0))
+
+
+def _harmonic_shares(t, x, f, rate):
+    """Least-squares amplitudes of x at the harmonics of f (and a constant): share of x's
+    power (mean removed) in each, and in what is left."""
+    t = t - t[0]
+    cols, names = [np.ones_like(t)], []
+    for name, k in _HARMONICS:
+        if k * f < 0.45 * rate:
+            cols += [np.cos(2 * np.pi * k * f * t), np.sin(2 * np.pi * k * f * t)]
+            names.append(name)
+    X = np.stack(cols, axis=1)
+    coef, *_ = np.linalg.lstsq(X, x, rcond=None)
+    # regressors over a short window are not orthogonal: shares are normalised to sum to 1
+    out, fitted = {}, X[:, :1] @ coef[:1]
+    for i, name in enumerate(names):
+        part = X[:, 1 + 2 * i : 3 + 2 * i] @ coef[1 + 2 * i : 3 + 2 * i]
+        out[name] = float(np.sum(part**2))
+        fitted = fitted + part
+    out["rest"] = float(np.sum((x - fitted) ** 2))
+    total = sum(out.values()) + 1e-300
+    return {k: v / total for k, v in out.items()}
+
+
+def _groups(d: dict) -> dict:
+    return {
+        "subharmonic": d.get("f/2", 0.0) + d.get("3f/2", 0.0),
+        "fundamental": d.get("f", 0.0),
+        "higher_harmonics": d.get("2f", 0.0) + d.get("3f", 0.0) + d.get("4f", 0.0),
+        "broadband": d.get("rest", 0.0),
+    }
+
+
+def where_analysis(W, model_ch, rt, noise: NoiseModel, scale, ds, spec, freqs, opts, rate,
+                   roles):
+    """Per run and channel: gap, noise floor, harmonics, phase of the cycle, noise tests.
+
+    `rt` is the whitened, projected residual (each channel block holds its scored samples
+    first, in time order): white with unit variance if the residual is noise alone.
+    """
+    out = []
+    lags = opts["ljung_box_lags"]
+    n = W.t.shape[1]
+    hc = W.channels.index("head_rel_m") if "head_rel_m" in W.channels else None
+    for ri, rid in enumerate(W.run_ids):
+        sel = np.flatnonzero(W.run == ri)
+        run = ds.run(rid)
+        f = freqs[rid]
+        for ci, c in enumerate(W.channels):
+            res_all, sig_all = [], []
+            q_total, dof_total, xc, n_lags = 0.0, 0, 0.0, 1
+            h_pow: dict = {}
+            cls = {"on_stops": 0.0, "broken_away": 0.0, "contact_mismatch": 0.0}
+            cls_n = dict.fromkeys(cls, 0)
+            for k in sel:
+                m = W.mask[k, ci] > 0
+                if m.sum() < 8:
+                    continue
+                data = W.target[k, ci][m]
+                res = model_ch[c][k][m] - data
+                res_all.append(res)
+                sig_all.append(data)
+                pr = rt[k, ci * n : ci * n + int(m.sum())]
+                q_total += ljung_box(pr, lags)
+                dof_total += lags
+                e2 = float(np.sum((res - res.mean()) ** 2))
+                for name, v in _harmonic_shares(W.t[k][m], res, f, rate).items():
+                    h_pow[name] = h_pow.get(name, 0.0) + v * e2
+                # whitened residual against the ram, lags 0 .. one period
+                ram = W.ram[k][m] - W.ram[k][m].mean()
+                L = int(min(max(rate / max(f, 1e-3), 2), 50, ram.size // 4))
+                n_lags = max(n_lags, L + 1)
+                nr = float(np.dot(ram, ram))
+                if nr > 0:
+                    for lag in range(L + 1):
+                        rho = float(np.dot(pr[lag:], ram[: ram.size - lag])) / math.sqrt(
+                            nr * max(float(np.dot(pr[lag:], pr[lag:])), 1e-300)
+                        )
+                        xc = max(xc, abs(rho) * math.sqrt(pr.size - lag))
+                if hc is not None:
+                    hd = W.target[k, hc][m]
+                    hm = model_ch["head_rel_m"][k][m]
+                    thr = max(4.0 * noise.sigma_out[ri, hc] / scale[hc], 2e-4)
+                    away_d, away_m = hd < -thr, hm < -thr
+                    for name, s_ in (
+                        ("on_stops", ~away_d & ~away_m),
+                        ("broken_away", away_d & away_m),
+                        ("contact_mismatch", away_d != away_m),
+                    ):
+                        cls[name] += float(np.sum(res[s_] ** 2))
+                        cls_n[name] += int(s_.sum())
+            if not res_all:
+                continue
+            res = np.concatenate(res_all)
+            sig = np.concatenate(sig_all)
+            rms_res = float(np.sqrt(np.mean(res**2)))
+            rms_sig = float(np.sqrt(np.mean((sig - sig.mean()) ** 2)))
+            sigma_n = float(np.sqrt(noise.variance()[ri, ci])) / scale[ci]
+            gap = rms_res / max(rms_sig, 1e-12)
+            floor = sigma_n / max(rms_sig, 1e-12)
+            excess = math.sqrt(max(gap**2 - floor**2, 0.0))
+            p_lb = chi2_sf(q_total, dof_total) if dof_total else 1.0
+            # sqrt(n) |rho| ~ |N(0, 1)| for white residuals; Bonferroni over the lags
+            p_xc = min(1.0, math.erfc(xc / math.sqrt(2.0)) * n_lags * len(sel))
+            tot_h = sum(h_pow.values()) + 1e-300
+            h = {k2: v / tot_h for k2, v in h_pow.items()}
+            tot_cls = sum(cls.values()) + 1e-300
+            out.append(
+                {
+                    "run": rid,
+                    "frequency_hz": run.frequency_hz,
+                    "excitation_hz": f,
+                    "band": spec.band(run.frequency_hz),
+                    "role": roles.get(rid, "fit"),
+                    "channel": c,
+                    "gap": gap,
+                    "noise_floor": floor,
+                    "excess_gap": excess,
+                    "rms_residual_m": rms_res,
+                    "rms_signal_m": rms_sig,
+                    "noise_m": {
+                        "sensor": float(noise.sigma_out[ri, ci] / scale[ci]),
+                        "ram_propagated": float(np.sqrt(noise.gamma_ram[ri, ci, 0]) / scale[ci]),
+                        "ram_sensor": float(noise.sigma_ram_m[ri]),
+                    },
+                    "harmonics": {k2: round(v, 4) for k2, v in h.items()},
+                    "components": {k2: round(v, 4) for k2, v in _groups(h).items()},
+                    "phase": (
+                        {
+                            name: {
+                                "share": cls[name] / tot_cls,
+                                "samples": cls_n[name],
+                                "rms_residual_m": (
+                                    math.sqrt(cls[name] / cls_n[name]) if cls_n[name] else None
+                                ),
+                            }
+                            for name in cls
+                        }
+                        if hc is not None
+                        else None
+                    ),
+                    "ljung_box": {"Q": q_total, "dof": dof_total, "p": p_lb},
+                    "ram_xcorr": {"max_z": xc, "p": p_xc},
+                }
+            )
+    n_tests = max(len(out), 1)
+    alpha = opts["alpha_noise"]
+    for e in out:
+        e["white"] = bool(e["ljung_box"]["p"] > alpha / n_tests)
+        e["uncorrelated_with_ram"] = bool(e["ram_xcorr"]["p"] > alpha / n_tests)
+        e["model_error"] = bool(not (e["white"] and e["uncorrelated_with_ram"]))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Which: scores
+
+
+def score_candidates(cands, base_prob, u, V, W, log=print):
+    """One forward-mode pass over every window at the fitted baseline: the residual and its
+    Jacobians w.r.t. the baseline's fitted leaves (A), nuisance rates (B), initial positions
+    (C) and every candidate column (E, each amplitude leaf at its off value).
+
+    Returns:
+        r, A, B, C, E, ok (see `score_jacobians`) and one (candidate, grid value) per column.
+    """
+    model, effects0 = fixed_model(base_prob, u)
+    effects = list(effects0)
+    setters, col_meta = [], []
+    for c in cands:
+        if c.is_model_leaf:
+            off = float(model_leaf(model, c.amplitude.key))
+            setters.append((c.amplitude.key, (), off))
+            col_meta.append((c, None))
+        else:
+            slot = len(effects)
+            eff = c.bank()
+            effects.append(eff)
+            shape = tuple(jnp.shape(getattr(eff, c.amplitude.key.split(".")[-1])))
+            setters.append((c.amplitude.at(slot), shape, c.amplitude.off))
+            for g in c.grid or (None,):
+                col_meta.append((c, g))
+    prob = eqx.tree_at(lambda p: p.base, base_prob, (model, tuple(effects)))
+    t0 = time.perf_counter()
+    log(f"score test: {len(col_meta)} columns over {W.n_windows} windows ...")
+    out = score_jacobians(prob, u, V, W, setters)
+    log(f"  done in {time.perf_counter() - t0:.0f} s")
+    return (*out, col_meta)
+
+
+def column_stats(rt, Et, dof, col_meta, alpha):
+    cols = []
+    H = np.einsum("kmj,kmj->j", Et, Et)
+    g = np.einsum("kmj,km->j", Et, rt)
+    sigma2 = float(np.sum(rt * rt)) / dof
+    n_cols = len(col_meta)
+    crit_two = chi2_1_isf(alpha / n_cols)
+    crit_one = chi2_1_isf(2 * alpha / n_cols)
+    for j, (c, gval) in enumerate(col_meta):
+        Hj = float(H[j])
+        if Hj <= 1e-300:
+            S, theta = 0.0, 0.0
+        else:
+            S = float(g[j] ** 2 / Hj / sigma2)
+            theta = float(-g[j] / Hj)
+        admissible = (theta > 0) or not c.amplitude.one_sided
+        if c.amplitude.one_sided:
+            p = 0.5 * chi2_sf(S, 1) if admissible else 1.0
+            crit = crit_one
+        else:
+            p = chi2_sf(S, 1)
+            crit = crit_two
+        cols.append(
+            {
+                "effect": c.name,
+                "grid_value": gval,
+                "score": S,
+                "p_value": p,
+                "critical": crit,
+                "significant": bool(admissible and S > crit),
+                "admissible": bool(admissible),
+                "one_step_leaf": c.amplitude.off + theta,
+                "one_step_value": c.amplitude.physical(c.amplitude.off + theta),
+                "rss_reduction_first_order": S * sigma2,
+            }
+        )
+    return cols, sigma2
+
+
+def rank_families(cols, cands):
+    fam = {}
+    for col in cols:
+        name = col["effect"]
+        best = fam.get(name)
+        key = col["score"] if col["admissible"] else -1.0
+        if best is None or key > (best["score"] if best["admissible"] else -1.0):
+            fam[name] = col
+    order = {c.name: i for i, c in enumerate(cands)}
+    ranked = sorted(
+        fam.values(),
+        key=lambda c: (-(c["score"] if c["admissible"] else -1.0), order[c["effect"]]),
+    )
+    return ranked
+
+
+# --------------------------------------------------------------------------------------------
+# Which: refits and held-out comparison
+
+
+def _noise_rss(W: WindowSet, noise: NoiseModel) -> float:
+    """Expected residual power of the noise model on a window set (scaled units)."""
+    var = noise.variance()
+    n = W.mask.sum(axis=2)  # (K, C)
+    return float(np.sum(var[W.run] * n))
+
+
+@dataclasses.dataclass
+class Outcome:
+    """A model (baseline or augmented) fitted on the training runs and judged on the test."""
+
+    name: str
+    prob: object
+    u: np.ndarray
+    params: dict
+    rss: float
+    n: int
+    gap: float
+    by_band: dict
+    per_run: dict
+    iterations: int
+    seconds: float
+    model_ch: dict
+    V: np.ndarray
+
+
+def _fit_and_judge(name, prob, start, W_train, W_test, spec, iterations, ds, log):
+    t0 = time.perf_counter()
+    sp = dataclasses.replace(spec, max_iterations=iterations)
+    res = run_lm(prob, start, W_train, sp)
+    u = res.state.u
+    ev = evaluate(prob, u, W_test)
+    r, _ = residuals(prob, jnp.asarray(u), jnp.asarray(ev.V), window_arrays(W_test))
+    rss = float(np.sum(np.asarray(r) ** 2))
+    n = int(W_test.mask.sum())
+    p = np.asarray(prob.to_params(jnp.asarray(u)))
+    params = {str(k): float(v) for k, v in zip(prob.getters.items, p)}
+    secs = time.perf_counter() - t0
+    log(f"  {name}: {res.n_iterations} iterations, held-out gap {total_gap(ev):.4f} ({secs:.0f} s)")
+    return Outcome(
+        name,
+        prob,
+        u,
+        params,
+        rss,
+        n,
+        total_gap(ev),
+        band_gaps(spec, ds, ev),
+        ev.per_run,
+        res.n_iterations,
+        secs,
+        ev.model,
+        ev.V,
+    )
+
+
+def refit_candidate(c, col, base_model, base_keys, base_vals, spec, prep_like, W_train, W_test,
+                    ds, opts, options, log):
+    """Refit the baseline parameters together with candidate `c` (started from its one-step
+    estimate at the best grid value) on W_train; judge on W_test."""
+    keys = list(base_keys)
+    bounds = [spec.bounds[k] for k in keys]
+    start = [base_vals[k] for k in keys]
+    a = c.amplitude
+    lo, hi = a.lo, a.hi
+    leaf0 = float(np.clip(col["one_step_leaf"], lo * 1.05 if lo > 0 else lo, hi / 1.05))
+    if a.one_sided:
+        leaf0 = max(leaf0, lo * 1.5)
+    if c.is_model_leaf:
+        effects = ()
+        keys.append(a.key)
+    else:
+        g = col["grid_value"]
+        effects = (c.single(leaf0, g),)
+        keys.append(a.at(0))
+    bounds.append((lo, hi))
+    start.append(leaf0)
+    for e in c.extra:
+        keys.append(e.at(0))
+        g = float(col["grid_value"])
+        bounds.append((e.lo, e.hi))
+        start.append(float(np.clip(g, e.lo * 1.01, e.hi / 1.01)))
+    prob = _problem(base_model, effects, keys, bounds, prep_like, options)
+    return _fit_and_judge(
+        c.name, prob, np.asarray(start), W_train, W_test, spec, opts["refit_iterations"], ds, log
+    )
+
+
+def split_test(prep, ds, opts):
+    """Training and test runs for the refit comparison.
+
+    Test: `diagnose.test_hz` when given; else every second held-out run in frequency order
+    (so both halves span the band); with fewer than two held-out runs, every second run of
+    all runs. Training: every other run (the config's fitted runs among them).
+    """
+    freq = {r.id: r.frequency_hz for r in ds.runs}
+    if opts.get("test_hz"):
+        test = [r.id for r in ds.runs if any(abs(r.frequency_hz - h) < 1e-6 for h in
+                                             opts["test_hz"])]
+        if not test:
+            raise InputError(
+                f"diagnose.test_hz {opts['test_hz']} names no run (runs are at "
+                f"{sorted(set(freq.values()))} Hz)",
+                where="diagnose.test_hz",
+            )
+    else:
+        held = sorted(prep.heldout_ids, key=lambda r: freq[r])
+        pool = held if len(held) >= 2 else sorted(freq, key=lambda r: freq[r])
+        test = pool[1::2]
+    train = [r.id for r in ds.runs if r.id not in test]
+    if not train:
+        raise InputError("no run left to train on after the test split", where="diagnose")
+    return train, test
+
+
+# --------------------------------------------------------------------------------------------
+# The whole diagnosis
+
+
+def diagnose(cfg, spec: FitSpec, ds, *, fitted=None, log=print, opts=None, only=None) -> dict:
+    """Run the diagnosis; return the JSON document (docs/diagnose.md), with the arrays the
+    report's figures need under the private key "_arrays".
+
+    Arguments:
+        cfg: the `Config`; spec: its `FitSpec`; ds: the `Dataset`.
+        fitted: a `fitted.json` to read the baseline from instead of fitting it.
+        log: progress sink (one line per call).
+        opts: options (`parse_options`), default `DEFAULTS`.
+        only: restrict the catalogue to these candidate names (tests, benchmarks).
+    """
+    t_start = time.perf_counter()
+    opts = dict(DEFAULTS if opts is None else opts)
+    burn = opts["burn_in_s"]
+    options = window_solver_options(spec.window_s + burn)
+    prep = prepare(spec, ds)
+    rate = spec.rate_hz or float(min(r.sample_rate_hz for r in ds.runs))
+    freqs = {r.id: estimate_frequency(r) for r in ds.runs}
+    roles = {r: "fit" for r in prep.fit_ids} | {r: "heldout" for r in prep.heldout_ids}
+    W_fit = _cut(spec, ds, prep.fit_ids, rate, burn)
+    base = baseline_fit(cfg, prep, W_fit, options, fitted=fitted, log=log)
+    W_all = concat_windows(W_fit, _cut(spec, ds, prep.heldout_ids, rate, burn))
+    log(f"nuisance rates and noise model on {W_all.n_windows} windows of {len(ds.runs)} runs ...")
+    ev_all = evaluate(base.prob, base.u, W_all)
+    V_all = ev_all.V
+    noise = noise_model(base.prob, base.u, V_all, W_all, freqs, rate, opts, ev_all.model)
+
+    # ---- which (score pass); its projected residual also feeds the noise tests
+    model0, _ = fixed_model(base.prob, base.u)
+    grid = _effects.mode_grid(min(freqs.values()), max(freqs.values()), rate, opts["grid_ratio"])
+    cands = _effects.catalogue(model0, height=prep.height, grid=grid, fitted_keys=spec.parameters)
+    if only is not None:
+        cands = [c for c in cands if c.name in only]
+    r, A, B, C, E, ok, col_meta = score_candidates(cands, base.prob, base.u, V_all, W_all, log)
+    if not np.all(ok):
+        bad = sorted({W_all.run_ids[W_all.run[k]] for k in np.flatnonzero(~ok)})
+        raise InputError(
+            f"the fitted model could not be simulated in {int(np.sum(~ok))} windows (runs"
+            f" {', '.join(bad)})",
+            where=str(ds.root or ds.name),
+        )
+    rw, Aw, Bw, Cw, Ew = whiten(W_all, noise, r, A, B, C, E)
+    rt, Et, dof = project(rw, Aw, Bw, Cw, Ew, int(W_all.mask.sum()))
+    cols, sigma2 = column_stats(rt, Et, dof, col_meta, opts["alpha"])
+    ranked = rank_families(cols, cands)
+
+    # ---- where
+    scale = np.asarray(prep.scale)
+    where_all = where_analysis(
+        W_all, ev_all.model, rt, noise, scale, ds, spec, freqs, opts, rate, roles
+    )
+    noise_ok = all(not e["model_error"] for e in where_all)
+    any_sig = any(c["significant"] for c in ranked)
+
+    # ---- which: refits on the training runs, judged on the test runs
+    train_ids, test_ids = split_test(prep, ds, opts)
+    W_train = _cut(spec, ds, train_ids, rate, burn)
+    W_test = _cut(spec, ds, test_ids, rate, burn)
+    outcomes: dict = {}
+    before = None
+    noise_rss_test = None
+    if not noise_ok or any_sig:
+        log(f"refits on {len(train_ids)} runs, judged on held-out {', '.join(test_ids)} ...")
+        before = _fit_and_judge(
+            "baseline",
+            base.prob,
+            np.asarray([base.values[k] for k in spec.parameters]),
+            W_train,
+            W_test,
+            spec,
+            opts["refit_iterations"],
+            ds,
+            log,
+        )
+        noise_test = noise_model(
+            before.prob, before.u, before.V, W_test, freqs, rate, opts, before.model_ch
+        )
+        noise_rss_test = _noise_rss(W_test, noise_test)
+        for col in [c for c in ranked if c["significant"]][: opts["top_k"]]:
+            cand = _effects.by_name(cands, col["effect"])
+            try:
+                outcomes[cand.name] = refit_candidate(
+                    cand, col, model0, spec.parameters, base.values, spec, prep, W_train,
+                    W_test, ds, opts, options, log,
+                )
+            except FitFailed as e:
+                log(f"  {cand.name}: refit failed ({e})")
+
+    # ---- judge
+    excess_before = max(before.rss - noise_rss_test, 0.0) if before is not None else None
+    ranking = []
+    for col in ranked:
+        cand = _effects.by_name(cands, col["effect"])
+        o = outcomes.get(cand.name)
+        entry = {
+            "effect": cand.name,
+            "title": cand.title,
+            "score": col["score"],
+            "p_value": col["p_value"],
+            "significant": col["significant"],
+            "critical_score": col["critical"],
+            "admissible_sign": col["admissible"],
+            "best_grid_hz": col["grid_value"],
+            "one_step": {
+                "name": cand.amplitude.name,
+                "value": col["one_step_value"],
+                "unit": cand.amplitude.unit,
+            },
+            "refitted": o is not None,
+            "heldout_gap_before": before.gap if before is not None else None,
+            "heldout_gap_after": o.gap if o is not None else None,
+        }
+        if o is not None:
+            k_extra = 1 + len(cand.extra)
+            ex_after = max(o.rss - noise_rss_test, 0.0)
+            frac = (excess_before - ex_after) / excess_before if excess_before > 0 else 0.0
+            crit = o.n * math.log(before.rss / max(o.rss, 1e-300)) - k_extra * math.log(o.n)
+            fitted_leaves = {}
+            for lf in (cand.amplitude, *cand.extra):
+                key = lf.key if cand.is_model_leaf else lf.at(0)
+                fitted_leaves[lf.name] = {"value": lf.physical(o.params[key]), "unit": lf.unit}
+            entry.update(
+                {
+                    "explained_fraction": frac,
+                    "heldout_rss_ratio": o.rss / before.rss,
+                    "penalised_improvement": crit,
+                    "added_parameters": k_extra,
+                    "fitted": fitted_leaves,
+                    "baseline_refitted": {short_name(k): o.params[k] for k in spec.parameters},
+                    "heldout_by_band_after": o.by_band,
+                }
+            )
+        ranking.append(entry)
+    gap_on_test = (
+        before is not None and excess_before > opts["min_excess_fraction"] * before.rss
+    )
+    chosen = []
+    if noise_ok and not any_sig:
+        verdict = "no_significant_gap"
+    else:
+        good = [e for e in ranking if e["refitted"] and e["penalised_improvement"] > 0]
+        good.sort(key=lambda e: -e["penalised_improvement"])
+        best = good[0] if good else None
+        if (
+            best is not None
+            and gap_on_test
+            and best["explained_fraction"] >= opts["explained_fraction"]
+        ):
+            verdict = "explained"
+            chosen = [best["effect"]]
+        else:
+            verdict = "unexplained"
+    # refitted first (by penalised held-out improvement), then the rest by score
+    ranking.sort(
+        key=lambda e: (0, -e["penalised_improvement"]) if e["refitted"] else (1, -e["score"])
+    )
+    after = outcomes.get(chosen[0]) if chosen else None
+    where_sig = sorted((e for e in where_all if e["model_error"]), key=lambda e: -e["excess_gap"])
+    doc = {
+        "format": "pantojax-diagnose/1",
+        "verdict": verdict,
+        "where": [
+            {
+                "run": e["run"],
+                "frequency_hz": e["frequency_hz"],
+                "channel": e["channel"],
+                "gap": e["gap"],
+                "excess_gap": e["excess_gap"],
+                "noise_floor": e["noise_floor"],
+                "role": e["role"],
+                "dominant": max(e["components"], key=e["components"].get),
+            }
+            for e in where_sig
+        ],
+        "ranking": ranking,
+        "chosen": chosen,
+        "heldout_gap_before": before.gap if before is not None else None,
+        "heldout_gap_after": (after or before).gap if before is not None else None,
+        "heldout": {
+            "runs": list(test_ids),
+            "training_runs": list(train_ids),
+            "noise_floor_gap": (
+                math.sqrt(noise_rss_test / max(_signal_power(W_test, scale), 1e-300))
+                if noise_rss_test is not None
+                else None
+            ),
+            "excess_power_fraction_before": (
+                excess_before / before.rss if before is not None else None
+            ),
+            "by_band_before": before.by_band if before is not None else None,
+            "by_band_after": after.by_band if after is not None else None,
+            "per_run_before": before.per_run if before is not None else None,
+            "per_run_after": after.per_run if after is not None else None,
+        },
+        "gap_map": where_all,
+        "noise": {
+            "consistent_with_noise": noise_ok,
+            "run_channels_with_model_error": sum(e["model_error"] for e in where_all),
+            "run_channels": len(where_all),
+        },
+        "scores": {
+            "columns": cols,
+            "n_columns": len(cols),
+            "residual_variance_ratio": sigma2,
+            "dof": dof,
+            "mode_grid_hz": list(grid),
+        },
+        "baseline": {
+            "source": base.source,
+            "parameters": {short_name(k): v for k, v in base.values.items()},
+            "iterations": base.iterations,
+            "seconds": base.seconds,
+            "fit_runs": list(prep.fit_ids),
+            "heldout_runs": list(prep.heldout_ids),
+            "gap_all_runs": total_gap(ev_all),
+            "by_band_all_runs": band_gaps(spec, ds, ev_all),
+        },
+        "thresholds": dict(opts),
+        "dataset": {"path": str(spec.dataset), "name": ds.name, "synthetic": ds.synthetic},
+        "config": cfg.path,
+        "wall_time_s": time.perf_counter() - t_start,
+    }
+    doc["_arrays"] = {
+        "W_all": W_all,
+        "model_all": ev_all.model,
+        "W_test": W_test,
+        "before": before,
+        "after": after,
+        "freqs": freqs,
+    }
+    return doc
+
+
+def _signal_power(W, scale):
+    tot = 0.0
+    for ci in range(len(W.channels)):
+        m = W.mask[:, ci] > 0
+        for k in range(W.t.shape[0]):
+            x = W.target[k, ci][m[k]] * scale[ci]
+            tot += float(np.sum((x - x.mean()) ** 2))
+    return tot
