@@ -1,11 +1,13 @@
 """Integration with diffrax: one run, and sweeps over frequencies, amplitudes and
 parameters under one jit (run one after another with lax.map on CPU, vmapped elsewhere).
 
-Solver choice (measured in benchmarks/sweep.py, see README): the model is nonsmooth but not
-stiff at the thesis's values (fastest rates: stops 2e5 N/m on a few kg, ~30 Hz; smoothed
-Coulomb friction ~300 1/s), so an explicit 5th-order Runge-Kutta (Tsit5) under a PID
-controller beats implicit solvers; rtol 1e-6 / atol 1e-9 keeps the trace error far below
-sensor noise (0.01 mm).
+Solver choice (measured in benchmarks/sweep.py, see benchmarks/README.md): the model is
+nonsmooth but not stiff at the thesis's values (fastest rates: stops 2e5 N/m on a few kg,
+~30 Hz; smoothed Coulomb friction ~300 1/s), so an explicit 5th-order Runge-Kutta (Tsit5)
+under a PID controller beats implicit solvers (Kvaerno5: ~20x slower) and, at equal error,
+Dopri5 and Dopri8. rtol 1e-6 / atol 1e-9 keeps the frame error below 0.006 mm over the
+first 2 s of every sweep run (fit windows are shorter); over 20 s at resonance it grows to
+~0.012 mm, the sensor noise: pass rtol 1e-7 (+35 % time, <= 0.0014 mm) for long runs.
 """
 
 import dataclasses
@@ -53,6 +55,10 @@ class SolverOptions:
     max_steps: int = 400_000
     adjoint: str = "recursive"  # recursive (checkpointed reverse mode) | forward | direct
     dt0: float = 1e-4
+    # Reverse-mode checkpoints per solve (None: diffrax's ~sqrt(2 max_steps), 894 for the
+    # default). As many as the run has steps (e.g. 40 000 for 20 s) saves the recomputation:
+    # jax.grad 1.4-2x faster (benchmarks/README.md), for one solver state per checkpoint.
+    checkpoints: int | None = None
     # How simulate_batch runs a batch: "map" (lax.map, one run after another), "vmap" (in
     # lockstep until the slowest lane finishes) or "auto": map on CPU, where it measured
     # 1.7-5x faster for the 17-run sweep (benchmarks/README.md), vmap on accelerators.
@@ -66,7 +72,7 @@ class SolverOptions:
             "kvaerno5": diffrax.Kvaerno5,
         }
         adjoints = {
-            "recursive": diffrax.RecursiveCheckpointAdjoint,
+            "recursive": lambda: diffrax.RecursiveCheckpointAdjoint(self.checkpoints),
             "forward": diffrax.ForwardMode,
             "direct": diffrax.DirectAdjoint,
         }
