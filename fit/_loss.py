@@ -122,7 +122,12 @@ def simulate_window(prob: Problem, u, v, win, options=None):
     model, effects = prob.build(u)
     t = win["t"]
     field = make_field(model, RamLoad(trace(t, win["ram"])), prob.height, effects)
-    y0 = field.state_from_positions(win["pos0"][0], win["pos0"][1], v[0], v[1])
+    # v: frame and head rates [, offsets of the two measured start positions [, initial
+    # values of the effects' first extra states]]
+    pos = win["pos0"] if v.shape[0] <= 2 else win["pos0"] + v[2:4]
+    y0 = field.state_from_positions(pos[0], pos[1], v[0], v[1])
+    if v.shape[0] > 4:
+        y0 = {"x": y0["x"], "a": y0["a"].at[: v.shape[0] - 4].set(v[4:])}
     _, ys, result, _ = _solve_core(field, y0, t[0], t[-1], t, options or prob.options)
     ch = observe(field, t, ys)
     ok = (result == 0) & jnp.all(jnp.isfinite(ys["x"]))
@@ -196,7 +201,8 @@ def residuals(prob: Problem, u, V, W):
 
 
 def linearize(prob: Problem, u, V, W):
-    """r (K, m), A = dr/du (K, m, P), B = dr/dv (K, m, 2), ok (K,), by forward mode."""
+    """r (K, m), A = dr/du (K, m, P), B = dr/dv (K, m, N), ok (K,), by forward mode (N = 2
+    nuisance rates per window, or more: see `simulate_window`)."""
     return _chunked(_linearize, prob, u, V, W)
 
 
