@@ -80,7 +80,8 @@ def _schur(blocks, lam):
     AtA, AtB, BtB, Atr, Btr = blocks
     P = AtA.shape[1]
     Dl = np.maximum(np.einsum("kii->ki", BtB), 1e-30)
-    Bl = BtB + lam * np.einsum("ki,ij->kij", Dl, np.eye(2)) + 1e-30 * np.eye(2)
+    nb = BtB.shape[-1]
+    Bl = BtB + lam * np.einsum("ki,ij->kij", Dl, np.eye(nb)) + 1e-30 * np.eye(nb)
     Binv = np.linalg.inv(Bl)
     S = AtA.sum(0) - np.einsum("kpi,kij,kqj->pq", AtB, Binv, AtB)
     g = Atr.sum(0) - np.einsum("kpi,kij,kj->p", AtB, Binv, Btr)
@@ -173,7 +174,7 @@ def levenberg_marquardt(
     S0, _, Binv = _schur(blocks, 0.0)
     n = int(np.sum(np.asarray(W["mask"])))
     K, P = V.shape[0], u.shape[0]
-    dof = max(n - P - 2 * K, 1)
+    dof = max(n - P - V.shape[1] * K, 1)
     sigma2 = float(np.sum(r * r)) / dof
     S0inv = np.linalg.pinv(S0)
     cov = sigma2 * S0inv
@@ -208,7 +209,8 @@ def fit_nuisance(prob, u, V, W, *, iterations: int = 8) -> np.ndarray:
         BtB = np.einsum("kmp,kmq->kpq", B, B)
         Btr = np.einsum("kmp,km->kp", B, r)
         D = np.maximum(np.einsum("kii->ki", BtB), 1e-30)
-        dV = -np.linalg.solve(BtB + lam * np.einsum("ki,ij->kij", D, np.eye(2)), Btr[..., None])
+        eye = np.eye(BtB.shape[-1])
+        dV = -np.linalg.solve(BtB + lam * np.einsum("ki,ij->kij", D, eye), Btr[..., None])
         Vn = V + dV[..., 0]
         rn, okn = (np.asarray(x) for x in residuals(prob, u, jnp.asarray(Vn), W))
         cn = 0.5 * np.sum(rn * rn, axis=1)
