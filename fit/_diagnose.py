@@ -45,7 +45,7 @@ from ._loss import (
     window_channels,
     window_residual,
 )
-from ._optimise import FitFailed
+from ._optimise import FitFailed, LMState
 from ._run import (
     band_gaps,
     evaluate,
@@ -75,14 +75,16 @@ DEFAULTS = {
     # a candidate "accounts for the gap" when it removes at least this share of the excess
     # held-out residual power (residual power above the noise floor)
     "explained_fraction": 0.7,
-    # the held-out gap must be at least this share of excess power over the noise floor for
-    # a refit to be judged at all (else the held-out runs carry no gap)
-    "min_excess_fraction": 0.05,
+    # the held-out residual power must exceed the noise model's by at least this share of
+    # itself for a gap to count as confirmed there (the noise power is estimated to ~10 %)
+    "min_excess_fraction": 0.25,
     # LM iterations of each refit
     "refit_iterations": 15,
-    # every diagnosis window starts this long before its scored part, so that states the
-    # sensors do not see (a mode's deflection) settle from their zero start; s
-    "burn_in_s": 0.5,
+    # unscored lead of every diagnosis window, s (0: the config's windows as they are)
+    "burn_in_s": 0.0,
+    # share of each window (from its start) left out of the score test, where a candidate
+    # mode's deflection, started at zero, has not yet settled
+    "score_skip_fraction": 0.4,
     # mode grid spacing (ratio of neighbouring frequencies)
     "grid_ratio": 1.2,
     # difference order of the noise estimator
@@ -124,10 +126,16 @@ def parse_options(cfg) -> dict:
             raise InputError(f"diagnose.{k} must be a number, got {v!r}", where=where)
         if k in _INT_KEYS and (int(v) != v or v < 1):
             raise InputError(f"diagnose.{k} must be a whole number >= 1, got {v!r}", where=where)
-        if k in ("alpha", "alpha_noise", "explained_fraction", "min_excess_fraction") and not (
-            0 < v < 1
-        ):
+        if k in (
+            "alpha",
+            "alpha_noise",
+            "explained_fraction",
+            "min_excess_fraction",
+            "score_skip_fraction",
+        ) and not (0 <= v < 1 if k == "score_skip_fraction" else 0 < v < 1):
             raise InputError(f"diagnose.{k} must lie in (0, 1), got {v!r}", where=where)
+        if k == "burn_in_s" and not v >= 0:
+            raise InputError(f"diagnose.burn_in_s must be >= 0, got {v!r}", where=where)
         if k == "grid_ratio" and not v > 1.01:
             raise InputError(f"diagnose.grid_ratio must exceed 1.01, got {v!r}", where=where)
         out[k] = int(v) if k in _INT_KEYS else float(v)
@@ -234,6 +242,16 @@ def concat_windows(*sets) -> WindowSet:
     )
 
 
+def _skip_start(W: WindowSet, fraction: float) -> WindowSet:
+    """The window set with the first `fraction` of every window masked out."""
+    nb = int(round(fraction * (W.t.shape[1] - 1)))
+    if nb == 0:
+        return W
+    mask = W.mask.copy()
+    mask[:, :, :nb] = 0.0
+    return dataclasses.replace(W, mask=mask, target=W.target * mask)
+
+
 def _cut(spec: FitSpec, ds, ids, rate_hz, burn_in_s: float = 0.0) -> WindowSet | None:
     """Windows of `spec`'s length plus a leading burn-in whose samples are masked out."""
     if not ids:
@@ -275,20 +293,21 @@ def _score_lin(prob, u, theta, setters, V, W):
     fwd = dataclasses.replace(prob.options, adjoint="forward")
 
     def one(v, w):
-        def f(uu, vv, p0, th):
+        def f(uu, vv, th):
             p2 = eqx.tree_at(lambda p: p.base, prob, _set_leaves(prob.base, setters, th))
-            return window_residual(p2, uu, vv, {**w, "pos0": p0}, fwd)[0]
+            return window_residual(p2, uu, vv, w, fwd)[0]
 
         p2 = eqx.tree_at(lambda p: p.base, prob, _set_leaves(prob.base, setters, theta))
         r, ok = window_residual(p2, u, v, w, fwd)
-        A, B, C, E = jax.jacfwd(f, argnums=(0, 1, 2, 3))(u, v, w["pos0"], theta)
-        return r, A, B, C, E, ok
+        A, B, E = jax.jacfwd(f, argnums=(0, 1, 2))(u, v, theta)
+        return r, A, B, E, ok
 
     return _map(one, V, W)
 
 
 def score_jacobians(prob, u, V, W: WindowSet, setters):
-    """r (K, m), A (K, m, P), B (K, m, 2), C (K, m, 2), E (K, m, J), ok (K,)."""
+    """r (K, m), A = dr/du (K, m, P), B = dr/dV (K, m, N: rates, start-position offsets),
+    E = dr/dtheta (K, m, J: every candidate column at its off value), ok (K,)."""
     n_theta = sum(int(np.prod(s)) if s else 1 for _, s, _ in setters)
     theta = jnp.zeros((n_theta,))
     setters = tuple((k, tuple(s), float(o)) for k, s, o in setters)
@@ -308,9 +327,9 @@ def _orth(X, tol=1e-10):
     return U[:, keep]
 
 
-def project(r, A, B, C, E, n_samples):
-    """Residual and candidate columns with the globals (A) and every window's four initial
-    conditions (B: rates, C: positions) projected out; all arrays already whitened.
+def project(r, A, B, E, n_samples):
+    """Residual and candidate columns with the globals (A) and every window's initial
+    conditions (B: rates and start-position offsets) projected out; all already whitened.
 
     Returns:
         rt (K, m), Et (K, m, J): projected; dof: residual degrees of freedom.
@@ -319,7 +338,7 @@ def project(r, A, B, C, E, n_samples):
     At, Et, rt = np.empty_like(A), np.empty_like(E), np.empty_like(r)
     nuis = 0
     for k in range(K):
-        Q = _orth(np.concatenate([B[k], C[k]], axis=1))
+        Q = _orth(B[k])
         nuis += Q.shape[1]
         At[k] = A[k] - Q @ (Q.T @ A[k])
         Et[k] = E[k] - Q @ (Q.T @ E[k])
@@ -594,12 +613,13 @@ def _groups(d: dict) -> dict:
     }
 
 
-def where_analysis(W, model_ch, rt, noise: NoiseModel, scale, ds, spec, freqs, opts, rate,
-                   roles):
+def where_analysis(W, W_noise, model_ch, rt, noise: NoiseModel, scale, ds, spec, freqs, opts,
+                   rate, roles):
     """Per run and channel: gap, noise floor, harmonics, phase of the cycle, noise tests.
 
-    `rt` is the whitened, projected residual (each channel block holds its scored samples
-    first, in time order): white with unit variance if the residual is noise alone.
+    `rt` is the whitened, projected residual on `W_noise` (W with the start of each window
+    masked; each channel block holds its scored samples first, in time order): white with
+    unit variance if the residual is noise alone.
     """
     out = []
     lags = opts["ljung_box_lags"]
@@ -623,14 +643,15 @@ def where_analysis(W, model_ch, rt, noise: NoiseModel, scale, ds, spec, freqs, o
                 res = model_ch[c][k][m] - data
                 res_all.append(res)
                 sig_all.append(data)
-                pr = rt[k, ci * n : ci * n + int(m.sum())]
+                mn = W_noise.mask[k, ci] > 0
+                pr = rt[k, ci * n : ci * n + int(mn.sum())]
                 q_total += ljung_box(pr, lags)
                 dof_total += lags
                 e2 = float(np.sum((res - res.mean()) ** 2))
                 for name, v in _harmonic_shares(W.t[k][m], res, f, rate).items():
                     h_pow[name] = h_pow.get(name, 0.0) + v * e2
                 # whitened residual against the ram, lags 0 .. one period
-                ram = W.ram[k][m] - W.ram[k][m].mean()
+                ram = W.ram[k][mn] - W.ram[k][mn].mean()
                 L = int(min(max(rate / max(f, 1e-3), 2), 50, ram.size // 4))
                 n_lags = max(n_lags, L + 1)
                 nr = float(np.dot(ram, ram))
@@ -721,11 +742,12 @@ def where_analysis(W, model_ch, rt, noise: NoiseModel, scale, ds, spec, freqs, o
 
 def score_candidates(cands, base_prob, u, V, W, log=print):
     """One forward-mode pass over every window at the fitted baseline: the residual and its
-    Jacobians w.r.t. the baseline's fitted leaves (A), nuisance rates (B), initial positions
-    (C) and every candidate column (E, each amplitude leaf at its off value).
+    Jacobians w.r.t. the baseline's fitted leaves (A), the windows' nuisance (B: rates and
+    start-position offsets) and every candidate column (E, each amplitude leaf at its off
+    value).
 
     Returns:
-        r, A, B, C, E, ok (see `score_jacobians`) and one (candidate, grid value) per column.
+        r, A, B, E, ok (see `score_jacobians`) and one (candidate, grid value) per column.
     """
     model, effects0 = fixed_model(base_prob, u)
     effects = list(effects0)
@@ -836,12 +858,22 @@ class Outcome:
     V: np.ndarray
 
 
-def _fit_and_judge(name, prob, start, W_train, W_test, spec, iterations, ds, log):
+def _nuisance0(W: WindowSet, n_state: int) -> np.ndarray:
+    """Starting nuisance of every diagnosis window: the two rate estimates, zero offsets of
+    the two measured start positions (whose sensor noise would otherwise leave a transient
+    in every window), then zero initial effect states."""
+    return np.concatenate([W.rate0, np.zeros((W.rate0.shape[0], 2 + n_state))], axis=1)
+
+
+def _fit_and_judge(name, prob, start, W_train, W_test, spec, iterations, ds, log, n_state=0):
     t0 = time.perf_counter()
     sp = dataclasses.replace(spec, max_iterations=iterations)
-    res = run_lm(prob, start, W_train, sp)
+    u0 = np.asarray(prob.from_params(jnp.asarray(start)))
+    state = LMState(u=u0, V=_nuisance0(W_train, n_state), lam=1e-2, iteration=0,
+                    cost=math.nan, history=[])
+    res = run_lm(prob, start, W_train, sp, state=state)
     u = res.state.u
-    ev = evaluate(prob, u, W_test)
+    ev = evaluate(prob, u, W_test, V=_nuisance0(W_test, n_state))
     r, _ = residuals(prob, jnp.asarray(u), jnp.asarray(ev.V), window_arrays(W_test))
     rss = float(np.sum(np.asarray(r) ** 2))
     n = int(W_test.mask.sum())
@@ -894,7 +926,16 @@ def refit_candidate(c, col, base_model, base_keys, base_vals, spec, prep_like, W
         start.append(float(np.clip(g, e.lo * 1.01, e.hi / 1.01)))
     prob = _problem(base_model, effects, keys, bounds, prep_like, options)
     return _fit_and_judge(
-        c.name, prob, np.asarray(start), W_train, W_test, spec, opts["refit_iterations"], ds, log
+        c.name,
+        prob,
+        np.asarray(start),
+        W_train,
+        W_test,
+        spec,
+        opts["refit_iterations"],
+        ds,
+        log,
+        n_state=c.state_nuisance,
     )
 
 
@@ -929,7 +970,9 @@ def split_test(prep, ds, opts):
 # The whole diagnosis
 
 
-def diagnose(cfg, spec: FitSpec, ds, *, fitted=None, log=print, opts=None, only=None) -> dict:
+def diagnose(
+    cfg, spec: FitSpec, ds, *, fitted=None, log=print, opts=None, only=None, refit=True
+) -> dict:
     """Run the diagnosis; return the JSON document (docs/diagnose.md), with the arrays the
     report's figures need under the private key "_arrays".
 
@@ -939,6 +982,8 @@ def diagnose(cfg, spec: FitSpec, ds, *, fitted=None, log=print, opts=None, only=
         log: progress sink (one line per call).
         opts: options (`parse_options`), default `DEFAULTS`.
         only: restrict the catalogue to these candidate names (tests, benchmarks).
+        refit: False stops after the score test (no held-out comparison; a gap is then
+            reported as "unexplained").
     """
     t_start = time.perf_counter()
     opts = dict(DEFAULTS if opts is None else opts)
@@ -952,7 +997,7 @@ def diagnose(cfg, spec: FitSpec, ds, *, fitted=None, log=print, opts=None, only=
     base = baseline_fit(cfg, prep, W_fit, options, fitted=fitted, log=log)
     W_all = concat_windows(W_fit, _cut(spec, ds, prep.heldout_ids, rate, burn))
     log(f"nuisance rates and noise model on {W_all.n_windows} windows of {len(ds.runs)} runs ...")
-    ev_all = evaluate(base.prob, base.u, W_all)
+    ev_all = evaluate(base.prob, base.u, W_all, V=_nuisance0(W_all, 0))
     V_all = ev_all.V
     noise = noise_model(base.prob, base.u, V_all, W_all, freqs, rate, opts, ev_all.model)
 
@@ -962,7 +1007,8 @@ def diagnose(cfg, spec: FitSpec, ds, *, fitted=None, log=print, opts=None, only=
     cands = _effects.catalogue(model0, height=prep.height, grid=grid, fitted_keys=spec.parameters)
     if only is not None:
         cands = [c for c in cands if c.name in only]
-    r, A, B, C, E, ok, col_meta = score_candidates(cands, base.prob, base.u, V_all, W_all, log)
+    W_score = _skip_start(W_all, opts["score_skip_fraction"])
+    r, A, B, E, ok, col_meta = score_candidates(cands, base.prob, base.u, V_all, W_score, log)
     if not np.all(ok):
         bad = sorted({W_all.run_ids[W_all.run[k]] for k in np.flatnonzero(~ok)})
         raise InputError(
@@ -970,15 +1016,15 @@ def diagnose(cfg, spec: FitSpec, ds, *, fitted=None, log=print, opts=None, only=
             f" {', '.join(bad)})",
             where=str(ds.root or ds.name),
         )
-    rw, Aw, Bw, Cw, Ew = whiten(W_all, noise, r, A, B, C, E)
-    rt, Et, dof = project(rw, Aw, Bw, Cw, Ew, int(W_all.mask.sum()))
+    rw, Aw, Bw, Ew = whiten(W_score, noise, r, A, B, E)
+    rt, Et, dof = project(rw, Aw, Bw, Ew, int(W_score.mask.sum()))
     cols, sigma2 = column_stats(rt, Et, dof, col_meta, opts["alpha"])
     ranked = rank_families(cols, cands)
 
     # ---- where
     scale = np.asarray(prep.scale)
     where_all = where_analysis(
-        W_all, ev_all.model, rt, noise, scale, ds, spec, freqs, opts, rate, roles
+        W_all, W_score, ev_all.model, rt, noise, scale, ds, spec, freqs, opts, rate, roles
     )
     noise_ok = all(not e["model_error"] for e in where_all)
     any_sig = any(c["significant"] for c in ranked)
@@ -990,7 +1036,7 @@ def diagnose(cfg, spec: FitSpec, ds, *, fitted=None, log=print, opts=None, only=
     outcomes: dict = {}
     before = None
     noise_rss_test = None
-    if not noise_ok or any_sig:
+    if refit and (not noise_ok or any_sig):
         log(f"refits on {len(train_ids)} runs, judged on held-out {', '.join(test_ids)} ...")
         before = _fit_and_judge(
             "baseline",
@@ -1043,9 +1089,11 @@ def diagnose(cfg, spec: FitSpec, ds, *, fitted=None, log=print, opts=None, only=
         }
         if o is not None:
             k_extra = 1 + len(cand.extra)
+            # the per-window initial effect states fitted on the held-out windows count too
+            k_pen = k_extra + cand.state_nuisance * W_test.n_windows
             ex_after = max(o.rss - noise_rss_test, 0.0)
             frac = (excess_before - ex_after) / excess_before if excess_before > 0 else 0.0
-            crit = o.n * math.log(before.rss / max(o.rss, 1e-300)) - k_extra * math.log(o.n)
+            crit = o.n * math.log(before.rss / max(o.rss, 1e-300)) - k_pen * math.log(o.n)
             fitted_leaves = {}
             for lf in (cand.amplitude, *cand.extra):
                 key = lf.key if cand.is_model_leaf else lf.at(0)
@@ -1056,6 +1104,7 @@ def diagnose(cfg, spec: FitSpec, ds, *, fitted=None, log=print, opts=None, only=
                     "heldout_rss_ratio": o.rss / before.rss,
                     "penalised_improvement": crit,
                     "added_parameters": k_extra,
+                    "penalised_parameters": k_pen,
                     "fitted": fitted_leaves,
                     "baseline_refitted": {short_name(k): o.params[k] for k in spec.parameters},
                     "heldout_by_band_after": o.by_band,
@@ -1066,7 +1115,9 @@ def diagnose(cfg, spec: FitSpec, ds, *, fitted=None, log=print, opts=None, only=
         before is not None and excess_before > opts["min_excess_fraction"] * before.rss
     )
     chosen = []
-    if noise_ok and not any_sig:
+    if noise_ok and (not any_sig or not gap_on_test):
+        # white residuals, and no score significant, or significant scores that the held-out
+        # runs do not confirm (their residual power is the noise model's)
         verdict = "no_significant_gap"
     else:
         good = [e for e in ranking if e["refitted"] and e["penalised_improvement"] > 0]

@@ -173,23 +173,19 @@ class RamDelay(Effect):
 
 
 class TimeBase(Effect):
-    """The ram record runs on a time base scaled by kappa = 1 + eps against the responses:
-    within a window the head sees r(t0 + kappa (t - t0)). State: a clock, t - t0."""
+    """The ram record runs on a time base scaled by kappa = 1 + eps against the responses
+    (both recorded from t = 0): at time t the head sees the recorded ram at kappa t. Within a
+    window that is a delay growing with the window's start time plus a slight frequency
+    error. (At eps != 0 the first eps t0 seconds of a window read the ram trace extrapolated.)
+    """
 
     kappa: jax.Array = eqx.field(converter=_f)  # 1, time-scale factor (off at 1)
 
-    def n_states(self) -> int:
-        return 1
-
     def input_shift_from(self, model, a, t, load):
         eps = self.kappa - 1.0
-        r1, rd1 = load.input(t + eps * a[0])
+        r1, rd1 = load.input(t + eps * t)
         r0, rd0 = load.input(t)
         return r1 - r0, self.kappa * rd1 - rd0
-
-    def terms(self, model, kin, a, F_h, F_c):
-        z = _zero()
-        return EffectTerms(z, z, z, z, z, jnp.ones((1,)))
 
 
 class SensorLag(Effect):
@@ -268,6 +264,9 @@ class Candidate:
         extra: leaves refitted with it (a mode's frequency).
         grid: for modes: the frequencies (Hz) at which the score test is run.
         make: builds the effect (None for model leaves): make(amplitude_leaf, grid_values).
+        state_nuisance: initial values of the effect's first extra states that a refit
+            treats as per-window nuisance parameters, like the rates (a mode's deflection and
+            its rate, which no sensor sees).
     """
 
     name: str
@@ -277,6 +276,7 @@ class Candidate:
     extra: tuple = ()
     grid: tuple = ()
     make: object = None
+    state_nuisance: int = 0
 
     @property
     def is_model_leaf(self) -> bool:
@@ -347,6 +347,7 @@ def catalogue(
             (Leaf("effects[{i}].f_hz", "f_l", "Hz", 0.0, f_lo, f_hi, False),),
             grid,
             lambda m, f: LinkMode(m, f),
+            2,
         ),
         Candidate(
             "head_mode",
@@ -357,6 +358,7 @@ def catalogue(
             (Leaf("effects[{i}].f_hz", "f_s", "Hz", 0.0, f_lo, f_hi, False),),
             grid,
             lambda m, f: HeadMode(m, f),
+            2,
         ),
     ]
 
@@ -418,7 +420,7 @@ def catalogue(
             "time_base",
             "time-base error of the ram record",
             "the ram channel's time axis is scaled by (1 + eps) against the responses",
-            Leaf("effects[{i}].kappa", "eps", "1", 1.0, 0.97, 1.03, False, 1.0),
+            Leaf("effects[{i}].kappa", "eps", "1", 1.0, 0.995, 1.005, False, 1.0),
             make=lambda x, _=None: TimeBase(x),
         ),
         Candidate(
