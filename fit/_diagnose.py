@@ -939,6 +939,27 @@ def refit_candidate(c, col, base_model, base_keys, base_vals, spec, prep_like, W
     )
 
 
+def refit_validity(c, o: Outcome, W_test: WindowSet, freqs) -> str | None:
+    """None for a genuine refit; else why its held-out improvement cannot be credited to the
+    effect: its amplitude ended at a bound, or (modes) the initial deflections fitted on the
+    held-out windows exceed what the base motion could excite (10 x the resonant response
+    (2 pi f)^2 A / (2 zeta w^2) to the window's largest excitation harmonic of amplitude A:
+    with a tiny modal mass, a huge free oscillation per window fits anything)."""
+    a = c.amplitude
+    leaf = o.params[a.key if c.is_model_leaf else a.at(0)]
+    if leaf <= a.lo * 1.05 or leaf >= a.hi / 1.05:
+        return f"{a.name} ended at its bound"
+    if c.state_nuisance:
+        w = 2 * np.pi * o.params[c.extra[0].at(0)]
+        for k in range(W_test.n_windows):
+            amp = float(np.max(np.abs(W_test.target[k]))) + 1e-12
+            f = freqs[W_test.run_ids[W_test.run[k]]]
+            q_max = 10.0 * (2 * np.pi * f) ** 2 * amp / (2 * _effects.MODE_ZETA * w**2)
+            if abs(o.V[k, 4]) > q_max or abs(o.V[k, 5]) > w * q_max:
+                return "initial mode deflection fitted beyond what the excitation drives"
+    return None
+
+
 def split_test(prep, ds, opts):
     """Training and test runs for the refit comparison.
 
@@ -1069,6 +1090,7 @@ def diagnose(
     for col in ranked:
         cand = _effects.by_name(cands, col["effect"])
         o = outcomes.get(cand.name)
+        invalid = refit_validity(cand, o, W_test, freqs) if o is not None else None
         entry = {
             "effect": cand.name,
             "title": cand.title,
@@ -1108,6 +1130,8 @@ def diagnose(
                     "fitted": fitted_leaves,
                     "baseline_refitted": {short_name(k): o.params[k] for k in spec.parameters},
                     "heldout_by_band_after": o.by_band,
+                    "valid": invalid is None,
+                    "invalid_because": invalid,
                 }
             )
         ranking.append(entry)
@@ -1120,7 +1144,9 @@ def diagnose(
         # runs do not confirm (their residual power is the noise model's)
         verdict = "no_significant_gap"
     else:
-        good = [e for e in ranking if e["refitted"] and e["penalised_improvement"] > 0]
+        good = [
+            e for e in ranking if e["refitted"] and e["valid"] and e["penalised_improvement"] > 0
+        ]
         good.sort(key=lambda e: -e["penalised_improvement"])
         best = good[0] if good else None
         if (
@@ -1134,7 +1160,11 @@ def diagnose(
             verdict = "unexplained"
     # refitted first (by penalised held-out improvement), then the rest by score
     ranking.sort(
-        key=lambda e: (0, -e["penalised_improvement"]) if e["refitted"] else (1, -e["score"])
+        key=lambda e: (
+            (0 if e["valid"] else 1, -e["penalised_improvement"])
+            if e["refitted"]
+            else (2, -e["score"])
+        )
     )
     after = outcomes.get(chosen[0]) if chosen else None
     where_sig = sorted((e for e in where_all if e["model_error"]), key=lambda e: -e["excess_gap"])
