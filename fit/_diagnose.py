@@ -45,7 +45,7 @@ from ._loss import (
     window_channels,
     window_residual,
 )
-from ._optimise import FitFailed, LMState
+from ._optimise import FitFailed, LMState, fit_nuisance
 from ._run import (
     band_gaps,
     evaluate,
@@ -858,6 +858,62 @@ class Outcome:
     V: np.ndarray
 
 
+NUISANCE_ITERATIONS = 20  # per-window refinement of the nuisance with the globals fixed
+
+
+def harmonic_rates(W: WindowSet, freqs) -> np.ndarray:
+    """Start-rate estimates (K, 2) of frame_m and head_rel_m from a least-squares fit of
+    each window's data by harmonics of f / 2 (to 4 f) and a line, differentiated at the
+    window's start: better than a local polynomial when a window holds few samples per
+    period."""
+    out = np.array(W.rate0, dtype=float)
+    for k in range(W.n_windows):
+        f = freqs[W.run_ids[W.run[k]]]
+        t = W.t[k] - W.t[k][0]
+        for j, c in enumerate(("frame_m", "head_rel_m")):
+            if c not in W.channels:
+                continue
+            ci = W.channels.index(c)
+            m = W.mask[k, ci] > 0
+            cols, dcols = [np.ones_like(t), t], [0.0, 1.0]
+            for h in (0.5, 1.0, 1.5, 2.0, 3.0, 4.0):
+                w = 2 * np.pi * h * f
+                if h * f < 0.4 / (t[1] - t[0]) and len(cols) + 2 < m.sum() / 3:
+                    cols += [np.cos(w * t), np.sin(w * t)]
+                    dcols += [0.0, w]
+            X = np.stack(cols, axis=1)
+            coef, *_ = np.linalg.lstsq(X[m], W.target[k, ci][m], rcond=None)
+            out[k, j] = float(np.dot(coef, dcols))
+    return out
+
+
+def _best_start(prob, u, W: WindowSet, starts):
+    """Per window, the starting nuisance (of several) with the smallest residual."""
+    Wa = window_arrays(W)
+    best, cost = None, None
+    for V in starts:
+        r, ok = residuals(prob, jnp.asarray(u), jnp.asarray(V), Wa)
+        c = np.where(np.asarray(ok), np.sum(np.asarray(r) ** 2, axis=1), np.inf)
+        if best is None:
+            best, cost = np.array(V), c
+        else:
+            better = c < cost
+            best[better], cost[better] = np.asarray(V)[better], c[better]
+    return best
+
+
+def _evaluate(prob, u, W: WindowSet, V0, freqs=None):
+    """`fit._run.evaluate` from the better of two rate estimates per window, after a longer
+    refinement of the per-window nuisance (4 or more per window here; in impacting regimes
+    the default 8 steps can stop short)."""
+    if freqs is not None:
+        V1 = np.array(V0)
+        V1[:, :2] = harmonic_rates(W, freqs)
+        V0 = _best_start(prob, u, W, [V0, V1])
+    V = fit_nuisance(prob, u, V0, window_arrays(W), iterations=NUISANCE_ITERATIONS)
+    return evaluate(prob, u, W, V=V, refine=False)
+
+
 def _nuisance0(W: WindowSet, n_state: int) -> np.ndarray:
     """Starting nuisance of every diagnosis window: the two rate estimates, zero offsets of
     the two measured start positions (whose sensor noise would otherwise leave a transient
@@ -865,15 +921,21 @@ def _nuisance0(W: WindowSet, n_state: int) -> np.ndarray:
     return np.concatenate([W.rate0, np.zeros((W.rate0.shape[0], 2 + n_state))], axis=1)
 
 
-def _fit_and_judge(name, prob, start, W_train, W_test, spec, iterations, ds, log, n_state=0):
+def _fit_and_judge(
+    name, prob, start, W_train, W_test, spec, iterations, ds, log, n_state=0, freqs=None
+):
     t0 = time.perf_counter()
     sp = dataclasses.replace(spec, max_iterations=iterations)
     u0 = np.asarray(prob.from_params(jnp.asarray(start)))
-    state = LMState(u=u0, V=_nuisance0(W_train, n_state), lam=1e-2, iteration=0,
-                    cost=math.nan, history=[])
+    V0 = _nuisance0(W_train, n_state)
+    if freqs is not None:
+        V1 = np.array(V0)
+        V1[:, :2] = harmonic_rates(W_train, freqs)
+        V0 = _best_start(prob, u0, W_train, [V0, V1])
+    state = LMState(u=u0, V=V0, lam=1e-2, iteration=0, cost=math.nan, history=[])
     res = run_lm(prob, start, W_train, sp, state=state)
     u = res.state.u
-    ev = evaluate(prob, u, W_test, V=_nuisance0(W_test, n_state))
+    ev = _evaluate(prob, u, W_test, _nuisance0(W_test, n_state), freqs)
     r, _ = residuals(prob, jnp.asarray(u), jnp.asarray(ev.V), window_arrays(W_test))
     rss = float(np.sum(np.asarray(r) ** 2))
     n = int(W_test.mask.sum())
@@ -899,7 +961,7 @@ def _fit_and_judge(name, prob, start, W_train, W_test, spec, iterations, ds, log
 
 
 def refit_candidate(c, col, base_model, base_keys, base_vals, spec, prep_like, W_train, W_test,
-                    ds, opts, options, log):
+                    ds, opts, options, log, freqs=None):
     """Refit the baseline parameters together with candidate `c` (started from its one-step
     estimate at the best grid value) on W_train; judge on W_test."""
     keys = list(base_keys)
@@ -936,6 +998,7 @@ def refit_candidate(c, col, base_model, base_keys, base_vals, spec, prep_like, W
         ds,
         log,
         n_state=c.state_nuisance,
+        freqs=freqs,
     )
 
 
@@ -1018,7 +1081,7 @@ def diagnose(
     base = baseline_fit(cfg, prep, W_fit, options, fitted=fitted, log=log)
     W_all = concat_windows(W_fit, _cut(spec, ds, prep.heldout_ids, rate, burn))
     log(f"nuisance rates and noise model on {W_all.n_windows} windows of {len(ds.runs)} runs ...")
-    ev_all = evaluate(base.prob, base.u, W_all, V=_nuisance0(W_all, 0))
+    ev_all = _evaluate(base.prob, base.u, W_all, _nuisance0(W_all, 0), freqs)
     V_all = ev_all.V
     noise = noise_model(base.prob, base.u, V_all, W_all, freqs, rate, opts, ev_all.model)
 
@@ -1069,6 +1132,7 @@ def diagnose(
             opts["refit_iterations"],
             ds,
             log,
+            freqs=freqs,
         )
         noise_test = noise_model(
             before.prob, before.u, before.V, W_test, freqs, rate, opts, before.model_ch
@@ -1079,7 +1143,7 @@ def diagnose(
             try:
                 outcomes[cand.name] = refit_candidate(
                     cand, col, model0, spec.parameters, base.values, spec, prep, W_train,
-                    W_test, ds, opts, options, log,
+                    W_test, ds, opts, options, log, freqs,
                 )
             except FitFailed as e:
                 log(f"  {cand.name}: refit failed ({e})")

@@ -1,0 +1,233 @@
+"""fit._diagnose and `python -m fit diagnose`: the score test finds a planted effect, a null
+dataset is consistent with noise, the command's JSON and report, bad input."""
+
+import copy
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+import pantojax as pj
+from fit import _diagnose as D
+from fit import _effects as E
+from fit.__main__ import main
+from fit._spec import parse_fit_spec
+
+SHIPPED = Path(__file__).resolve().parent.parent / "configs" / "bs129.yaml"
+FREQS = (5.0, 9.0, 13.0, 16.0)
+NOISE_M = 1.5e-5
+
+
+def _dataset(root: Path, effects=(), seed=0) -> Path:
+    """Four short model-made runs (ideal sine ram slightly off the nominal frequency, white
+    noise on every channel, the ram's included), written in the contract format."""
+    model = pj.load_config("bs129.yaml").model
+    rng = np.random.default_rng(seed)
+    f = np.asarray(FREQS) + rng.uniform(-0.1, 0.1, len(FREQS))
+    ph = rng.uniform(0, 2 * np.pi, len(FREQS))
+    sim = pj.sweep(
+        model,
+        frequencies=f,
+        amplitudes=0.0015,
+        phases=ph,
+        height=2.0,
+        duration=2.4,
+        sample_rate=200.0,
+        effects=effects,
+    )
+    t = np.asarray(sim.ts)[0]
+    runs = []
+    for i, fn in enumerate(FREQS):
+        ch = {
+            c: np.asarray(sim.channels[c][i]) + rng.normal(0, NOISE_M, t.shape)
+            for c in ("ram_m", "head_rel_m", "frame_m")
+        }
+        runs.append(dict(id=f"f{int(fn):02d}", frequency_hz=fn, t_s=t, channels=ch))
+    return pj.write_dataset(
+        root,
+        "diag-test",
+        runs,
+        description="model-made test data",
+        synthetic=True,
+        provenance="tests/test_diagnose.py",
+        operating_height_m=2.0,
+    )
+
+
+def _config(tmp: Path, data: Path, **diag) -> Path:
+    doc = yaml.safe_load(SHIPPED.read_text())
+    doc["fit"]["dataset"] = str(data)
+    doc["fit"]["split"] = {"heldout_hz": [], "fit_max_hz": 100.0}
+    doc["fit"]["windows"] = {"length_s": 0.3, "per_run": 1, "skip_s": 1.2}
+    doc["fit"]["optimiser"] = {"max_iterations": 3, "tolerance": 1e-6}
+    doc["diagnose"] = {"burn_in_s": 0.4, "refit_iterations": 4, "test_hz": [9.0, 16.0], **diag}
+    p = tmp / "diag.yaml"
+    p.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return p
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _small_chunks():
+    """Four windows per compiled call (the tests have four): the default 16 would pad them."""
+    import fit._loss
+
+    old, fit._loss.CHUNK = fit._loss.CHUNK, 4
+    yield
+    fit._loss.CHUNK = old
+
+
+@pytest.fixture(scope="module")
+def null_case(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("null")
+    data = _dataset(tmp / "data", seed=1)
+    return _config(tmp, data), data
+
+
+@pytest.fixture(scope="module")
+def planted_case(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("planted")
+    data = _dataset(tmp / "data", effects=(E.LinkMode(3.0, 14.0, 0.05),), seed=2)
+    return _config(tmp, data), data
+
+
+def _run_diagnose(cfg_path, **kw):
+    cfg = pj.load_config(cfg_path)
+    spec = parse_fit_spec(cfg)
+    ds = pj.load_dataset(spec.dataset)
+    return D.diagnose(cfg, spec, ds, opts=D.parse_options(cfg), log=lambda m: None, **kw)
+
+
+def test_score_test_ranks_planted_effect_first(planted_case):
+    cfg_path, _ = planted_case
+    doc = _run_diagnose(cfg_path, refit=False)
+    top = doc["ranking"][0]
+    assert top["effect"] == "link_mode" and top["significant"]
+    assert top["score"] > 3 * doc["ranking"][1]["score"]
+    assert 10.0 <= top["best_grid_hz"] <= 20.0
+    assert top["one_step"]["value"] > 0  # the admissible sign: a positive modal mass
+    assert not doc["noise"]["consistent_with_noise"]
+    assert doc["where"] and doc["where"][0]["frequency_hz"] in (13.0, 16.0)
+
+
+def test_null_dataset_has_no_significant_gap(null_case):
+    cfg_path, _ = null_case
+    doc = _run_diagnose(cfg_path)
+    assert doc["verdict"] == "no_significant_gap"
+    assert doc["chosen"] == [] and doc["where"] == []
+    assert not any(e["significant"] for e in doc["ranking"])
+    assert doc["noise"]["consistent_with_noise"]
+    # the noise model recovers the sensors' noise (white, 15 um) within 20 %
+    for e in doc["gap_map"]:
+        assert e["noise_m"]["sensor"] == pytest.approx(NOISE_M, rel=0.2)
+        assert e["noise_m"]["ram_sensor"] == pytest.approx(NOISE_M, rel=0.2)
+        assert e["excess_gap"] < 3 * e["noise_floor"]
+
+
+def test_command_json_end_to_end(null_case, tmp_path, capsys):
+    cfg_path, data = null_case
+    out = tmp_path / "report"
+    rc = main(["diagnose", "--config", str(cfg_path), "--data", str(data), "--json",
+               "--quiet", "--out", str(out)])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    doc = json.loads(captured.out)  # stdout holds the one document and nothing else
+    for key in ("verdict", "where", "ranking", "chosen", "heldout_gap_before",
+                "heldout_gap_after"):
+        assert key in doc
+    assert doc["verdict"] in ("explained", "unexplained", "no_significant_gap")
+    assert {e["effect"] for e in doc["ranking"]} == set(E.NAMES)
+    for e in doc["ranking"]:
+        assert {"effect", "score", "heldout_gap_before", "heldout_gap_after"} <= set(e)
+        assert math.isfinite(e["score"])
+    assert (out / "report.md").is_file() and (out / "diagnosis.json").is_file()
+    assert json.loads((out / "diagnosis.json").read_text())["verdict"] == doc["verdict"]
+    assert "figures" in doc and all((out / f).is_file() for f in doc["figures"])
+    text = (out / "report.md").read_text()
+    assert "## Where" in text and "## Which" in text and "## How far" in text
+    # the report folder is never overwritten without being asked
+    rc = main(["diagnose", "--config", str(cfg_path), "--out", str(out), "--quiet"])
+    assert rc == 2
+    assert "exists and is not empty" in capsys.readouterr().err
+
+
+def _one_error(capsys, argv):
+    rc = main(argv)
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "Traceback" not in err
+    lines = [line for line in err.splitlines() if line.startswith("error:")]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+def test_bad_input_paths_exit_2_with_one_line(null_case, tmp_path, capsys):
+    cfg_path, data = null_case
+    line = _one_error(capsys, ["diagnose", "--config", str(cfg_path), "--data",
+                               str(tmp_path / "missing")])
+    assert "missing" in line and "dataset not found" in line
+    line = _one_error(capsys, ["diagnose", "--config", str(tmp_path / "nope.yaml")])
+    assert "config file not found" in line
+    line = _one_error(capsys, ["diagnose", "--config", str(cfg_path), "--fitted",
+                               str(tmp_path / "fitted.json")])
+    assert "fitted.json" in line
+    line = _one_error(capsys, ["diagnose", "--config", str(cfg_path), "--only", "air_drag"])
+    assert "--only" in line and "air_drag" in line
+    line = _one_error(capsys, ["diagnose", "--bogus"])
+    assert "unrecognized arguments" in line
+    bad = yaml.safe_load(Path(cfg_path).read_text())
+    bad["diagnose"]["explained_fraction"] = 1.5
+    p = tmp_path / "bad.yaml"
+    p.write_text(yaml.safe_dump(bad))
+    line = _one_error(capsys, ["diagnose", "--config", str(p)])
+    assert "diagnose.explained_fraction" in line and "1.5" in line
+    bad = copy.deepcopy(bad)
+    bad["diagnose"] = {"alpah": 0.01}
+    p.write_text(yaml.safe_dump(bad))
+    line = _one_error(capsys, ["diagnose", "--config", str(p)])
+    assert "diagnose.alpah" in line
+
+
+def test_fitted_json_errors(null_case, tmp_path):
+    cfg_path, _ = null_case
+    spec = parse_fit_spec(pj.load_config(cfg_path))
+    f = tmp_path / "fitted.json"
+    f.write_text("{not json")
+    with pytest.raises(pj.InputError, match="not valid JSON"):
+        D.fitted_values(str(f), spec)
+    f.write_text(json.dumps({"parameters": {"K_h": {"value": 9580.0}}}))
+    with pytest.raises(pj.InputError, match="no value for head.B_h"):
+        D.fitted_values(str(f), spec)
+    vals = {k: {"key": k, "value": spec.start[k]} for k in spec.parameters}
+    vals["head.K_h"]["value"] = 1e9
+    f.write_text(json.dumps({"parameters": vals}))
+    with pytest.raises(pj.InputError, match="outside the config's bounds"):
+        D.fitted_values(str(f), spec)
+
+
+def test_statistics_helpers():
+    # chi2 tails: exact for 1 and 2 dof, Wilson-Hilferty beyond
+    assert D.chi2_sf(3.841458820694124, 1) == pytest.approx(0.05, rel=1e-9)
+    assert D.chi2_sf(5.991464547107979, 2) == pytest.approx(0.05, rel=1e-9)
+    assert D.chi2_sf(18.307038053275146, 10) == pytest.approx(0.05, abs=1e-3)
+    assert D.chi2_1_isf(0.05) == pytest.approx(3.841458820694124, rel=1e-9)
+    rng = np.random.default_rng(0)
+    x = rng.normal(0, 2.0, 4000)
+    t = np.arange(4000) / 500.0
+    assert D.noise_sigma(x + 0.01 * np.sin(2 * np.pi * 3 * t), 3) == pytest.approx(2.0, rel=0.05)
+    q = [D.chi2_sf(D.ljung_box(rng.normal(size=200), 10), 10) for _ in range(200)]
+    assert 0.005 < np.mean(np.asarray(q) < 0.05) < 0.12  # about 5 % rejections when white
+
+
+@pytest.mark.slow
+def test_planted_effect_is_explained_end_to_end(planted_case):
+    cfg_path, _ = planted_case
+    doc = _run_diagnose(cfg_path)
+    assert doc["verdict"] == "explained" and doc["chosen"] == ["link_mode"]
+    assert doc["heldout_gap_after"] < 0.6 * doc["heldout_gap_before"]
+    top = doc["ranking"][0]
+    assert top["effect"] == "link_mode" and top["explained_fraction"] >= 0.7
+    assert top["fitted"]["m_l"]["value"] == pytest.approx(3.0, rel=0.3)
+    assert top["fitted"]["f_l"]["value"] == pytest.approx(14.0, rel=0.1)

@@ -1,0 +1,163 @@
+"""fit._effects: every candidate is exactly off at its off value (the same vector field bit for
+bit, the same trajectories to solver precision) and has a finite, nonzero first derivative
+of the sensor channels there (checked against central finite differences)."""
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pantojax as pj
+from fit import _effects as E
+from fit._loss import _resolve
+
+HEIGHT = 2.0
+GRID = (9.0, 14.0)
+# A ram that makes the head break away and hit its stops within a second (so impact damping,
+# head friction and the stop law all act), from rest.
+LOAD = pj.RamLoad(pj.Sine(0.004, 7.0))
+TS = np.arange(0.0, 0.8, 1 / 250.0)
+TIGHT = pj.SolverOptions(rtol=1e-9, atol=1e-12, max_steps=200_000)
+FWD = dataclasses.replace(TIGHT, adjoint="forward")
+
+
+@pytest.fixture(scope="module")
+def model():
+    return pj.load_config("bs129.yaml").model
+
+
+@pytest.fixture(scope="module")
+def cands(model):
+    return E.catalogue(model, height=HEIGHT, grid=GRID)
+
+
+def test_catalogue_names_and_order(cands):
+    assert tuple(c.name for c in cands) == E.NAMES
+    for c in cands:
+        a = c.amplitude
+        assert a.lo < a.hi
+        assert a.lo <= a.off < a.hi or (a.one_sided and a.off < a.lo)
+    fitted = E.catalogue(pj.load_config("bs129.yaml").model, height=HEIGHT, grid=GRID,
+                         fitted_keys=("head.B_hc",))
+    assert "head_friction" not in [c.name for c in fitted]
+
+
+def test_mode_grid():
+    g = E.mode_grid(1.0, 20.0, 500.0)
+    assert g[0] == 2.0 and g[-1] <= 32.0 and len(g) == 16
+    assert np.allclose(np.diff(np.log(g)), np.log(1.2), atol=1e-3)
+    assert E.mode_grid(5.0, 5.0, 20.0) == (3.5,)  # capped below a fifth of the sample rate
+
+
+def _all_off(model, cands):
+    """One base holding every candidate at its off value, and the leaves' keys and shapes."""
+    effects, keys = [], []
+    for c in cands:
+        if c.is_model_leaf:
+            keys.append((c.amplitude.key, (), c.amplitude.off))
+        else:
+            eff = c.bank()
+            keys.append((c.amplitude.at(len(effects)), jnp.shape(_resolve(
+                c.amplitude.at(len(effects)))((model, (*effects, eff)))), c.amplitude.off))
+            effects.append(eff)
+    return (model, tuple(effects)), keys
+
+
+def test_vector_field_bitwise_off(model, cands):
+    f0 = pj.make_field(model, LOAD, HEIGHT)
+    y0 = f0.state_from_positions(0.0012, -0.0021, 0.031, -0.052)
+    rng = np.random.default_rng(3)
+    for c in cands:
+        eff = c.bank()
+        effs = () if eff is None else (eff,)
+        f1 = pj.make_field(model, LOAD, HEIGHT, effs)
+        y1 = f1.state_from_positions(0.0012, -0.0021, 0.031, -0.052)
+        # whatever the effect's own states are, the pantograph's rates are unchanged
+        y1 = {"x": y1["x"], "a": jnp.asarray(rng.normal(size=y1["a"].shape)) * 1e-3}
+        for t in (0.0371,):
+            d0, d1 = f0(t, y0, None)["x"], f1(t, y1, None)["x"]
+            assert np.array_equal(np.asarray(d0), np.asarray(d1)), c.name
+
+
+def _channels(base, ts=TS, options=TIGHT, throw=True):
+    model, effects = base
+    sim = pj.simulate(
+        model, LOAD, height=HEIGHT, ts=ts, effects=effects, options=options, throw=throw
+    )
+    return jnp.stack([sim.channels["frame_m"], sim.channels["head_rel_m"]])
+
+
+def test_trajectories_identical_off(model, cands):
+    base, _ = _all_off(model, cands)
+    ref = np.asarray(_channels((model, ())))
+    got = np.asarray(_channels(base))
+    assert np.abs(ref).max() > 1e-3  # the run moves (break-away: head_rel of mm)
+    # the extra states only change the step-size controller's error norm
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-8)
+
+
+@pytest.fixture(scope="module")
+def derivatives(model, cands):
+    base, keys = _all_off(model, cands)
+    sizes = [int(np.prod(s)) if s else 1 for _, s, _ in keys]
+
+    def out(theta):
+        b, i = base, 0
+        for (key, shape, off), n in zip(keys, sizes):
+            b = eqx.tree_at(_resolve(key), b, off + jnp.reshape(theta[i : i + n], shape))
+            i += n
+        return _channels(b, options=FWD, throw=False)
+
+    theta0 = jnp.zeros(sum(sizes))
+    jac = np.asarray(jax.jit(jax.jacfwd(out))(theta0))  # (2, n, J)
+    f = jax.jit(out)
+    return jac, f, theta0, sizes
+
+
+def test_first_derivative_finite_nonzero(cands, derivatives):
+    jac, _, _, sizes = derivatives
+    assert np.all(np.isfinite(jac))
+    j = 0
+    for c, n in zip(cands, sizes):
+        for g in range(n):
+            col = jac[..., j]
+            assert np.abs(col).max() > 0, (c.name, g)
+            j += 1
+
+
+def test_first_derivative_matches_finite_differences(cands, derivatives):
+    jac, f, theta0, sizes = derivatives
+    steps = {
+        "link_mode": 1e-3,
+        "head_mode": 1e-4,
+        "stop_element": 1e-6,
+        "impact_damping": 1.0,
+        "head_friction": 0.01,
+        "frame_friction": 0.01,
+        "ram_delay": 1e-5,
+        "time_base": 1e-5,
+        "sensor_lag_frame": 1e-4,
+        "sensor_lag_head": 1e-4,
+    }
+    j = 0
+    for c, n in zip(cands, sizes):
+        h = steps[c.name]
+        e = np.zeros(theta0.shape)
+        e[j] = h
+        fd = (np.asarray(f(theta0 + e)) - np.asarray(f(theta0 - e))) / (2 * h)
+        col = jac[..., j]
+        scale = np.abs(col).max()
+        assert np.abs(fd - col).max() < 0.05 * scale + 1e-7, c.name
+        j += n
+
+
+def test_signed_and_physical_values(cands):
+    ram = E.by_name(cands, "ram_delay").amplitude
+    assert ram.physical(ram.off) == 0.0 and ram.lo < ram.off < ram.hi
+    tb = E.by_name(cands, "time_base").amplitude
+    assert tb.physical(1.0) == 0.0
+    with pytest.raises(KeyError):
+        E.by_name(cands, "air_drag")
