@@ -1,0 +1,1 @@
+"""Benchmarks: `python -m benchmarks.sweep` (the simulator against scipy and a numba loop)."""
