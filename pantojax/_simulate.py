@@ -57,7 +57,8 @@ class SolverOptions:
     dt0: float = 1e-4
     # Reverse-mode checkpoints per solve (None: diffrax's ~sqrt(2 max_steps), 894 for the
     # default). As many as the run has steps (e.g. 40 000 for 20 s) saves the recomputation:
-    # jax.grad 1.4-2x faster (benchmarks/README.md), for one solver state per checkpoint.
+    # jax.grad 1.5-1.9x faster under jax 0.6 (not under 0.10; benchmarks/README.md), for
+    # one solver state per checkpoint.
     checkpoints: int | None = None
     # How simulate_batch runs a batch: "map" (lax.map, one run after another), "vmap" (in
     # lockstep until the slowest lane finishes) or "auto": map on CPU, where it measured
