@@ -39,3 +39,11 @@ def tree_allclose(x, y, *, rtol: float = 1e-5, atol: float = 1e-8) -> bool:
 def _tree_allclose_fixture():
     """The `tree_allclose` helper as a fixture, for tests that prefer not to import it."""
     return tree_allclose
+
+
+def one_error(err: str) -> str:
+    """The single `error:` line a command printed on stderr for bad input (no traceback)."""
+    assert "Traceback" not in err
+    lines = [line for line in err.splitlines() if line.startswith("error:")]
+    assert len(lines) == 1, err
+    return lines[0]

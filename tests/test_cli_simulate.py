@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import one_error
 
 import pantojax as pj
 from pantojax.__main__ import main
@@ -17,12 +18,6 @@ def _run(capsys, *argv):
     out, err = capsys.readouterr()
     return rc, out, err
 
-
-def _one_error(err: str) -> str:
-    assert "Traceback" not in err
-    lines = [line for line in err.splitlines() if line.startswith("error:")]
-    assert len(lines) == 1, err
-    return lines[0]
 
 
 def test_writes_a_dataset_csv_and_a_json_summary(capsys, tmp_path):
@@ -59,7 +54,7 @@ def test_writes_a_dataset_csv_and_a_json_summary(capsys, tmp_path):
 
     # Nothing a user wrote is overwritten without being asked.
     rc, _, err = _run(capsys, *GRID, "--out", str(out))
-    assert rc == 2 and "--out" in _one_error(err) and "exists" in err
+    assert rc == 2 and "--out" in one_error(err) and "exists" in err
     rc, stdout, _ = _run(capsys, *GRID, "--out", str(out), "--overwrite", "--freq", "3")
     assert rc == 0 and "wrote" in stdout
     assert "sine 0.005 m at 3 Hz" in out.read_text()
@@ -94,7 +89,7 @@ def test_bad_values_are_one_line_errors(capsys, tmp_path, argv, flag, says):
     out = tmp_path / "x.csv"
     rc, stdout, err = _run(capsys, *argv, "--out", str(out), "--json")
     assert rc == 2 and stdout == ""
-    line = _one_error(err)
+    line = one_error(err)
     assert flag in line and says in line
     assert not out.exists()
 
@@ -136,7 +131,7 @@ def test_bad_ram_trace_names_file_and_line(capsys, tmp_path, content, says):
     trace.write_text(content)
     rc, _, err = _run(capsys, "--ram-trace", str(trace))
     assert rc == 2
-    line = _one_error(err)
+    line = one_error(err)
     assert str(trace) in line and says in line
 
 
@@ -145,4 +140,4 @@ def test_solver_failure_writes_nothing(capsys, tmp_path):
     rc, stdout, err = _run(capsys, *GRID, "--max-steps", "20", "--out", str(out), "--json")
     assert rc == 1 and not out.exists()
     assert json.loads(stdout)["status"] == "max_steps reached"
-    assert "raise --max-steps" in _one_error(err)
+    assert "raise --max-steps" in one_error(err)

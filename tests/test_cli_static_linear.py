@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import one_error
 
 from pantojax.__main__ import main
 
@@ -18,13 +19,6 @@ def _run(capsys, *argv):
     out, err = capsys.readouterr()
     return rc, out, err
 
-
-def _one_error(err: str) -> str:
-    """stderr holds exactly one 'error:' line (argparse may add its usage above it)."""
-    assert "Traceback" not in err
-    lines = [line for line in err.splitlines() if line.startswith("error:")]
-    assert len(lines) == 1, err
-    return lines[0]
 
 
 def test_static_json(capsys):
@@ -94,7 +88,7 @@ def test_linear_default_heights_table(capsys):
 def test_unreachable_height(capsys, command, value):
     rc, out, err = _run(capsys, command, "--heights", "2.0", value, "--json")
     assert rc == 2 and out == ""
-    line = _one_error(err)
+    line = one_error(err)
     assert "--heights" in line and f"{float(value):g} m" in line and "reachable" in line
 
 
@@ -102,19 +96,19 @@ def test_unreachable_height(capsys, command, value):
 def test_non_number_height(capsys, command):
     rc, out, err = _run(capsys, command, "--heights", "two")
     assert rc == 2 and out == ""
-    line = _one_error(err)
+    line = one_error(err)
     assert "--heights" in line and "'two'" in line
 
 
 @pytest.mark.parametrize("argv", [["0.5", "3", "1"], ["0.5", "3", "2.5"], ["3", "0.5", "10"]])
 def test_bad_range(capsys, argv):
     rc, _, err = _run(capsys, "static", "--range", *argv)
-    assert rc == 2 and "--range" in _one_error(err)
+    assert rc == 2 and "--range" in one_error(err)
 
 
 def test_heights_and_range_exclusive(capsys):
     rc, _, err = _run(capsys, "static", "--heights", "1", "--range", "1", "2", "3")
-    assert rc == 2 and "not allowed" in _one_error(err)
+    assert rc == 2 and "not allowed" in one_error(err)
 
 
 @pytest.mark.parametrize("command", ["static", "linear"])
@@ -126,10 +120,10 @@ def test_bad_config(capsys, tmp_path, command):
     path.write_text(yaml.safe_dump(bad))
     rc, out, err = _run(capsys, command, "--config", str(path), "--json")
     assert rc == 2 and out == ""
-    line = _one_error(err)
+    line = one_error(err)
     assert str(path) in line and "K_hh" in line and "'K_h'" in line
     rc, _, err = _run(capsys, command, "--config", "no-such-config.yaml")
-    assert rc == 2 and "no-such-config.yaml" in _one_error(err)
+    assert rc == 2 and "no-such-config.yaml" in one_error(err)
 
 
 @pytest.mark.parametrize("command", ["static", "linear"])
@@ -141,7 +135,7 @@ def test_plot_written_and_not_overwritten(capsys, tmp_path, command):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     before = png.read_bytes()
     rc, _, err = _run(capsys, command, "--heights", "1", "2", "3", "--plot", str(png))
-    assert rc == 2 and "--overwrite" in _one_error(err) and str(png) in err
+    assert rc == 2 and "--overwrite" in one_error(err) and str(png) in err
     assert png.read_bytes() == before
     rc, _, _ = _run(capsys, command, "--heights", "1", "2", "3", "--plot", str(png), "--overwrite")
     assert rc == 0 and png.read_bytes()[:4] == b"\x89PNG"
@@ -149,7 +143,7 @@ def test_plot_written_and_not_overwritten(capsys, tmp_path, command):
 
 def test_plot_into_missing_folder(capsys, tmp_path):
     rc, _, err = _run(capsys, "static", "--plot", str(tmp_path / "nope" / "f.png"))
-    assert rc == 2 and "--plot" in _one_error(err)
+    assert rc == 2 and "--plot" in one_error(err)
 
 
 @pytest.mark.parametrize("command", ["static", "linear"])

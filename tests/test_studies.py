@@ -8,6 +8,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import one_error
 
 import pantojax as pj
 from pantojax import _studies as st
@@ -62,12 +63,6 @@ def _run(capsys, *argv):
     out, err = capsys.readouterr()
     return rc, out, err
 
-
-def _one_error(err: str) -> str:
-    assert "Traceback" not in err
-    lines = [line for line in err.splitlines() if line.startswith("error:")]
-    assert len(lines) == 1, err
-    return lines[0]
 
 
 # ---------------------------------------------------------------------------------------
@@ -264,7 +259,7 @@ def test_cli_grid_out_refuses_a_non_empty_folder(grid, capsys, tmp_path):
     assert all(p.stat().st_size < 200_000 for p in out.iterdir())
     assert "4 points" in stdout
     rc, _, err = _run(capsys, *GRID_ARGV, "--out", str(out))
-    assert rc == 2 and "--out" in _one_error(err) and "not empty" in err
+    assert rc == 2 and "--out" in one_error(err) and "not empty" in err
     rc, _, _ = _run(capsys, *GRID_ARGV, "--out", str(out), "--overwrite")
     assert rc == 0
 
@@ -300,7 +295,7 @@ def test_cli_grid_out_refuses_a_non_empty_folder(grid, capsys, tmp_path):
 )
 def test_cli_bad_input_is_one_line_exit_2(capsys, argv, where, what):
     rc, out, err = _run(capsys, "study", *argv)
-    line = _one_error(err)
+    line = one_error(err)
     assert rc == 2 and out == ""
     assert where in line and what in line, line
 
@@ -323,7 +318,7 @@ def test_cli_unfinished_points_are_reported(capsys):
     assert rc == 1
     doc = json.loads(out)  # still one document on stdout, with the failed row marked
     assert doc["rows"][0]["ok"] is False and doc["rows"][0]["contact_force_peak_N"] is None
-    assert "did not finish" in _one_error(err)
+    assert "did not finish" in one_error(err)
 
 
 # ---------------------------------------------------------------------------------------
