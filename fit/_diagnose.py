@@ -3,17 +3,17 @@ explains it, and how far the gap shrinks when that effect is added.
 
 Stages (docs/diagnose.md gives the reasoning and every threshold):
 
-1. Baseline: the configured fit (`fit._run`), or a `fitted.json` read back.
-2. Where: every run's windows (fitted and held-out, nuisance rates refined) are broken down
-   by run, channel, harmonic of the run's excitation (f/2, f, 2f, 3f, 4f) and phase of the
-   cycle (head on its stops, broken away, model and data disagreeing about contact); the
-   residual left after a first-order refinement of each window's four initial conditions
-   is tested for whiteness (Ljung-Box) and for correlation with the ram, and set against a
-   noise floor estimated from the data (a difference-based estimator).
+1. Baseline: the configured fit (`fit._run.run_lm`), or a `fitted.json` read back.
+2. Where: every run's windows (fitted and held-out; per-window nuisance: start rates and
+   offsets of the measured start positions) broken down by run, channel, harmonic of the
+   run's excitation (f/2, f, 3f/2, 2f, 3f, 4f) and phase of the cycle (head on its stops,
+   broken away, model and data disagreeing about contact), against a noise model (white
+   sensor noise plus the ram sensor's noise pushed through the fitted model); the residual
+   whitened by it, with the fitted parameters and the nuisance projected out, is tested for
+   whiteness (Ljung-Box) and for correlation with the ram.
 3. Which: every catalogue column (`fit._effects`) is scored at the fitted baseline by a
-   score (Lagrange-multiplier) test, with the baseline's parameters and every window's
-   initial conditions projected out; no refit. The leading candidates are then refitted
-   with the baseline parameters on a training split and compared on held-out runs.
+   score (Lagrange-multiplier) test; no refit. The leading significant candidates are then
+   refitted with the baseline parameters on training runs and judged on held-out runs.
 4. How far: the held-out gap before and after, by band and channel.
 """
 
@@ -960,6 +960,14 @@ def _fit_and_judge(
     )
 
 
+def _inside(x, lo, hi, margin):
+    """x clipped into [lo, hi] shrunk by `margin` of the log-range at each end (the fit's
+    bounded log space saturates at the bounds themselves)."""
+    a, b = math.log(lo), math.log(hi)
+    x = max(float(x), 1e-300)
+    return float(math.exp(min(max(math.log(x), a + margin * (b - a)), b - margin * (b - a))))
+
+
 def refit_candidate(c, col, base_model, base_keys, base_vals, spec, prep_like, W_train, W_test,
                     ds, opts, options, log, freqs=None):
     """Refit the baseline parameters together with candidate `c` (started from its one-step
@@ -969,9 +977,7 @@ def refit_candidate(c, col, base_model, base_keys, base_vals, spec, prep_like, W
     start = [base_vals[k] for k in keys]
     a = c.amplitude
     lo, hi = a.lo, a.hi
-    leaf0 = float(np.clip(col["one_step_leaf"], lo * 1.05 if lo > 0 else lo, hi / 1.05))
-    if a.one_sided:
-        leaf0 = max(leaf0, lo * 1.5)
+    leaf0 = _inside(col["one_step_leaf"], lo, hi, 0.02)
     if c.is_model_leaf:
         effects = ()
         keys.append(a.key)
@@ -985,7 +991,7 @@ def refit_candidate(c, col, base_model, base_keys, base_vals, spec, prep_like, W
         keys.append(e.at(0))
         g = float(col["grid_value"])
         bounds.append((e.lo, e.hi))
-        start.append(float(np.clip(g, e.lo * 1.01, e.hi / 1.01)))
+        start.append(_inside(g, e.lo, e.hi, 0.01))
     prob = _problem(base_model, effects, keys, bounds, prep_like, options)
     return _fit_and_judge(
         c.name,
@@ -1005,19 +1011,22 @@ def refit_candidate(c, col, base_model, base_keys, base_vals, spec, prep_like, W
 def refit_validity(c, o: Outcome, W_test: WindowSet, freqs) -> str | None:
     """None for a genuine refit; else why its held-out improvement cannot be credited to the
     effect: its amplitude ended at a bound, or (modes) the initial deflections fitted on the
-    held-out windows exceed what the base motion could excite (10 x the resonant response
-    (2 pi f)^2 A / (2 zeta w^2) to the window's largest excitation harmonic of amplitude A:
-    with a tiny modal mass, a huge free oscillation per window fits anything)."""
+    held-out windows exceed what the base motion could drive: 3 x A x the largest
+    steady-state gain w_e^2 / |w^2 - w_e^2 + 2 i zeta w w_e| over the window's excitation
+    harmonics w_e (f/2 to 3f), A its largest measured displacement (with a tiny modal mass, a
+    huge free oscillation per window fits anything)."""
     a = c.amplitude
     leaf = o.params[a.key if c.is_model_leaf else a.at(0)]
-    if leaf <= a.lo * 1.05 or leaf >= a.hi / 1.05:
+    if leaf <= _inside(a.lo, a.lo, a.hi, 0.01) or leaf >= _inside(a.hi, a.lo, a.hi, 0.01):
         return f"{a.name} ended at its bound"
     if c.state_nuisance:
         w = 2 * np.pi * o.params[c.extra[0].at(0)]
         for k in range(W_test.n_windows):
             amp = float(np.max(np.abs(W_test.target[k]))) + 1e-12
             f = freqs[W_test.run_ids[W_test.run[k]]]
-            q_max = 10.0 * (2 * np.pi * f) ** 2 * amp / (2 * _effects.MODE_ZETA * w**2)
+            we = 2 * np.pi * f * np.array([0.5, 1.0, 2.0, 3.0])
+            gain = we**2 / np.abs(w**2 - we**2 + 2j * _effects.MODE_ZETA * w * we)
+            q_max = 3.0 * amp * float(np.max(gain))
             if abs(o.V[k, 4]) > q_max or abs(o.V[k, 5]) > w * q_max:
                 return "initial mode deflection fitted beyond what the excitation drives"
     return None
