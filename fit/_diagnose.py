@@ -73,8 +73,10 @@ DEFAULTS = {
     # candidates refitted, best scores first (only significant ones)
     "top_k": 3,
     # a candidate "accounts for the gap" when it removes at least this share of the excess
-    # held-out residual power (residual power above the noise floor)
-    "explained_fraction": 0.7,
+    # held-out residual power (residual power above the noise floor): effects that are
+    # there remove nearly all of it (0.93-1.0 in the benchmark), surrogates for an effect
+    # outside the catalogue up to ~0.86
+    "explained_fraction": 0.9,
     # the held-out residual power must exceed the noise model's by at least this share of
     # itself for a gap to count as confirmed there (the noise power is estimated to ~10 %)
     "min_excess_fraction": 0.25,
