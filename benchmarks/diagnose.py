@@ -198,7 +198,16 @@ OUTSIDE = {
 }
 
 
-def cases(quick: bool):
+def cases(quick: bool, seed_offset: int = 0):
+    """The benchmark's cases; `seed_offset` shifts every seed (a fresh draw of noise, phases,
+    frequency offsets), for checking the thresholds on cases they were not chosen on."""
+    out = _cases(quick)
+    for c in out:
+        c["seed"] += seed_offset
+    return out
+
+
+def _cases(quick: bool):
     out = []
     if quick:
         for kind, i in (
@@ -410,11 +419,17 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="9 cases (~10 minutes on 2 cores)")
     p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
                    help="worker processes (default: %(default)s)")
-    p.add_argument("--json", metavar="FILE", help="write every case's result to FILE")
+    p.add_argument("--json", metavar="FILE", help="write every case's result to FILE (new file)")
+    p.add_argument("--seed-offset", type=int, default=0, metavar="N",
+                   help="shift every case's seed by N (default 0: the draw the thresholds of"
+                   " docs/diagnose.md were set on; any other N is an independent check)")
     args = p.parse_args(argv)
-    todo = cases(args.quick)
+    if args.json and Path(args.json).exists():
+        p.error(f"--json {args.json}: file exists; not overwriting it")
+    todo = cases(args.quick, args.seed_offset)
     t0 = time.perf_counter()
-    print(f"{len(todo)} cases on {args.jobs} worker(s) ...", flush=True)
+    print(f"{len(todo)} cases on {args.jobs} worker(s), seed offset {args.seed_offset} ...",
+          flush=True)
     results = []
     ctx = mp.get_context("spawn")
     with cf.ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx) as ex:
@@ -428,8 +443,6 @@ def main(argv=None) -> int:
                 f" (top-1 {r['top1']}, {r['seconds']:.0f} s)",
                 flush=True,
             )
-    order = {id(c): i for i, c in enumerate(todo)}
-    del order
     key = [(c["kind"], c["value"], c["seed"]) for c in todo]
     results.sort(key=lambda r: key.index((r["kind"], r["value"], r["seed"])))
     print()

@@ -228,6 +228,6 @@ def test_planted_effect_is_explained_end_to_end(planted_case):
     assert doc["verdict"] == "explained" and doc["chosen"] == ["link_mode"]
     assert doc["heldout_gap_after"] < 0.6 * doc["heldout_gap_before"]
     top = doc["ranking"][0]
-    assert top["effect"] == "link_mode" and top["explained_fraction"] >= 0.7
+    assert top["effect"] == "link_mode" and top["explained_fraction"] >= 0.9
     assert top["fitted"]["m_l"]["value"] == pytest.approx(3.0, rel=0.3)
     assert top["fitted"]["f_l"]["value"] == pytest.approx(14.0, rel=0.1)
