@@ -189,9 +189,16 @@ class TimeBase(Effect):
 
 
 class SensorLag(Effect):
-    """A first-order lag tau of one sensor, to first order in tau: the channel reads
-    x - tau dx/dt (the lag's transfer function 1 / (1 + tau s) ~ 1 - tau s). dx/dt comes from
-    central differences of the saved samples, timed by a clock state."""
+    """A first-order lag tau of one sensor: the channel reads y with tau y' + y = x, the
+    lag's transfer function 1 / (1 + tau s). It is applied to the saved samples (timed by a
+    clock state) by the trapezoidal (Tustin) rule, written for the lag error e = y - x:
+
+        e_i (tau/dt + 1/2) = e_(i-1) (tau/dt - 1/2) - (tau/dt) (x_i - x_(i-1)),
+
+    started in the lag's steady state for the window's initial slope, e_0 = -tau x'(0). At
+    tau = 0 every e_i is 0 (y is x exactly); de/dtau there is -x' (the first-order form
+    x - tau x'); at tau > 0 the phase and gain are the continuous lag's, to the rule's
+    frequency warping (1.7 % in tau at a quarter of the Nyquist frequency)."""
 
     tau_s: jax.Array = eqx.field(converter=_f)  # s, lag time constant (off at 0)
     channel: str = eqx.field(static=True, default="frame_m")
@@ -208,13 +215,24 @@ class SensorLag(Effect):
         x, t = channels[self.channel], a[..., 0]
         if jnp.ndim(x) == 0 or jnp.shape(x)[-1] < 3:
             return out
-        dt_c = t[2:] - t[:-2]
-        mid = (x[2:] - x[:-2]) / jnp.where(dt_c > 0, dt_c, 1.0)
-        dt0, dt1 = t[1] - t[0], t[-1] - t[-2]
-        first = (x[1] - x[0]) / jnp.where(dt0 > 0, dt0, 1.0)
-        last = (x[-1] - x[-2]) / jnp.where(dt1 > 0, dt1, 1.0)
-        dx = jnp.concatenate([first[None], mid, last[None]])
-        out[self.channel] = x - self.tau_s * dx
+        tau = self.tau_s
+        dt = t[1:] - t[:-1]
+        ok = dt > 0
+        r = tau / jnp.where(ok, dt, 1.0)
+        dx = x[1:] - x[:-1]
+        # initial slope: three-point one-sided difference (uniform spacing assumed there)
+        h = jnp.where(ok[0], dt[0], 1.0)
+        slope0 = (-3.0 * x[0] + 4.0 * x[1] - x[2]) / (2.0 * h)
+        e0 = -tau * slope0
+
+        def step(e, inp):
+            ri, dxi, oki = inp
+            e_new = (e * (ri - 0.5) - ri * dxi) / (ri + 0.5)
+            e_new = jnp.where(oki, e_new, e)
+            return e_new, e_new
+
+        _, es = jax.lax.scan(step, e0, (r, dx, ok))
+        out[self.channel] = x + jnp.concatenate([e0[None], es])
         return out
 
 

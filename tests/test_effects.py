@@ -147,7 +147,13 @@ def test_first_derivative_matches_finite_differences(cands, derivatives):
         h = steps[c.name]
         e = np.zeros(theta0.shape)
         e[j] = h
-        fd = (np.asarray(f(theta0 + e)) - np.asarray(f(theta0 - e))) / (2 * h)
+        if c.amplitude.one_sided:
+            # only the physical side exists (a negative lag is no filter): second-order
+            # one-sided differences
+            f0, f1, f2 = (np.asarray(f(theta0 + k * e)) for k in (0, 1, 2))
+            fd = (-3 * f0 + 4 * f1 - f2) / (2 * h)
+        else:
+            fd = (np.asarray(f(theta0 + e)) - np.asarray(f(theta0 - e))) / (2 * h)
         col = jac[..., j]
         scale = np.abs(col).max()
         assert np.abs(fd - col).max() < 0.05 * scale + 1e-7, c.name
@@ -161,3 +167,23 @@ def test_signed_and_physical_values(cands):
     assert tb.physical(1.0) == 0.0
     with pytest.raises(KeyError):
         E.by_name(cands, "air_drag")
+
+
+def test_sensor_lag_is_the_first_order_lag():
+    """Against the closed form of 1 / (1 + tau s) on a sine at 18 Hz sampled at 250 Hz:
+    the steady-state gain 1 / sqrt(1 + (w tau)^2) and phase -atan(w tau). (The first-order
+    form x - tau x' would be off by (w tau)^2 / sqrt(1 + (w tau)^2) = 11 % of the amplitude.)"""
+    f, tau, rate = 18.0, 0.003, 250.0
+    w = 2 * np.pi * f
+    t = np.arange(0.0, 1.0, 1 / rate)
+    x = np.sin(w * t)
+    lag = E.SensorLag(tau_s=tau, channel="frame_m")
+    y = np.asarray(lag.observe(None, {"frame_m": jnp.asarray(x)}, jnp.asarray(t)[:, None])["frame_m"])
+    exact = np.sin(w * t - np.arctan(w * tau)) / np.sqrt(1 + (w * tau) ** 2)
+    # started from the first-order steady state e_0 = -tau x'(0), the rest of the start
+    # transient is gone after a few tau
+    settled = t > 10 * tau
+    assert np.abs(y - exact)[settled].max() < 0.01
+    off = E.SensorLag(tau_s=0.0, channel="frame_m")
+    y0 = off.observe(None, {"frame_m": jnp.asarray(x)}, jnp.asarray(t)[:, None])["frame_m"]
+    assert np.array_equal(np.asarray(y0), x)
