@@ -415,8 +415,10 @@ def summarise(results) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--quick", action="store_true", help="9 cases (~10 minutes on 2 cores)")
+    p = argparse.ArgumentParser(prog="python -m benchmarks.diagnose",
+                                description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true",
+                   help="9 cases (about 3 minutes on 2 cores; all 42: about 7)")
     p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
                    help="worker processes (default: %(default)s)")
     p.add_argument("--json", metavar="FILE", help="write every case's result to FILE (new file)")
