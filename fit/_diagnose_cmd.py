@@ -143,9 +143,28 @@ VERDICT_TEXT = {
 }
 
 
+def verdict_text(doc) -> str:
+    """The verdict in words; for `unexplained`, how far the best valid refit got."""
+    v = doc["verdict"]
+    text = VERDICT_TEXT[v].format(chosen=", ".join(doc["chosen"]))
+    if v == "unexplained":
+        part = [e for e in doc["ranking"] if e.get("refitted") and e.get("valid")
+                and (e.get("explained_fraction") or 0.0) > 0.0]
+        if part:
+            best = max(part, key=lambda e: e["explained_fraction"])
+            need = doc["thresholds"]["explained_fraction"]
+            text += (
+                f" in full: the best, {best['effect']}, removes"
+                f" {100 * best['explained_fraction']:.0f} % of the excess held-out power"
+                f" ({100 * need:.0f} % needed); the rest may be a second effect or one outside"
+                " the catalogue"
+            )
+    return text
+
+
 def summary(doc) -> str:
     v = doc["verdict"]
-    lines = [f"verdict: {v} - " + VERDICT_TEXT[v].format(chosen=", ".join(doc["chosen"]))]
+    lines = [f"verdict: {v} - " + verdict_text(doc)]
     if doc["heldout_gap_before"] is not None:
         lines.append(
             f"held-out gap (runs {', '.join(doc['heldout']['runs'])}): "
@@ -179,7 +198,7 @@ def report_md(doc) -> str:
     L += [
         f"Config `{doc['config']}`, dataset `{doc['dataset']['path']}`.",
         "",
-        f"**Verdict: `{v}`** - " + VERDICT_TEXT[v].format(chosen=", ".join(doc["chosen"])) + ".",
+        f"**Verdict: `{v}`** - " + verdict_text(doc) + ".",
         "",
     ]
     if doc["heldout_gap_before"] is not None:

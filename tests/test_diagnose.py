@@ -221,6 +221,25 @@ def test_statistics_helpers():
     assert 0.005 < np.mean(np.asarray(q) < 0.05) < 0.12  # about 5 % rejections when white
 
 
+def test_unexplained_verdict_says_how_far_the_best_refit_got():
+    from fit._diagnose_cmd import verdict_text
+
+    def doc(ranking):
+        return {"verdict": "unexplained", "chosen": [], "ranking": ranking,
+                "thresholds": {"explained_fraction": 0.9}}
+
+    refits = [
+        {"effect": "ram_delay", "refitted": True, "valid": True, "explained_fraction": 0.07},
+        {"effect": "link_mode", "refitted": True, "valid": True, "explained_fraction": 0.876},
+        {"effect": "head_mode", "refitted": True, "valid": False, "explained_fraction": 0.95},
+        {"effect": "stop_element", "refitted": False, "valid": None},
+    ]
+    text = verdict_text(doc(refits))
+    assert "the best, link_mode, removes 88 % of the excess held-out power (90 % needed)" in text
+    bare = verdict_text(doc(refits[2:]))  # no valid refit removed anything
+    assert bare == "there is a gap that no catalogued effect accounts for"
+
+
 @pytest.mark.slow
 def test_planted_effect_is_explained_end_to_end(planted_case):
     cfg_path, _ = planted_case
