@@ -14,6 +14,7 @@ from pantojax import InputError, load_config, load_dataset
 
 from . import _diagnose as D
 from ._effects import NAMES
+from ._job import add_common_options
 from ._spec import parse_fit_spec
 
 HELP = (
@@ -25,19 +26,10 @@ HELP = (
 
 
 def build(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--config",
-        default="bs129.yaml",
-        help="config file; a bare name is looked up in ./ then configs/ (default: %(default)s)",
-    )
-    p.add_argument("--data", metavar="DIR", help="dataset folder (overrides fit.dataset)")
+    add_common_options(p, "report folder")
     p.add_argument(
         "--fitted", metavar="FILE", help="read the baseline from a fitted.json instead of fitting"
     )
-    p.add_argument(
-        "--out", metavar="DIR", help="report folder (default: a new one under fit.output)"
-    )
-    p.add_argument("--overwrite", action="store_true", help="allow writing into an existing --out")
     p.add_argument(
         "--only",
         metavar="NAMES",

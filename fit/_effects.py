@@ -73,7 +73,30 @@ def _size(x) -> int:
     return int(np.prod(jnp.shape(x)))
 
 
-class LinkMode(Effect):
+class _Modes(Effect):
+    """A bank of modal masses m on springs tuned to f with damping ratio zeta: the fields,
+    the states (deflections q, rates q', starting at zero) and the modes' spring forces."""
+
+    m_kg: jax.Array = eqx.field(converter=_f)  # kg, modal mass(es)
+    f_hz: jax.Array = eqx.field(converter=_f)  # Hz, natural frequency on a fixed support
+    zeta: jax.Array = eqx.field(converter=_f, default=MODE_ZETA)  # 1, modal damping ratio
+
+    def n_states(self) -> int:
+        return 2 * _size(self.m_kg)
+
+    def _modal(self, a):
+        """(q, q', w, zeta, total modal mass M, summed spring force), one entry per mode."""
+        n = _size(self.m_kg)
+        m = jnp.reshape(self.m_kg, (n,))
+        f = jnp.broadcast_to(jnp.reshape(self.f_hz, (-1,)), (n,))
+        zeta = jnp.broadcast_to(jnp.reshape(self.zeta, (-1,)), (n,))
+        q, qd = a[:n], a[n:]
+        w = 2.0 * jnp.pi * f
+        F = m * (w**2 * q + 2.0 * zeta * w * qd)
+        return q, qd, w, zeta, jnp.sum(m), jnp.sum(F)
+
+
+class LinkMode(_Modes):
     """Bending modes of the frame links seen at the control bar, each a modal mass m on a
     spring tuned to f (damping ratio zeta) relative to the bar.
 
@@ -87,23 +110,9 @@ class LinkMode(Effect):
     of the redistributed inertia (a second-order error).
     """
 
-    m_kg: jax.Array = eqx.field(converter=_f)  # kg, modal mass(es)
-    f_hz: jax.Array = eqx.field(converter=_f)  # Hz, natural frequency on a fixed bar
-    zeta: jax.Array = eqx.field(converter=_f, default=MODE_ZETA)  # 1, modal damping ratio
-
-    def n_states(self) -> int:
-        return 2 * _size(self.m_kg)
-
     def terms(self, model, kin, a, F_h, F_c):
         fr, sm = model.frame, model.smoothing
-        n = _size(self.m_kg)
-        m = jnp.reshape(self.m_kg, (n,))
-        f = jnp.broadcast_to(jnp.reshape(self.f_hz, (-1,)), (n,))
-        zeta = jnp.broadcast_to(jnp.reshape(self.zeta, (-1,)), (n,))
-        q, qd = a[:n], a[n:]
-        w = 2.0 * jnp.pi * f
-        F = m * (w**2 * q + 2.0 * zeta * w * qd)
-        M, Fs = jnp.sum(m), jnp.sum(F)
+        q, qd, w, zeta, M, Fs = self._modal(a)
         th1, th1d = kin.theta1, kin.theta1_dot
         d3, dd3 = jax.jvp(lambda t: delta3(fr, t), (th1,), (jnp.ones_like(th1),))
         inertia, cent = inertia_terms(fr, th1)
@@ -123,7 +132,7 @@ class LinkMode(Effect):
         return EffectTerms(torque, z, z, z, z, jnp.concatenate([qd, qdd]))
 
 
-class HeadMode(Effect):
+class HeadMode(_Modes):
     """Bending modes of the head structure carried by the reduced head mass m_red: modal
     mass m on a spring tuned to f relative to the head mass.
 
@@ -133,22 +142,8 @@ class HeadMode(Effect):
     weight hangs on its spring). For the test rig, whose head mass is `model.rig.m_red`.
     """
 
-    m_kg: jax.Array = eqx.field(converter=_f)  # kg, modal mass(es), < m_red
-    f_hz: jax.Array = eqx.field(converter=_f)  # Hz
-    zeta: jax.Array = eqx.field(converter=_f, default=MODE_ZETA)  # 1
-
-    def n_states(self) -> int:
-        return 2 * _size(self.m_kg)
-
     def terms(self, model, kin, a, F_h, F_c):
-        n = _size(self.m_kg)
-        m = jnp.reshape(self.m_kg, (n,))
-        f = jnp.broadcast_to(jnp.reshape(self.f_hz, (-1,)), (n,))
-        zeta = jnp.broadcast_to(jnp.reshape(self.zeta, (-1,)), (n,))
-        q, qd = a[:n], a[n:]
-        w = 2.0 * jnp.pi * f
-        F = m * (w**2 * q + 2.0 * zeta * w * qd)
-        M, Fs = jnp.sum(m), jnp.sum(F)
+        q, qd, w, zeta, M, Fs = self._modal(a)
         mh = model.rig.m_red
         N = F_h - mh * model.g - F_c
         head = (mh * Fs + M * N) / (mh - M)  # exactly 0 when m = 0

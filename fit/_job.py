@@ -28,7 +28,8 @@ from ._spec import parse_fit_spec
 CHECKPOINT = "checkpoint.json"
 
 
-def build_parser(p: argparse.ArgumentParser) -> None:
+def add_common_options(p: argparse.ArgumentParser, out_what: str = "results folder") -> None:
+    """--config, --data, --out and --overwrite, as every fit command takes them."""
     p.add_argument(
         "--config",
         default="bs129.yaml",
@@ -36,9 +37,13 @@ def build_parser(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--data", metavar="DIR", help="dataset folder (overrides fit.dataset)")
     p.add_argument(
-        "--out", metavar="DIR", help="results folder (default: a new one under fit.output)"
+        "--out", metavar="DIR", help=f"{out_what} (default: a new one under fit.output)"
     )
     p.add_argument("--overwrite", action="store_true", help="allow writing into an existing --out")
+
+
+def build_parser(p: argparse.ArgumentParser) -> None:
+    add_common_options(p)
     p.add_argument(
         "--resume", metavar="DIR", help="continue an interrupted fit from DIR/checkpoint.json"
     )
