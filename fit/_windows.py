@@ -44,6 +44,27 @@ def _local_rate(t, x, i, half=4):
     return float(c[1])
 
 
+def _on_grid(t, x, tw):
+    """x (with NaN where a sample is missing) interpolated onto the times tw, and a mask: a
+    grid time counts only if its nearest recorded sample exists and the two recorded samples
+    it is interpolated between are neighbours (no missing sample between them), so that no
+    value is made up across a gap."""
+    ok = np.isfinite(x)
+    if not ok.any():
+        return np.zeros_like(tw), np.zeros_like(tw)
+    v = np.interp(tw, t[ok], x[ok])
+    j = np.clip(np.searchsorted(t, tw), 1, len(t) - 1)
+    near = np.where(np.abs(t[j - 1] - tw) <= np.abs(t[j] - tw), j - 1, j)
+    # bracketing finite samples, as indices into t
+    idx = np.flatnonzero(ok)
+    k = np.clip(np.searchsorted(t[idx], tw), 1, max(len(idx) - 1, 1))
+    lo, hi = idx[k - 1], idx[np.minimum(k, len(idx) - 1)]
+    # on a recorded sample (to rounding), interpolation returns that sample itself
+    on_sample = np.abs(t[near] - tw) <= 1e-6 * float(np.median(np.diff(t)))
+    m = ok[near] & ((hi - lo <= 1) | on_sample)
+    return v, m.astype(float)
+
+
 def cut_windows(
     dataset: Dataset,
     run_ids,
@@ -91,12 +112,7 @@ def cut_windows(
             out["ram"].append(np.interp(tw, t, run.channel("ram_m")))
             tg, mk = [], []
             for c in channels:
-                x = run.channel(c)
-                ok = np.isfinite(x)
-                v = np.interp(tw, t[ok], x[ok])
-                # a grid sample counts only if its nearest recorded sample exists
-                near = np.clip(np.searchsorted(t, tw), 0, len(t) - 1)
-                m = ok[near].astype(float)
+                v, m = _on_grid(t, run.channel(c), tw)
                 tg.append(np.where(m > 0, v, 0.0))
                 mk.append(m)
             out["target"].append(tg)

@@ -191,3 +191,27 @@ def test_bad_command_line_exits_2(selfmade, tmp_path, capsys):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert match in err and "Traceback" not in err, (argv, err)
+
+
+def test_windows_never_make_up_samples_across_a_gap():
+    """Missing samples (empty CSV cells) are masked on the window grid, and no grid value is
+    interpolated across a gap, however the grid's rounding falls."""
+    from fit._windows import _on_grid
+
+    t = np.arange(200) / 250.0
+    x = np.sin(2 * np.pi * 10.0 * t)
+    x[[20, 21]] = np.nan  # a two-sample hole
+    x[100:140] = np.nan  # a 160 ms gap
+    x[60] = np.nan  # one lost sample
+    for shift in (0.0, 1e-13, -1e-13, 0.3 / 250.0, 0.5 / 250.0, 0.7 / 250.0):
+        tw = t[:-1] + shift
+        v, m = _on_grid(t, x, tw)
+        good = m > 0
+        # every kept value is the recording (or a neighbour-to-neighbour interpolation of it)
+        assert np.abs(v[good] - np.sin(2 * np.pi * 10.0 * tw[good])).max() < 0.07
+        for lo, hi in ((20, 21), (100, 139), (60, 60)):
+            assert not good[(tw >= t[lo] - 0.6 / 250) & (tw <= t[hi] + 0.4 / 250)].any()
+        assert good.sum() >= len(tw) - 2 * (2 + 40 + 1) - 2
+    full = np.sin(2 * np.pi * 10.0 * t)
+    v, m = _on_grid(t, full, t + 1e-13)
+    assert m.all() and np.allclose(v, full, atol=1e-9)
