@@ -1214,9 +1214,10 @@ def diagnose(
         before is not None and excess_before > opts["min_excess_fraction"] * before.rss
     )
     chosen = []
-    if noise_ok and (not any_sig or not gap_on_test):
-        # white residuals, and no score significant, or significant scores that the held-out
-        # runs do not confirm (their residual power is the noise model's)
+    if (noise_ok and not any_sig) or (before is not None and not gap_on_test):
+        # white residuals and no score significant; or whatever the noise tests or the scores
+        # flagged, the held-out runs do not confirm it (their residual power is the noise
+        # model's): the held-out comparison is the arbiter of both screens
         verdict = "no_significant_gap"
     else:
         good = [
