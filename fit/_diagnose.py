@@ -1065,6 +1065,28 @@ def split_test(prep, ds, opts):
 # The whole diagnosis
 
 
+def decide(noise_ok, any_sig, judged, gap_on_test, ranking, explained_fraction):
+    """The verdict and the chosen effects.
+
+    Arguments:
+        noise_ok: every run-channel passed the noise tests.
+        any_sig: some candidate's score is significant.
+        judged: the held-out comparison ran; gap_on_test: it confirmed a gap.
+        ranking: entries with refitted, valid, penalised_improvement, explained_fraction.
+        explained_fraction: the share of the excess held-out power a candidate must remove.
+    """
+    if (noise_ok and not any_sig) or (judged and not gap_on_test):
+        # white residuals and no score significant; or whatever the noise tests or the scores
+        # flagged, the held-out runs do not confirm it (their residual power is the noise
+        # model's): the held-out comparison is the arbiter of both screens
+        return "no_significant_gap", []
+    good = [e for e in ranking if e["refitted"] and e["valid"] and e["penalised_improvement"] > 0]
+    best = max(good, key=lambda e: e["penalised_improvement"]) if good else None
+    if best is not None and gap_on_test and best["explained_fraction"] >= explained_fraction:
+        return "explained", [best["effect"]]
+    return "unexplained", []
+
+
 def diagnose(
     cfg, spec: FitSpec, ds, *, fitted=None, log=print, opts=None, only=None, refit=True
 ) -> dict:
@@ -1213,27 +1235,9 @@ def diagnose(
     gap_on_test = (
         before is not None and excess_before > opts["min_excess_fraction"] * before.rss
     )
-    chosen = []
-    if (noise_ok and not any_sig) or (before is not None and not gap_on_test):
-        # white residuals and no score significant; or whatever the noise tests or the scores
-        # flagged, the held-out runs do not confirm it (their residual power is the noise
-        # model's): the held-out comparison is the arbiter of both screens
-        verdict = "no_significant_gap"
-    else:
-        good = [
-            e for e in ranking if e["refitted"] and e["valid"] and e["penalised_improvement"] > 0
-        ]
-        good.sort(key=lambda e: -e["penalised_improvement"])
-        best = good[0] if good else None
-        if (
-            best is not None
-            and gap_on_test
-            and best["explained_fraction"] >= opts["explained_fraction"]
-        ):
-            verdict = "explained"
-            chosen = [best["effect"]]
-        else:
-            verdict = "unexplained"
+    verdict, chosen = decide(
+        noise_ok, any_sig, before is not None, gap_on_test, ranking, opts["explained_fraction"]
+    )
     # refitted first (by penalised held-out improvement), then the rest by score
     ranking.sort(
         key=lambda e: (

@@ -221,6 +221,25 @@ def test_statistics_helpers():
     assert 0.005 < np.mean(np.asarray(q) < 0.05) < 0.12  # about 5 % rejections when white
 
 
+def test_verdict_rule():
+    link = {"effect": "link_mode", "refitted": True, "valid": True,
+            "penalised_improvement": 900.0, "explained_fraction": 0.95}
+    weak = dict(link, effect="ram_delay", penalised_improvement=50.0, explained_fraction=0.5)
+    invalid = dict(link, effect="head_mode", valid=False, penalised_improvement=5000.0)
+    ranking = [weak, invalid, link]
+    # nothing flagged: no refit needed
+    assert D.decide(True, False, False, False, [], 0.9) == ("no_significant_gap", [])
+    # flagged by the scores or by the noise tests, but the held-out runs do not confirm it
+    assert D.decide(True, True, True, False, ranking, 0.9) == ("no_significant_gap", [])
+    assert D.decide(False, False, True, False, ranking, 0.9) == ("no_significant_gap", [])
+    # confirmed: the valid refit with the largest penalised improvement decides
+    assert D.decide(False, True, True, True, ranking, 0.9) == ("explained", ["link_mode"])
+    assert D.decide(False, True, True, True, ranking, 0.96) == ("unexplained", [])
+    assert D.decide(False, True, True, True, [weak, invalid], 0.9) == ("unexplained", [])
+    # noise tests failed and nothing could be judged on held-out runs
+    assert D.decide(False, False, False, False, [], 0.9) == ("unexplained", [])
+
+
 def test_unexplained_verdict_says_how_far_the_best_refit_got():
     from fit._diagnose_cmd import verdict_text
 
