@@ -539,7 +539,9 @@ def fitted_values(path: str, spec: FitSpec) -> dict:
                 where=path,
             )
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise InputError(f"parameters.{key}.value must be a finite number, got {v!r}", path)
+            raise InputError(
+                f"parameters.{key}.value must be a finite number, got {v!r}", where=path
+            )
         lo, hi = spec.bounds[key]
         if not lo < v < hi:
             raise InputError(

@@ -138,6 +138,10 @@ def run(args) -> int:
     for n, k in zip(names, spec.parameters):
         params[n]["start"] = spec.start[k]
         params[n]["bounds"] = list(spec.bounds[k])
+        if params[n]["stderr"] is None:
+            print(f"warning: {n}: no standard error: {params[n]['stderr_reason']}", file=sys.stderr)
+    if not res.converged:
+        print(f"warning: the fit did not converge: {res.reason}", file=sys.stderr)
     u = res.state.u
     ev_fit = evaluate(prob, u, prep.W_fit, V=res.state.V, refine=False)
     ev_held = evaluate(prob, u, prep.W_held) if prep.W_held is not None else None
@@ -169,7 +173,7 @@ def run(args) -> int:
             "provenance": ds.provenance,
         },
         "parameters": params,
-        "correlation": {"names": names, "matrix": np.round(corr, 6).tolist()},
+        "correlation": {"names": names, "matrix": corr},
         "runs": runs,
         "loss": {
             "fit_per_sample": loss_per_sample(prob, u, res.state.V, prep.W_fit),
@@ -192,6 +196,7 @@ def run(args) -> int:
             "seconds": res.seconds,
             "residual_variance": res.sigma2,
             "dof": res.dof,
+            "covariance": res.covariance.to_json(names),
             "history": res.state.history,
         },
         "windows": {
@@ -209,7 +214,11 @@ def run(args) -> int:
             " residuals are model error rather than white noise; neither covers the bias of a"
             " model that lacks physics the data carry (see python -m fit diagnose)",
             "weakly_identified": "relative stderr (the larger of the two) > 5 % or"
-            " |correlation| > 0.98 with another",
+            " |correlation| > 0.98 with another, or no stderr at all",
+            "at_bound": "'lower' or 'upper' when the value ended within 0.1 % of the log range"
+            " from that bound; its stderr is then null (stderr_reason says why)",
+            "covariance": "pseudo-inverse of the normal matrix: eigenvalues below 1e-12 of the"
+            " largest count as zero; parameters in that null space get stderr null",
         },
     }
     if not args.no_figures:
@@ -234,4 +243,11 @@ def run(args) -> int:
     else:
         print("\n".join(summary_lines(doc)))
         print(f"\nwrote {outdir / 'fitted.json'} ({doc['wall_time_s']:.0f} s)")
+    if not res.covariance.ok:
+        print(
+            f"error: the fit failed: {res.reason}; what it reached is in"
+            f" {outdir / 'fitted.json'} (no standard errors)",
+            file=sys.stderr,
+        )
+        return 1
     return 0

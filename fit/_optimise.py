@@ -7,6 +7,12 @@ iteration costs about (P + 2) forward solves whatever the number of windows. (A 
 dense Levenberg-Marquardt, such as optimistix's, would need P + 2K forward-mode columns, each
 through every window.) The result carries the Gauss-Newton covariance of the globals with
 the nuisance rates marginalised, which is what standard errors need.
+
+Numerical failures end in a result, never in a LinAlgError: every inverse of a normal matrix
+is a pseudo-inverse by eigen-decomposition in which eigenvalues below `1 / COND_MAX` of the
+largest count as zero (`psd_pinv`). A direction of the globals the data do not fix (a
+parameter with no influence, one pinned at its bound, two that trade off exactly) then gets
+no step and no finite variance, and `Covariance` says which parameters it involves.
 """
 
 import dataclasses
@@ -18,9 +24,53 @@ import numpy as np
 
 from ._loss import linearize, residuals
 
+COND_MAX = 1e12  # condition number beyond which a normal matrix counts as singular
+NULL_LOADING = 1e-4  # a parameter is not identified if this much of it lies in the null space
+
 
 class FitFailed(RuntimeError):
-    """The model could not be simulated at the starting point."""
+    """The model could not be simulated, or its Jacobian is not finite, at the start."""
+
+
+def psd_pinv(M: np.ndarray, cond_max: float = COND_MAX):
+    """Pseudo-inverse of symmetric positive semi-definite matrices (batched on the leading
+    axes) by eigen-decomposition; eigenvalues <= max eigenvalue / cond_max count as zero.
+
+    Returns:
+        (pinv, null): the pseudo-inverse, and a boolean mask (..., n) of the eigenvectors
+        treated as null, with the eigenvectors themselves as a third item.
+    """
+    M = 0.5 * (M + np.swapaxes(M, -1, -2))
+    w, Q = np.linalg.eigh(M)
+    top = np.max(np.abs(w), axis=-1, keepdims=True)
+    null = w <= top / cond_max
+    winv = np.where(null, 0.0, 1.0 / np.where(null, 1.0, w))
+    return np.einsum("...ij,...j,...kj->...ik", Q, winv, Q), null, Q
+
+
+@dataclasses.dataclass
+class Covariance:
+    """How far the final normal matrix of the globals can be inverted.
+
+    Attributes:
+        ok: False when the Jacobian at the end is not finite (no covariance at all).
+        condition: largest over smallest eigenvalue (inf when singular).
+        not_identified: indices of globals with a share > NULL_LOADING in the null space.
+        reason: one sentence for the report ('' when every parameter is identified).
+    """
+
+    ok: bool
+    condition: float
+    not_identified: list
+    reason: str
+
+    def to_json(self, names) -> dict:
+        return {
+            "condition_number": self.condition if math.isfinite(self.condition) else None,
+            "singular_threshold": COND_MAX,
+            "not_identified": [names[i] for i in self.not_identified],
+            "reason": self.reason or None,
+        }
 
 
 @dataclasses.dataclass
@@ -65,6 +115,9 @@ class LMResult:
     reason: str
     n_iterations: int
     seconds: float
+    covariance: Covariance = dataclasses.field(
+        default_factory=lambda: Covariance(True, 1.0, [], "")
+    )
 
 
 def _blocks(r, A, B):
@@ -81,8 +134,8 @@ def _schur(blocks, lam):
     P = AtA.shape[1]
     Dl = np.maximum(np.einsum("kii->ki", BtB), 1e-30)
     nb = BtB.shape[-1]
-    Bl = BtB + lam * np.einsum("ki,ij->kij", Dl, np.eye(nb)) + 1e-30 * np.eye(nb)
-    Binv = np.linalg.inv(Bl)
+    Bl = BtB + lam * np.einsum("ki,ij->kij", Dl, np.eye(nb))
+    Binv, _, _ = psd_pinv(Bl)
     S = AtA.sum(0) - np.einsum("kpi,kij,kqj->pq", AtB, Binv, AtB)
     g = Atr.sum(0) - np.einsum("kpi,kij,kj->p", AtB, Binv, Btr)
     Dg = np.maximum(np.diag(AtA.sum(0)), 1e-30)
@@ -92,7 +145,7 @@ def _schur(blocks, lam):
 def _step(blocks, lam):
     AtA, AtB, BtB, Atr, Btr = blocks
     S, g, Binv = _schur(blocks, lam)
-    du = -np.linalg.solve(S, g)
+    du = -psd_pinv(S)[0] @ g
     dV = -np.einsum("kij,kj->ki", Binv, Btr + np.einsum("kpi,p->ki", AtB, du))
     return du, dV
 
@@ -123,6 +176,8 @@ def levenberg_marquardt(
     if not ok.all():
         bad = np.flatnonzero(~ok).tolist()
         raise FitFailed(f"the model could not be simulated in windows {bad[:5]} at the start")
+    if not _finite(r, A, B):
+        raise FitFailed("the residuals or their Jacobian are not finite at the start")
     cost = 0.5 * float(np.sum(r * r))
     state.cost = cost
     lam = state.lam
@@ -165,26 +220,20 @@ def levenberg_marquardt(
                 )
                 break
             r, A, B, ok = (np.asarray(x) for x in linearize(prob, u, V, W))
+            if not _finite(r, A, B):
+                converged = False
+                reason = f"the Jacobian is not finite after iteration {state.iteration}"
+                break
     except KeyboardInterrupt:
         if checkpoint is not None:
             checkpoint(state.to_json())
         raise
     r, A, B, ok = (np.asarray(x) for x in linearize(prob, u, V, W))
-    blocks = _blocks(r, A, B)
-    S0, _, Binv = _schur(blocks, 0.0)
     n = int(np.sum(np.asarray(W["mask"])))
     K, P = V.shape[0], u.shape[0]
     dof = max(n - P - V.shape[1] * K, 1)
     sigma2 = float(np.sum(r * r)) / dof
-    S0inv = np.linalg.pinv(S0)
-    cov = sigma2 * S0inv
-    # Residuals within a window are correlated whenever the model is wrong (not just noisy),
-    # which the Gauss-Newton covariance ignores; a sandwich estimate clustered by window
-    # (each window's profiled score g_k) does not. Small-sample factor K / (K - P).
-    _, AtB, _, Atr, Btr = blocks
-    g = Atr - np.einsum("kpi,kij,kj->kp", AtB, Binv, Btr)
-    meat = np.einsum("kp,kq->pq", g, g) * K / max(K - P, 1)
-    cov_robust = S0inv @ meat @ S0inv
+    cov, cov_robust, covariance = _covariance(_blocks(r, A, B), sigma2, K, _finite(r, A, B))
     return LMResult(
         state=state,
         cov_u=cov,
@@ -195,7 +244,43 @@ def levenberg_marquardt(
         reason=reason,
         n_iterations=state.iteration,
         seconds=time.perf_counter() - t0,
+        covariance=covariance,
     )
+
+
+def _finite(*arrays) -> bool:
+    return all(bool(np.isfinite(a).all()) for a in arrays)
+
+
+def _covariance(blocks, sigma2, K, finite):
+    """Gauss-Newton and window-clustered sandwich covariances of the globals, by pseudo-
+    inverse: directions the data do not fix get no variance, and the parameters they
+    involve are listed as not identified (their standard errors do not exist)."""
+    P = blocks[0].shape[1]
+    if not finite:
+        nan = np.full((P, P), np.nan)
+        why = "the Jacobian at the end of the fit is not finite: no covariance"
+        return nan, nan, Covariance(False, math.inf, list(range(P)), why)
+    S0, _, Binv = _schur(blocks, 0.0)
+    S0inv, null, Q = psd_pinv(S0)
+    w = np.linalg.eigvalsh(0.5 * (S0 + S0.T))
+    condition = float(w[-1] / w[0]) if w[0] > 0 else math.inf
+    loading = np.sum(Q[:, null] ** 2, axis=1)
+    bad = [int(i) for i in np.flatnonzero(loading > NULL_LOADING)]
+    reason = (
+        f"the normal matrix is singular (condition {condition:.3g} > {COND_MAX:g}): the data"
+        " do not fix these parameters (no influence, pinned at a bound, or traded off"
+        " exactly against another)"
+        if bad
+        else ""
+    )
+    # Residuals within a window are correlated whenever the model is wrong (not just noisy),
+    # which the Gauss-Newton covariance ignores; a sandwich estimate clustered by window
+    # (each window's profiled score g_k) does not. Small-sample factor K / (K - P).
+    _, AtB, _, Atr, Btr = blocks
+    g = Atr - np.einsum("kpi,kij,kj->kp", AtB, Binv, Btr)
+    meat = np.einsum("kp,kq->pq", g, g) * K / max(K - P, 1)
+    return sigma2 * S0inv, S0inv @ meat @ S0inv, Covariance(True, condition, bad, reason)
 
 
 def fit_nuisance(prob, u, V, W, *, iterations: int = 8) -> np.ndarray:
@@ -210,8 +295,10 @@ def fit_nuisance(prob, u, V, W, *, iterations: int = 8) -> np.ndarray:
         Btr = np.einsum("kmp,km->kp", B, r)
         D = np.maximum(np.einsum("kii->ki", BtB), 1e-30)
         eye = np.eye(BtB.shape[-1])
-        dV = -np.linalg.solve(BtB + lam * np.einsum("ki,ij->kij", D, eye), Btr[..., None])
-        Vn = V + dV[..., 0]
+        if not _finite(BtB, Btr):
+            break
+        Minv, _, _ = psd_pinv(BtB + lam * np.einsum("ki,ij->kij", D, eye))
+        Vn = V - np.einsum("kij,kj->ki", Minv, Btr)
         rn, okn = (np.asarray(x) for x in residuals(prob, u, jnp.asarray(Vn), W))
         cn = 0.5 * np.sum(rn * rn, axis=1)
         better = okn & (cn < cost_k)

@@ -173,8 +173,11 @@ def summary_lines(doc) -> list[str]:
     ]
     for n, p in doc["parameters"].items():
         flag = "  (weakly identified)" if p["weakly_identified"] else ""
-        v, se, sr, st = p["value"], p["stderr"], p["stderr_robust"], p["start"]
-        lines.append(f"{n:<8} {v:>12.5g} {se:>10.3g} {sr:>10.3g} {st:>12.5g}  {p['unit']}{flag}")
+        if p.get("at_bound"):
+            flag = f"  (at its {p['at_bound']} bound)"
+        v, st = p["value"], p["start"]
+        se, sr = (f"{x:.3g}" if x is not None else "-" for x in (p["stderr"], p["stderr_robust"]))
+        lines.append(f"{n:<8} {v:>12.5g} {se:>10} {sr:>10} {st:>12.5g}  {p['unit']}{flag}")
     lines.append("")
     lines.append("relative gap (residual RMS / signal RMS) by band:")
     for role in ("fit_gap", "heldout_gap"):

@@ -8,6 +8,7 @@ import dataclasses
 import math
 import time
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -112,7 +113,20 @@ def run_lm(prob, start, W: WindowSet, spec: FitSpec, *, state=None, progress=Non
     )
 
 
+AT_BOUND = 1e-3  # within this fraction of the log range from a bound: reported at the bound
+
+
+def at_bound(prob, u) -> list:
+    """'lower', 'upper' or None per fitted parameter: whether it ended within AT_BOUND of
+    its log range from a bound (there the bound, not the data, sets its value)."""
+    s = np.asarray(jax.nn.sigmoid(jnp.asarray(u)))
+    return ["lower" if x < AT_BOUND else "upper" if x > 1 - AT_BOUND else None for x in s]
+
+
 def parameter_table(prob, res: LMResult, names, units, keys):
+    """Values and standard errors per parameter, and the correlation matrix. A standard error
+    that does not exist (a parameter at a bound, or one the data do not fix) is None, with a
+    `stderr_reason`; its correlations are None too."""
     u = jnp.asarray(res.state.u)
     p = np.asarray(prob.to_params(u))
     dp = np.asarray(prob.dparams_du(u))
@@ -122,21 +136,44 @@ def parameter_table(prob, res: LMResult, names, units, keys):
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = res.cov_u / np.outer(sd_u, sd_u)
     corr = np.nan_to_num(corr)
+    bound = at_bound(prob, u)
+    cov = res.covariance
+    missing = {}
+    for i in range(len(names)):
+        if bound[i]:
+            lim = float(np.exp(prob.log_lo[i] if bound[i] == "lower" else prob.log_hi[i]))
+            missing[i] = (
+                f"at its {bound[i]} bound {lim:g}: the bound, not the data, sets the value;"
+                " widen the bounds or stop fitting it"
+            )
+        elif i in cov.not_identified:
+            missing[i] = cov.reason
     out = {}
     for i, n in enumerate(names):
         rel = max(se[i], se_robust[i]) / p[i]
-        others = [abs(corr[i, j]) for j in range(len(names)) if j != i]
-        weak = bool(rel > 0.05 or (others and max(others) > 0.98))
+        others = [abs(corr[i, j]) for j in range(len(names)) if j != i and j not in missing]
+        weak = bool(i in missing or rel > 0.05 or (others and max(others) > 0.98))
         out[n] = {
             "key": keys[i],
             "value": float(p[i]),
-            "stderr": float(se[i]),
-            "stderr_robust": float(se_robust[i]),
-            "relative_stderr": float(rel),
+            "stderr": None if i in missing else float(se[i]),
+            "stderr_robust": None if i in missing else float(se_robust[i]),
+            "relative_stderr": None if i in missing else float(rel),
             "unit": units[i],
             "weakly_identified": weak,
+            "at_bound": bound[i],
         }
-    return out, corr
+        if i in missing:
+            out[n]["stderr_reason"] = missing[i]
+    P = len(names)
+    table = [
+        [
+            1.0 if i == j else None if i in missing or j in missing else round(float(corr[i, j]), 6)
+            for j in range(P)
+        ]
+        for i in range(P)
+    ]
+    return out, table
 
 
 @dataclasses.dataclass

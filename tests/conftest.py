@@ -47,3 +47,53 @@ def one_error(err: str) -> str:
     lines = [line for line in err.splitlines() if line.startswith("error:")]
     assert len(lines) == 1, err
     return lines[0]
+
+
+
+def selfmade_dataset(path, model, freqs, *, duration: float, seed: int, name: str = "selfmade"):
+    """Write a dataset made by the rig model itself (1.5 mm sine rams at `freqs`, height
+    2.0 m, 0.01 mm sensor noise) to `path`; returns the folder."""
+    import pantojax as pj
+
+    sw = pj.sweep(model, frequencies=freqs, amplitudes=0.0015, height=2.0, duration=duration)
+    rng = np.random.default_rng(seed)
+    t = np.asarray(sw.ts[0])
+    runs = []
+    for i, f in enumerate(freqs):
+        ch = {
+            k: np.asarray(sw.channels[k][i]) + rng.normal(0.0, 1e-5, t.shape)
+            for k in ("ram_m", "head_rel_m", "frame_m")
+        }
+        runs.append(pj.Run(id=f"f{int(f):02d}", file=None, frequency_hz=f, amplitude_m=0.0015,
+                           t_s=t, channels=ch))
+    return pj.write_dataset(path, name, runs, description="made by the fitted model itself",
+                            synthetic=True, operating_height_m=2.0,
+                            provenance="pantojax rig model + 0.01 mm noise (tests)")
+
+
+TINY_FREQS = (4.0, 6.0, 7.0)
+
+
+@pytest.fixture(scope="session")
+def tiny(tmp_path_factory):
+    """A few-second fit problem: three 2.5 s runs made by the rig model itself (0.01 mm
+    noise), and a config fitting the default parameters from the shipped values on short
+    windows (7 Hz held out). Returns a dict: root, dataset, config (paths), doc (the config
+    as a mapping, to edit into bad variants)."""
+    import yaml
+
+    import pantojax as pj
+    from pantojax._config import find_config
+
+    root = tmp_path_factory.mktemp("tiny")
+    model = pj.load_config("bs129.yaml").model
+    ds = selfmade_dataset(root / "ds", model, TINY_FREQS, duration=2.5, seed=11, name="tiny")
+    doc = yaml.safe_load(find_config("bs129.yaml").read_text())
+    doc["fit"]["dataset"] = str(ds)
+    doc["fit"]["split"] = {"heldout_hz": [7.0], "fit_max_hz": 13.5}
+    doc["fit"]["windows"] = {"length_s": 0.3, "per_run": 2, "skip_s": 0.5}
+    doc["fit"]["optimiser"] = {"max_iterations": 4, "tolerance": 1e-6}
+    doc["fit"]["output"] = str(root / "results")
+    cfg = root / "tiny.yaml"
+    cfg.write_text(yaml.safe_dump(doc))
+    return {"root": root, "dataset": ds, "config": cfg, "doc": doc}

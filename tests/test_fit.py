@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import yaml
+from conftest import selfmade_dataset
 
 import pantojax as pj
 from fit.__main__ import main
@@ -39,20 +40,7 @@ def _model_with(values):
 def selfmade(tmp_path_factory):
     """A dataset made by the rig model itself at TRUTH, with 0.01 mm sensor noise."""
     root = tmp_path_factory.mktemp("selfmade")
-    sw = pj.sweep(_model_with(TRUTH), frequencies=FREQS, amplitudes=0.0015, height=2.0,
-                  duration=3.0)
-    rng = np.random.default_rng(7)
-    t = np.asarray(sw.ts[0])
-    runs = []
-    for i, f in enumerate(FREQS):
-        ch = {k: np.asarray(sw.channels[k][i]) + rng.normal(0.0, 1e-5, t.shape)
-              for k in ("ram_m", "head_rel_m", "frame_m")}
-        runs.append(pj.Run(id=f"f{int(f):02d}", file=None, frequency_hz=f, amplitude_m=0.0015,
-                           t_s=t, channels=ch))
-    ds = root / "ds"
-    pj.write_dataset(ds, "selfmade", runs, description="made by the fitted model itself",
-                     synthetic=True, provenance="pantojax rig model + 0.01 mm noise (tests)",
-                     operating_height_m=2.0)
+    ds = selfmade_dataset(root / "ds", _model_with(TRUTH), FREQS, duration=3.0, seed=7)
     doc = _config_doc()
     for k, factor in START.items():
         sec, key = k.split(".")
