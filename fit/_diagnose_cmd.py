@@ -11,8 +11,10 @@ from pathlib import Path
 import numpy as np
 
 from pantojax import InputError, load_config, load_dataset
+from pantojax._output import atomic_write, check_output_dir, made_dirs, remove_empty
 
 from . import _diagnose as D
+from ._checks import check_dataset
 from ._effects import NAMES
 from ._job import add_common_options
 from ._spec import parse_fit_spec
@@ -40,18 +42,11 @@ def build(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
-def _check_out(args, spec) -> Path:
+def _check_out(args, spec, cfg_path) -> Path:
     if args.out is not None:
-        d = Path(args.out)
-        if d.exists() and not d.is_dir():
-            raise InputError(f"{args.out} exists and is not a folder", where="--out")
-        if d.is_dir() and any(d.iterdir()) and not args.overwrite:
-            raise InputError(
-                f"report folder {args.out} exists and is not empty; choose another --out or"
-                " pass --overwrite",
-                where="--out",
-            )
-        return d
+        check_output_dir(args.out, what="--out", overwrite=args.overwrite)
+        return Path(args.out)
+    check_output_dir(spec.output, what=f"{cfg_path}: fit.output", overwrite=True)
     stem = Path(spec.output) / "diagnose"
     d, i = stem, 2
     while d.exists():
@@ -82,7 +77,9 @@ def run(args) -> int:
     spec = parse_fit_spec(cfg, dataset_override=args.data)
     if args.fitted is not None and not Path(args.fitted).is_file():
         raise InputError("no such file (expected a fitted.json)", where=args.fitted)
-    outdir = _check_out(args, spec)
+    if args.fitted is not None:
+        D.fitted_values(args.fitted, spec)  # checked before any work
+    outdir = _check_out(args, spec, cfg.path)
     only = None
     if args.only:
         names = [n.strip() for n in args.only.split(",") if n.strip()]
@@ -95,16 +92,20 @@ def run(args) -> int:
             )
         only = names
     ds = load_dataset(spec.dataset)
+    check_dataset(cfg, spec, ds, lambda m: print(m, file=sys.stderr, flush=True))
     kind = "SYNTHETIC" if ds.synthetic else "measured/digitised"
     log(f"dataset {ds.name} ({kind}, {len(ds.runs)} runs) -> report in {outdir}")
     doc = D.diagnose(cfg, spec, ds, fitted=args.fitted, log=log, opts=opts, only=only)
     arrays = doc.pop("_arrays")
-    outdir.mkdir(parents=True, exist_ok=True)
-    if not args.no_figures:
-        doc["figures"] = figures(outdir, doc, arrays)
-    doc = clean(doc)
-    (outdir / "diagnosis.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
-    (outdir / "report.md").write_text(report_md(doc), encoding="utf-8")
+    made = made_dirs(outdir)
+    try:
+        if not args.no_figures:
+            doc["figures"] = figures(outdir, doc, arrays)
+        doc = clean(doc)
+        atomic_write(outdir / "diagnosis.json", json.dumps(doc, indent=2, allow_nan=False) + "\n")
+        atomic_write(outdir / "report.md", report_md(doc))
+    finally:
+        remove_empty(made)
     if args.json:
         json.dump(doc, sys.stdout, indent=2, allow_nan=False)
         sys.stdout.write("\n")

@@ -1,6 +1,7 @@
 """`python -m fit --config bs129.yaml`: the main job."""
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -9,9 +10,19 @@ from pathlib import Path
 import numpy as np
 
 from pantojax import InputError, load_config, load_dataset
+from pantojax._output import check_output_dir, remove_empty
 
-from ._optimise import FitFailed, LMState
-from ._report import figures, free_runs, new_results_dir, summary_lines, write_json
+from ._checkpoint import CHECKPOINT, fingerprint, read_checkpoint, write_checkpoint
+from ._checks import check_dataset, window_notes
+from ._optimise import FitFailed
+from ._report import (
+    figures,
+    free_runs,
+    make_results_dir,
+    plan_results_dir,
+    summary_lines,
+    write_json,
+)
 from ._run import (
     band_gaps,
     build_problem,
@@ -25,8 +36,6 @@ from ._run import (
 )
 from ._spec import parse_fit_spec
 
-CHECKPOINT = "checkpoint.json"
-
 
 def add_common_options(p: argparse.ArgumentParser, out_what: str = "results folder") -> None:
     """--config, --data, --out and --overwrite, as every fit command takes them."""
@@ -36,9 +45,7 @@ def add_common_options(p: argparse.ArgumentParser, out_what: str = "results fold
         help="config file; a bare name is looked up in ./ then configs/ (default: %(default)s)",
     )
     p.add_argument("--data", metavar="DIR", help="dataset folder (overrides fit.dataset)")
-    p.add_argument(
-        "--out", metavar="DIR", help=f"{out_what} (default: a new one under fit.output)"
-    )
+    p.add_argument("--out", metavar="DIR", help=f"{out_what} (default: a new one under fit.output)")
     p.add_argument("--overwrite", action="store_true", help="allow writing into an existing --out")
 
 
@@ -58,61 +65,109 @@ def _log(args, msg):
         print(msg, file=sys.stderr, flush=True)
 
 
-def run(args) -> int:
-    t_start = time.perf_counter()
+class _Output:
+    """The results folder, made only when the first file is written (a checkpoint or the
+    results), and removed again at the end if the run failed before writing anything."""
+
+    def __init__(self, planned: Path, stem: str | None):
+        self.dir, self.stem, self.made = planned, stem, None
+
+    def path(self, name: str) -> Path:
+        if self.made is None:
+            self.dir, self.made = make_results_dir(self.dir, self.stem)
+        return self.dir / name
+
+    def cleanup(self) -> None:
+        remove_empty(self.made or [])
+
+
+@dataclasses.dataclass(frozen=True)
+class _Setup:
+    """A fit checked and ready to run."""
+
+    cfg: object
+    spec: object
+    ds: object
+    prep: object
+    out: _Output
+    state: object  # LMState resumed from a checkpoint, or None
+    fp: dict  # the problem's fingerprint, for checkpoints
+
+
+def _setup(args, log) -> _Setup:
+    """Everything checked before any work: config, dataset, plausibility, windows, output
+    folder, checkpoint."""
     cfg = load_config(args.config)
     spec = parse_fit_spec(cfg, dataset_override=args.data)
     if args.max_iterations is not None:
         if args.max_iterations < 0:
             raise InputError(f"must be >= 0, got {args.max_iterations}", where="--max-iterations")
-        import dataclasses
-
         spec = dataclasses.replace(spec, max_iterations=args.max_iterations)
     ds = load_dataset(spec.dataset)
+    check_dataset(cfg, spec, ds, lambda m: print(m, file=sys.stderr, flush=True))
+    prep = prepare(spec, ds)
+    fp = fingerprint(cfg, spec, ds)
     state = None
     if args.resume:
         outdir = Path(args.resume)
-        ck = outdir / CHECKPOINT
-        if not ck.is_file():
-            raise InputError(f"no {CHECKPOINT} in {args.resume}", where="--resume")
-        doc = json.loads(ck.read_text())
-        if doc.get("parameters") != list(spec.parameters) or doc.get("dataset") != str(
-            spec.dataset
-        ):
-            raise InputError(
-                f"{ck} belongs to another fit (parameters {doc.get('parameters')}, dataset"
-                f" {doc.get('dataset')})",
-                where="--resume",
-            )
-        state = LMState.from_json(doc["state"])
-        _log(args, f"resuming from {ck} at iteration {state.iteration}")
+        if outdir.exists() and not outdir.is_dir():
+            raise InputError(f"{args.resume} is not a folder", where="--resume")
+        state = read_checkpoint(
+            outdir / CHECKPOINT, fp, n_params=len(spec.parameters), n_windows=prep.W_fit.n_windows
+        )
+        check_output_dir(outdir, what="--resume", overwrite=True)
+        log(f"resuming from {outdir / CHECKPOINT} at iteration {state.iteration}")
+        out = _Output(outdir, None)
     else:
         stem = Path(cfg.path).stem
-        outdir = new_results_dir(spec.output, stem, args.out, args.overwrite)
+        planned = plan_results_dir(spec.output, stem, args.out, args.overwrite, where=cfg.path)
+        out = _Output(planned, None if args.out else stem)
+    return _Setup(cfg, spec, ds, prep, out, state, fp)
+
+
+def run(args) -> int:
+    log = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    t_start = time.perf_counter()
+    setup = _setup(args, log)
+    try:
+        return _fit(args, log, t_start, setup)
+    finally:
+        setup.out.cleanup()
+
+
+def _fit(args, log, t_start, setup: _Setup) -> int:
+    cfg, spec, ds, prep, out, state = (
+        setup.cfg,
+        setup.spec,
+        setup.ds,
+        setup.prep,
+        setup.out,
+        setup.state,
+    )
     kind = "SYNTHETIC" if ds.synthetic else "measured/digitised"
-    _log(args, f"dataset {ds.name} ({kind}, {len(ds.runs)} runs) -> results in {outdir}")
-    prep = prepare(spec, ds)
-    _log(
-        args,
+    log(f"dataset {ds.name} ({kind}, {len(ds.runs)} runs) -> results in {out.dir}")
+    for note in window_notes(spec, ds):
+        log(note)
+    log(
         f"fit runs: {', '.join(prep.fit_ids)}; held out: {', '.join(prep.heldout_ids) or 'none'};"
-        f" {prep.W_fit.n_windows} windows of {spec.window_s} s",
+        f" {prep.W_fit.n_windows} windows of {spec.window_s} s"
     )
     prob, start = build_problem(cfg, prep)
     names = [short_name(k) for k in spec.parameters]
 
     def progress(it, cost, lam, p):
         vals = "  ".join(f"{n}={v:.5g}" for n, v in zip(names, p))
-        _log(args, f"  iter {it:3d}  cost {cost:.6g}  lambda {lam:.2g}  {vals}")
+        log(f"  iter {it:3d}  cost {cost:.6g}  lambda {lam:.2g}  {vals}")
 
-    ck_path = outdir / CHECKPOINT
+    written = []
 
     def checkpoint_writer(state_doc):
-        write_json(
-            ck_path,
-            {"parameters": list(spec.parameters), "dataset": str(spec.dataset), "state": state_doc},
-        )
+        if state_doc["iteration"] == 0 and not written and state is None:
+            return  # nothing done yet: no checkpoint to resume from
+        write_checkpoint(out.path(CHECKPOINT), setup.fp, state_doc)
+        written.append(state_doc["iteration"])
 
-    _log(args, "compiling the window solver (first iteration includes compilation) ...")
+    log("compiling the window solver (first iteration includes compilation) ...")
     try:
         res = run_lm(
             prob,
@@ -124,15 +179,22 @@ def run(args) -> int:
             checkpoint=checkpoint_writer,
         )
     except KeyboardInterrupt:
-        print(
-            f"interrupted: checkpoint kept in {ck_path}; continue with"
-            f" python -m fit --config {args.config} --resume {outdir}",
-            file=sys.stderr,
-        )
+        if written or state is not None:
+            print(
+                f"interrupted: checkpoint kept in {out.dir / CHECKPOINT}; continue with"
+                f" python -m fit --config {args.config} --resume {out.dir}",
+                file=sys.stderr,
+            )
+        else:
+            print(
+                "interrupted before the first iteration finished: no checkpoint was written"
+                " (nothing to resume)",
+                file=sys.stderr,
+            )
         return 130
     except FitFailed as e:
         raise InputError(f"{e}; check the starting values and bounds", where=cfg.path) from None
-    _log(args, f"optimiser: {res.reason} after {res.n_iterations} iterations ({res.seconds:.1f} s)")
+    log(f"optimiser: {res.reason} after {res.n_iterations} iterations ({res.seconds:.1f} s)")
     units = [spec.units[k] for k in spec.parameters]
     params, corr = parameter_table(prob, res, names, units, list(spec.parameters))
     for n, k in zip(names, spec.parameters):
@@ -225,7 +287,7 @@ def run(args) -> int:
         rate = spec.rate_hz or float(min(r.sample_rate_hz for r in ds.runs))
         free = free_runs(prob, u, ds, [r.id for r in ds.runs], rate)
         doc["figures"] = figures(
-            outdir,
+            out.path(""),
             ds,
             {"fit": prep.W_fit, "heldout": prep.W_held},
             {"fit": ev_fit, "heldout": ev_held},
@@ -234,9 +296,9 @@ def run(args) -> int:
             rate,
         )
     doc["wall_time_s"] = time.perf_counter() - t_start
-    write_json(outdir / "fitted.json", doc)
-    if ck_path.exists():
-        ck_path.unlink()
+    write_json(out.path("fitted.json"), doc)
+    outdir = out.dir
+    (outdir / CHECKPOINT).unlink(missing_ok=True)
     if args.json:
         json.dump(doc, sys.stdout, indent=2, allow_nan=False)
         sys.stdout.write("\n")

@@ -8,33 +8,47 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from pantojax import InputError, RamLoad, make_field, simulate_batch, trace
+from pantojax import RamLoad, make_field, simulate_batch, trace
+from pantojax._output import atomic_write, check_output_dir, made_dirs
 
 
-def new_results_dir(parent: Path, stem: str, out: str | None, overwrite: bool) -> Path:
-    """A fresh folder; never reuses an earlier one unless asked."""
+def plan_results_dir(parent: Path, stem: str, out: str | None, overwrite: bool, *, where: str):
+    """The results folder to write, checked but not yet made: `out` (refused if it is a
+    file or holds files, unless `overwrite`), or else a fresh `parent/stem[-N]` that no
+    earlier run used. Make it with `make_results_dir` once the work is under way."""
     if out is not None:
-        d = Path(out)
-        if d.exists() and any(d.iterdir()) and not overwrite:
-            raise InputError(
-                f"results folder {out} exists and is not empty; choose another --out or pass"
-                " --overwrite",
-                where="--out",
-            )
-        d.mkdir(parents=True, exist_ok=True)
-        return d
-    parent.mkdir(parents=True, exist_ok=True)
-    d = parent / stem
-    i = 2
+        check_output_dir(out, what="--out", overwrite=overwrite)
+        return Path(out)
+    check_output_dir(parent, what=f"{where}: fit.output", overwrite=True)
+    return _fresh(parent, stem)
+
+
+def _fresh(parent: Path, stem: str) -> Path:
+    d, i = parent / stem, 2
     while d.exists():
         d = parent / f"{stem}-{i}"
         i += 1
-    d.mkdir()
     return d
 
 
+def make_results_dir(planned: Path, stem: str | None) -> list:
+    """Make the planned folder; returns the folders made (for `remove_empty`). With `stem`
+    (a fresh folder was planned), a name taken meanwhile by another run is not reused: the
+    next free one is. Returns (folder, folders made)."""
+    made = made_dirs(planned.parent)
+    if stem is None:
+        return planned, made + made_dirs(planned)
+    d = planned
+    while True:
+        try:
+            d.mkdir()
+            return d, made + [d]
+        except FileExistsError:
+            d = _fresh(planned.parent, stem)
+
+
 def write_json(path: Path, doc) -> None:
-    path.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    atomic_write(path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
 
 
 def free_runs(prob, u, ds, ids, rate_hz: float):

@@ -195,6 +195,10 @@ def parse_fit_spec(cfg: Config, *, dataset_override: str | None = None) -> FitSp
         kw["windows_per_run"] = _num(where, "fit.windows.per_run", win["per_run"], integer=True)
     if "skip_s" in win:
         kw["skip_s"] = float(_num(where, "fit.windows.skip_s", win["skip_s"], positive=False))
+        if kw["skip_s"] < 0:
+            raise InputError(
+                f"fit.windows.skip_s must be >= 0 s, got {kw['skip_s']!r}", where=where
+            )
     if "rate_hz" in win:
         kw["rate_hz"] = float(_num(where, "fit.windows.rate_hz", win["rate_hz"]))
     if "channels" in raw:
@@ -216,6 +220,12 @@ def parse_fit_spec(cfg: Config, *, dataset_override: str | None = None) -> FitSp
         )
     if "tolerance" in opt:
         kw["tolerance"] = float(_num(where, "fit.optimiser.tolerance", opt["tolerance"]))
+        if not kw["tolerance"] < 1:
+            raise InputError(
+                f"fit.optimiser.tolerance is a relative cost decrease: expected a value in"
+                f" (0, 1), got {kw['tolerance']!r}",
+                where=where,
+            )
     if "output" in raw:
         if not isinstance(raw["output"], str):
             raise InputError(f"fit.output must be a path, got {raw['output']!r}", where=where)

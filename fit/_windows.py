@@ -60,9 +60,28 @@ def _on_grid(t, x, tw):
     k = np.clip(np.searchsorted(t[idx], tw), 1, max(len(idx) - 1, 1))
     lo, hi = idx[k - 1], idx[np.minimum(k, len(idx) - 1)]
     # on a recorded sample (to rounding), interpolation returns that sample itself
-    on_sample = np.abs(t[near] - tw) <= 1e-6 * float(np.median(np.diff(t)))
-    m = ok[near] & ((hi - lo <= 1) | on_sample)
+    tol = 1e-6 * float(np.median(np.diff(t)))
+    on_sample = np.abs(t[near] - tw) <= tol
+    inside = (tw >= t[0] - tol) & (tw <= t[-1] + tol)  # no value held beyond the record
+    m = ok[near] & ((hi - lo <= 1) | on_sample) & inside
     return v, m.astype(float)
+
+
+def snapped_samples(length_s: float, rate_hz: float) -> int:
+    """Samples in a window of `length_s` on a `rate_hz` grid: the length snaps to the
+    nearest whole number of grid steps, (n - 1) / rate_hz."""
+    return max(int(round(length_s * rate_hz)), 1) + 1
+
+
+def _start_sample(t, both, s, latest):
+    """The first sample at or after s with both positions measured, or else
+    the last one before s; None when no sample up to `latest` has both."""
+    i = int(np.searchsorted(t, s))
+    ok = np.flatnonzero(both[i:] & (t[i:] <= latest))
+    if ok.size:
+        return i + int(ok[0])
+    ok = np.flatnonzero(both[:i] & (t[:i] <= latest))
+    return int(ok[-1]) if ok.size else None
 
 
 def cut_windows(
@@ -83,29 +102,33 @@ def cut_windows(
     runs = [dataset.run(r) for r in run_ids]
     if rate_hz is None:
         rate_hz = float(min(r.sample_rate_hz for r in runs))
-    n = int(round(length_s * rate_hz)) + 1
+    where = str(dataset.root or dataset.name)
+    for run in runs:
+        if run.t_s[-1] - run.t_s[0] < skip_s + length_s:
+            raise InputError(
+                f"run {run.id!r} lasts {run.t_s[-1] - run.t_s[0]:.3g} s: too short for windows of"
+                f" {length_s:g} s after skipping {skip_s:g} s (fit.windows)",
+                where=where,
+            )
+    n = snapped_samples(length_s, rate_hz)
     grid = np.arange(n) / rate_hz
+    span = grid[-1]  # the window length snapped to the grid
     out = {k: [] for k in ("t", "ram", "target", "mask", "pos0", "rate0", "run")}
     for ri, run in enumerate(runs):
         t = run.t_s
-        t_end = t[-1] - length_s
-        if t_end < t[0] + skip_s:
-            raise InputError(
-                f"run {run.id!r} lasts {t[-1] - t[0]:.3g} s: too short for windows of"
-                f" {length_s} s after skipping {skip_s} s (fit.windows)",
-                where=str(dataset.root or dataset.name),
-            )
+        # half a sample of slack: timestamp jitter must not push the last window out
+        slack = 0.5 / run.sample_rate_hz
+        t_end = t[-1] - span
         starts = np.linspace(t[0] + skip_s, t_end, per_run) if per_run > 1 else [t[0] + skip_s]
         fr, hr = run.channel("frame_m"), run.channel("head_rel_m")
+        both = np.isfinite(fr) & np.isfinite(hr)
         for s in starts:
-            i = int(np.searchsorted(t, s))
-            while i < len(t) and not (np.isfinite(fr[i]) and np.isfinite(hr[i])):
-                i += 1
-            if i >= len(t) or t[i] + length_s > t[-1]:
+            i = _start_sample(t, both, s, t_end + slack)
+            if i is None:
                 raise InputError(
-                    f"run {run.id!r}: no sample with both frame_m and head_rel_m after"
-                    f" t = {s:.3f} s to start a window",
-                    where=str(dataset.root or dataset.name),
+                    f"run {run.id!r}: no sample with both frame_m and head_rel_m between"
+                    f" t = {s:.3f} s and {t_end:.3f} s to start a window of {span:g} s",
+                    where=where,
                 )
             tw = t[i] + grid
             out["t"].append(tw)

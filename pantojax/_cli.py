@@ -6,6 +6,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from ._errors import InputError
+from ._output import PLOT_SUFFIXES, check_output_file
 
 
 def add_common(p: argparse.ArgumentParser, *, config: bool = True) -> None:
@@ -26,16 +27,10 @@ def emit_json(doc) -> None:
 
 
 def check_new_file(path: str | None, *, overwrite: bool = False, what: str = "--plot") -> None:
-    """Refuse to overwrite a user's file unless asked."""
-    import os
-
-    if path is None:
-        return
-    if os.path.exists(path) and not overwrite:
-        raise InputError(f"{path} exists; choose another name or pass --overwrite", where=what)
-    parent = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(parent):
-        raise InputError(f"folder {os.path.dirname(path)!r} does not exist", where=what)
+    """Refuse an output file that cannot be written or would overwrite a user's file unless
+    asked; a `--plot` must name a PNG, PDF or SVG file."""
+    suffixes = PLOT_SUFFIXES if what == "--plot" else None
+    check_output_file(path, what=what, overwrite=overwrite, suffixes=suffixes)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -45,7 +40,7 @@ class _Parser(argparse.ArgumentParser):
 
 def guarded(fn: Callable[[], int | None]) -> int:
     """Run a command body: InputError -> one `error: ...` line on stderr and status 2;
-    Ctrl-C -> status 130."""
+    Ctrl-C -> status 130; a file-system fault (OSError) -> one `error:` line and status 1."""
     try:
         return int(fn() or 0)
     except InputError as e:
@@ -54,6 +49,10 @@ def guarded(fn: Callable[[], int | None]) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except OSError as e:  # a fault of the file system (disk full, a folder gone), not a bug
+        name = f"{e.filename}: " if e.filename else ""
+        print(f"error: {name}{e.strerror or e}", file=sys.stderr)
+        return 1
 
 
 def run_main(

@@ -18,6 +18,7 @@ from ._cmd_static import (
 )
 from ._config import Config, load_config
 from ._linear import linearise
+from ._output import atomic_target
 
 HELP = "linearised 2-mass parameters over height (Table 2.1, Figs. 2.7-2.9)"
 
@@ -108,5 +109,6 @@ def _plot(path: str, cfg: Config, heights: np.ndarray, cols: dict, head: str) ->
     axes[0].legend(fontsize=8)
     fig.suptitle(f"BS129 linearised frame parameters; {preten_line(cfg)}", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path)
+    with atomic_target(path) as tmp:
+        fig.savefig(tmp)
     plt.close(fig)

@@ -14,10 +14,12 @@ import numpy as np
 
 from ._cli import add_common, check_new_file, emit_json
 from ._errors import InputError
+from ._loads import RAM_STROKE_M
+from ._output import atomic_target
 
 HELP = "one nonlinear simulation of the test rig, written as a dataset CSV"
 
-MAX_AMPLITUDE_M = 0.05  # the rig's ram stroke (the thesis drove 0.3-1 cm)
+MAX_AMPLITUDE_M = RAM_STROKE_M  # the rig's ram stroke
 MAX_SAMPLES = 2_000_000
 # Written in this order; the format requires the first four and keeps the rest.
 COLUMNS = (
@@ -229,7 +231,7 @@ def write_run_csv(path: str, ts: np.ndarray, ch: dict, header: list[str]) -> Non
     """The run in the dataset's CSV layout: `#` comment lines, a header row, numbers."""
     table = np.column_stack([ts] + [ch[c] for c in COLUMNS])
     fmt = ["%.12g"] + ["%.9g"] * len(COLUMNS)
-    with open(path, "w", encoding="utf-8", newline="\n") as f:
+    with atomic_target(path) as tmp, open(tmp, "w", encoding="utf-8", newline="\n") as f:
         for line in header:
             f.write(f"# {line}\n")
         f.write(",".join(("t_s",) + COLUMNS) + "\n")
@@ -341,5 +343,6 @@ def _plot(path: str, ts, ch, doc) -> None:
         title = f"{doc['ram']} (simulated)"
     axes[0].set_title(title)
     fig.tight_layout()
-    fig.savefig(path)
+    with atomic_target(path) as tmp:
+        fig.savefig(tmp)
     plt.close(fig)

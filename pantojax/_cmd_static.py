@@ -15,6 +15,7 @@ from ._cli import add_common, check_new_file, emit_json
 from ._config import Config, load_config
 from ._errors import InputError
 from ._geometry import delta3, height_range, theta1_from_height
+from ._output import atomic_target
 from ._static import uplift
 
 HELP = "static uplift F_c over control-bar height (Fig. 3.7)"
@@ -176,5 +177,6 @@ def _plot(path: str, cfg: Config, heights: np.ndarray, F: np.ndarray) -> None:
     ax.grid(True, alpha=0.3)
     ax.legend(title=preten_line(cfg).split(" (")[0], fontsize=8, title_fontsize=8)
     fig.tight_layout()
-    fig.savefig(path)
+    with atomic_target(path) as tmp:
+        fig.savefig(tmp)
     plt.close(fig)

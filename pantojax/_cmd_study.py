@@ -17,6 +17,8 @@ from ._cli import _Parser, add_common, check_new_file, emit_json
 from ._config import _SCHEMA, load_config
 from ._errors import InputError
 from ._geometry import height_range
+from ._loads import RAM_STROKE_M
+from ._output import check_output_dir
 
 HELP = "vmapped sensitivity studies (Chapter 2 reproductions, gradient sensitivities)"
 
@@ -79,16 +81,23 @@ def _param(text: str, where: str = "--param") -> tuple[str, list[float]]:
 
 
 def _out_dir(path: str | None, overwrite: bool) -> str | None:
-    if path is None:
-        return None
-    if os.path.exists(path) and not os.path.isdir(path):
-        raise InputError(f"{path} exists and is not a folder", where="--out")
-    if os.path.isdir(path) and os.listdir(path) and not overwrite:
-        raise InputError(
-            f"{path} exists and is not empty; choose another folder or pass --overwrite",
-            where="--out",
-        )
+    if path is not None:
+        check_output_dir(path, what="--out", overwrite=overwrite)
     return path
+
+
+def _amplitudes(args, vals, where="--amplitude", *, allow_zero=False):
+    """Excitation amplitudes, m: >= 0 (or > 0), within the rig's ram stroke when the rig's
+    ram drives, and within the frame's reach (0.5 m) for a moving wire or spring support."""
+    _positive(vals, where, allow_zero=allow_zero)
+    rig = getattr(args, "contact", "rig") == "rig"
+    limit, what = (RAM_STROKE_M, "the rig's ram stroke") if rig else (0.5, "the frame's reach")
+    for v in np.atleast_1d(vals):
+        if v > limit:
+            raise InputError(
+                f"{v:g} m is beyond {what} (amplitudes up to {limit:g} m)", where=where
+            )
+    return vals
 
 
 def _make_out(path: str | None) -> None:
@@ -470,7 +479,7 @@ def _run_grid(args) -> int:
     if len(params) != len(args.param):
         raise InputError("a key is given twice", where="--param")
     freqs = _positive(_numbers(args.freq, "--freq"), "--freq")
-    amps = _positive(_numbers(args.amplitude, "--amplitude"), "--amplitude", allow_zero=True)
+    amps = _amplitudes(args, _numbers(args.amplitude, "--amplitude"), allow_zero=True)
     _check_times(args)
     _check_contact(args)
     chunk = _chunk(args)
@@ -600,7 +609,7 @@ def _run_sensitivity(args) -> int:
 
     cfg = load_config(args.config)
     freqs = _positive(_numbers(args.freq, "--freq"), "--freq")
-    _positive([args.amplitude], "--amplitude")
+    _amplitudes(args, [args.amplitude])
     _positive([args.force_width], "--force-width")
     _check_times(args)
     _check_contact(args)
@@ -708,7 +717,7 @@ def _run_scale(args) -> int:
         if args.freq is None
         else _positive(_numbers(args.freq, "--freq"), "--freq")
     )
-    _positive([args.amplitude], "--amplitude")
+    _amplitudes(args, [args.amplitude])
     if not (math.isfinite(args.spread) and 0 <= args.spread < 1):
         raise InputError(f"{args.spread:g} must lie in [0, 1)", where="--spread")
     _check_times(args)

@@ -15,12 +15,11 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from ._errors import InputError
 from ._geometry import height_range
 from ._params import Frame, Head, Pantograph, Rig, Smoothing
 from ._static import calibrate_preten, uplift
+from ._yaml import parse_yaml, read_text_utf8
 
 # (section, key) -> (module, field, canonical unit, check)
 _POS, _NONNEG, _ANGLE, _ANY = "positive", "non-negative", "angle", "any"
@@ -68,6 +67,23 @@ _SCHEMA: dict[str, dict[str, tuple[str, str, str]]] = {
     "operating": {"height": ("height", "m", _POS), "calibrate_uplift": ("", "N", _POS)},
 }
 _OPTIONAL = {("operating", "calibrate_uplift")}
+# Largest magnitude a value may have, by unit (and by key where the unit is too broad): far
+# beyond any pantograph, but short of values that overflow the model (B_h = 1e300 gave B_F 0).
+_MAX_BY_UNIT = {
+    "m": 10.0,
+    "kg": 1000.0,
+    "kgm^2": 1000.0,
+    "N/m": 1e9,
+    "Ns/m": 1e6,
+    "Nms/rad": 1e5,
+    "Nm": 1e4,
+    "N": 1e6,
+    "m/s": 10.0,
+    "rad/s": 10.0,
+    "m/s^2": 100.0,
+    "rad": math.pi,
+}
+_MAX_BY_KEY = {"head.w": 0.1, "smoothing.contact": 0.1}
 _PASSTHROUGH = ("fit", "diagnose", "study")
 _ENTRY_KEYS = ("value", "unit", "note", "initial_guess")
 _MODULES = {"frame": Frame, "head": Head, "rig": Rig, "smoothing": Smoothing}
@@ -145,19 +161,21 @@ def _number(where: str, key: str, value: Any) -> float:
     return x
 
 
+def _check_range(dotted: str, x: float, unit: str, check: str, source: str) -> None:
+    hi = _MAX_BY_KEY.get(dotted, _MAX_BY_UNIT.get(unit, math.inf))
+    if abs(x) <= hi:
+        return
+    lo = {_POS: "(0", _NONNEG: "[0"}.get(check, f"[{-hi:g}")
+    raise InputError(
+        f"{dotted}.value = {x:g} {unit} lies outside the physical range {lo}, {hi:g}] {unit}",
+        where=source,
+    )
+
+
 def read_yaml(path: Path, what: str = "config") -> Any:
-    """yaml.safe_load with a one-line error naming the file and line."""
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise InputError(f"cannot read {what}: {e.strerror}", where=str(path)) from None
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        line = f"line {mark.line + 1}: " if mark is not None else ""
-        problem = getattr(e, "problem", None) or str(e).splitlines()[0]
-        raise InputError(f"{line}not valid YAML ({problem})", where=str(path)) from None
+    """Read a UTF-8 YAML file; one-line errors naming the file and line (syntax errors,
+    duplicate keys with both lines, non-UTF-8 bytes)."""
+    return parse_yaml(read_text_utf8(path, str(path), what), str(path))
 
 
 def load_config(name: str | os.PathLike) -> Config:
@@ -244,6 +262,7 @@ def parse_config(doc: Any, source: str = "<config>") -> Config:
                 raise InputError(
                     f"{dotted}.value must be an angle in [-pi, pi] rad, got {x!r}", where=source
                 )
+            _check_range(dotted, x, unit, check, source)
             values[sec][key] = x
 
     fr, hd = values["frame"], values["head"]

@@ -21,6 +21,7 @@ import numpy as np
 import yaml
 
 from ._errors import InputError
+from ._yaml import parse_yaml, read_text_utf8
 
 FORMAT = "pantojax-traces/1"
 REQUIRED_CHANNELS = ("ram_m", "head_rel_m", "frame_m")
@@ -251,20 +252,7 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
 
 def _read_manifest(manifest_path: Path) -> Any:
     where = str(manifest_path)
-    try:
-        text = manifest_path.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError as e:
-        raise InputError(f"not UTF-8 text ({e.reason} at byte {e.start})", where=where) from None
-    except OSError as e:
-        raise InputError(f"cannot read: {e.strerror}", where=where) from None
-    try:
-        manifest = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        problem = getattr(e, "problem", None) or str(e)
-        if mark is not None:
-            where = f"{where}: line {mark.line + 1}, column {mark.column + 1}"
-        raise InputError(f"YAML syntax error: {problem}", where=where) from None
+    manifest = parse_yaml(read_text_utf8(manifest_path, where, "the manifest"), where)
     if manifest is None:
         raise InputError(
             f"empty manifest; expected a mapping with keys {', '.join(REQUIRED_MANIFEST_KEYS)}",
@@ -380,6 +368,13 @@ def _check_run_entries(runs: list, root: Path, where: str) -> list[dict]:
                 where=f"{at}.file",
             )
         csv_path = root / file
+        inside = csv_path.resolve().is_relative_to(root.resolve())
+        if not inside:
+            raise InputError(
+                f"{file!r} resolves outside the dataset folder (after following links);"
+                " expected a file inside it",
+                where=f"{at}.file",
+            )
         if not csv_path.is_file():
             raise InputError(
                 f"file {file!r} not found (looked for {csv_path}); expected the run's CSV in "
@@ -501,6 +496,14 @@ def read_trace_csv(path: str | os.PathLike) -> tuple[np.ndarray, dict[str, np.nd
             f"the columns ({', '.join(('t_s',) + REQUIRED_CHANNELS)}, ...)",
             where=f"{where}: line {header_line}",
         )
+    missing = [name for name in ("t_s",) + REQUIRED_CHANNELS if name not in names]
+    if len(missing) == 1 + len(REQUIRED_CHANNELS):
+        # not a trace at all: say so without echoing what the file holds
+        raise InputError(
+            "not a trace CSV: the header row names none of"
+            f" {', '.join(('t_s',) + REQUIRED_CHANNELS)}",
+            where=f"{where}: line {header_line}",
+        )
     for j, name in enumerate(names):
         if not name:
             raise InputError(
@@ -511,7 +514,6 @@ def read_trace_csv(path: str | os.PathLike) -> tuple[np.ndarray, dict[str, np.nd
                 f"duplicate column name {name!r} (columns {names.index(name) + 1} and {j + 1})",
                 where=f"{where}: line {header_line}",
             )
-    missing = [name for name in ("t_s",) + REQUIRED_CHANNELS if name not in names]
     if missing:
         raise InputError(
             f"missing required column{'s' if len(missing) > 1 else ''} {', '.join(missing)}; "
@@ -572,7 +574,7 @@ def _parse_cells(cells: list[str], names: list[str], line_no: np.ndarray, where:
         except ValueError:
             row, col = divmod(k, ncol)
             raise InputError(
-                f"column {names[col]!r}: {cell.strip()!r} is not a number; expected a decimal "
+                f"column {names[col]!r}: {cell.strip()[:20]!r} is not a number; expected a decimal "
                 "number (or an empty cell for a missing sample)",
                 where=f"{where}: line {line_no[row]}",
             ) from None

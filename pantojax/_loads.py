@@ -16,6 +16,8 @@ from ._custom_types import Array, ArrayLike
 from ._params import Pantograph, _f
 from ._smooth import smooth_ramp, smooth_step
 
+RAM_STROKE_M = 0.05  # the test rig's ram stroke, m (the thesis drove 0.3-1 cm)
+
 
 class Signal(eqx.Module):
     """A scalar signal of time, returning (value, rate)."""

@@ -35,6 +35,7 @@ from ._custom_types import Array
 from ._errors import InputError
 from ._linear import linearise
 from ._loads import Load, RamLoad, Sine, WireLoad
+from ._output import atomic_target
 from ._params import Pantograph, _f
 from ._rig import Effect, EffectTerms, make_field
 from ._simulate import SolverOptions, observe
@@ -1505,7 +1506,8 @@ _LINES = ("-", "--", "-.", (0, (5, 1, 1, 1, 1, 1)))
 
 def _save(fig, path, dpi=80):
     fig.tight_layout()
-    fig.savefig(path, dpi=dpi)
+    with atomic_target(path) as tmp:
+        fig.savefig(tmp, dpi=dpi)
     _plt().close(fig)
 
 

@@ -97,3 +97,25 @@ def tiny(tmp_path_factory):
     cfg = root / "tiny.yaml"
     cfg.write_text(yaml.safe_dump(doc))
     return {"root": root, "dataset": ds, "config": cfg, "doc": doc}
+
+
+def tree_files(*roots) -> set:
+    """Every file and folder under `roots` (to assert that a refused command wrote none)."""
+    from pathlib import Path
+
+    return {p for r in roots if Path(r).exists() for p in Path(r).rglob("*")}
+
+
+def refused(capsys, main, argv, *causes, roots=(), status=2) -> str:
+    """Run `main(argv)` in-process and check it refused: the exit status, one `error:` line
+    naming every one of `causes`, no traceback, and nothing new under `roots`. Returns the
+    line."""
+    before = tree_files(*roots)
+    rc = main([str(a) for a in argv])
+    err = capsys.readouterr().err
+    assert rc == status, (rc, err)
+    line = one_error(err)
+    for cause in causes:
+        assert cause in line, (cause, line)
+    assert tree_files(*roots) == before, "a refused command wrote files"
+    return line

@@ -1,0 +1,158 @@
+"""Plausibility of a dataset against the config and the fit section, checked at the edge.
+
+A dataset can load cleanly and still be wrong for this fit: a nominal frequency its samples
+cannot carry, a sensor that recorded nothing, a ram beyond the rig's stroke, a height the
+linkage cannot reach, windows whose sample rate or length make no sense. Each is one
+`InputError` naming the run, channel or key, the value and the range expected, before any
+work starts. A dataset height that differs from the config's is a warning saying which one
+the fit uses.
+"""
+
+import numpy as np
+
+from pantojax import InputError
+from pantojax._geometry import height_range
+from pantojax._loads import RAM_STROKE_M
+from pantojax._static import uplift
+
+from ._windows import snapped_samples
+
+DEAD_PTP_M = 1e-9  # a channel whose samples span less than this is constant (dead sensor)
+MIN_WINDOW_SAMPLES = 8
+MAX_WINDOWS = 5000
+
+
+def _where(ds) -> str:
+    return str(ds.root / "manifest.yaml") if ds.root is not None else ds.name
+
+
+def check_height(cfg, ds, warn) -> None:
+    """The dataset's operating height must be one the linkage reaches and the frame holds;
+    a height different from the config's is used, with a warning."""
+    h = float(ds.operating_height_m)
+    lo, hi = height_range(cfg.model.frame)
+    if not lo < h < hi:
+        raise InputError(
+            f"operating_height_m = {h:g} m is a height the linkage cannot reach (reachable:"
+            f" {lo:.3f} < y_c < {hi:.3f} m)",
+            where=_where(ds),
+        )
+    F = float(uplift(cfg.model, h))
+    if not F > 0:
+        raise InputError(
+            f"operating_height_m = {h:g} m: the static uplift there is {F:.1f} N, so the frame"
+            " cannot hold itself up at that height",
+            where=_where(ds),
+        )
+    if abs(h - cfg.height_m) > 1e-9:
+        warn(
+            f"warning: the dataset was taken at {h:g} m but the config's operating.height is"
+            f" {cfg.height_m:g} m; the fit uses the dataset's {h:g} m (PRETEN stays as"
+            f" calibrated at {cfg.height_m:g} m)"
+        )
+
+
+def check_runs(spec, ds) -> None:
+    """Nominal frequency against the sampling rate, the ram within its stroke, no dead or
+    constant channel among the ram and the fitted channels."""
+    where = _where(ds)
+    for r in ds.runs:
+        fs = r.sample_rate_hz
+        if not r.frequency_hz < fs / 2:
+            raise InputError(
+                f"run {r.id!r}: frequency_hz = {r.frequency_hz:g} Hz is at or above the Nyquist"
+                f" frequency of its samples ({fs:g} Hz sampling: expected below {fs / 2:g} Hz)",
+                where=where,
+            )
+        for c in ("ram_m", *spec.channels):
+            x = r.channel(c)
+            x = x[np.isfinite(x)]
+            if x.size == 0:
+                raise InputError(
+                    f"run {r.id!r}: channel {c} has no samples; it is fitted (fit.channels)",
+                    where=where,
+                )
+            if float(np.ptp(x)) < DEAD_PTP_M:
+                raise InputError(
+                    f"run {r.id!r}: channel {c} is constant ({float(x[0]):g} m throughout): a"
+                    " dead sensor or a ram that did not move",
+                    where=where,
+                )
+        peak = float(np.max(np.abs(r.channel("ram_m"))))
+        if peak > RAM_STROKE_M:
+            raise InputError(
+                f"run {r.id!r}: ram_m reaches {peak:g} m, beyond the rig's ram stroke"
+                f" (|ram_m| <= {RAM_STROKE_M:g} m)",
+                where=where,
+            )
+
+
+def check_windows(spec, ds, cfg_path: str) -> None:
+    """The window grid's rate and the window length against the data."""
+    rates = [r.sample_rate_hz for r in ds.runs]
+    rate = spec.rate_hz or float(min(rates))
+    f_max = max(r.frequency_hz for r in ds.runs)
+    key = "fit.windows.rate_hz" if spec.rate_hz else "the dataset's sample rate"
+    if spec.rate_hz is not None and not spec.rate_hz <= max(rates) * (1 + 1e-9):
+        raise InputError(
+            f"fit.windows.rate_hz = {spec.rate_hz:g} Hz exceeds the dataset's sample rate"
+            f" ({max(rates):g} Hz); expected at most that (windows would invent samples)",
+            where=cfg_path,
+        )
+    if not rate > 2 * f_max:
+        raise InputError(
+            f"{key} = {rate:g} Hz cannot carry the {f_max:g} Hz run (expected above twice its"
+            f" frequency, {2 * f_max:g} Hz)",
+            where=cfg_path,
+        )
+    shortest = min(ds.runs, key=lambda r: r.duration_s)
+    if spec.skip_s + spec.window_s > shortest.duration_s:
+        raise InputError(
+            f"run {shortest.id!r} ({shortest.duration_s:.3g} s long) is too short for windows"
+            f" of fit.windows.length_s = {spec.window_s:g} s after skip_s = {spec.skip_s:g} s;"
+            f" expected length_s + skip_s <= {shortest.duration_s:.3g} s",
+            where=cfg_path,
+        )
+    n = snapped_samples(spec.window_s, rate)
+    if n < MIN_WINDOW_SAMPLES:
+        raise InputError(
+            f"fit.windows.length_s = {spec.window_s:g} s holds {n} samples at {rate:g} Hz;"
+            f" expected at least {MIN_WINDOW_SAMPLES} (length_s >="
+            f" {(MIN_WINDOW_SAMPLES - 1) / rate:.3g} s, or raise fit.windows.rate_hz)",
+            where=cfg_path,
+        )
+    if spec.windows_per_run * len(ds.runs) > MAX_WINDOWS:
+        raise InputError(
+            f"fit.windows.per_run = {spec.windows_per_run} gives"
+            f" {spec.windows_per_run * len(ds.runs)} windows over {len(ds.runs)} runs; expected"
+            f" at most {MAX_WINDOWS} in all",
+            where=cfg_path,
+        )
+
+
+def check_dataset(cfg, spec, ds, warn) -> None:
+    """Every plausibility check of a dataset for this fit; warnings go to `warn`."""
+    check_height(cfg, ds, warn)
+    check_runs(spec, ds)
+    check_windows(spec, ds, cfg.path)
+
+
+def window_notes(spec, ds) -> list[str]:
+    """Log lines when windows snap to the sample grid or the time stamps jitter."""
+    rate = spec.rate_hz or float(min(r.sample_rate_hz for r in ds.runs))
+    n = snapped_samples(spec.window_s, rate)
+    notes = []
+    if abs((n - 1) / rate - spec.window_s) > 1e-9 * spec.window_s:
+        notes.append(
+            f"windows of {spec.window_s:g} s snap to {(n - 1) / rate:.6g} s ({n} samples at"
+            f" {rate:g} Hz)"
+        )
+    for r in ds.runs:
+        dt = np.diff(r.t_s)
+        jitter = float(np.max(np.abs(dt - np.median(dt))))
+        if jitter > 1e-6 * float(np.median(dt)):
+            notes.append(
+                f"run {r.id}: time stamps jitter by up to {jitter:.3g} s; windows start on the"
+                " nearest recorded sample and are read onto a uniform grid by interpolation"
+            )
+    return notes
