@@ -55,8 +55,8 @@ def check_height(cfg, ds, warn) -> None:
 def check_runs(spec, ds) -> None:
     """Nominal frequency against the sampling rate, the ram within its stroke, no dead or
     constant channel among the ram and the fitted channels."""
-    where = _where(ds)
     for r in ds.runs:
+        where = str(r.file) if r.file is not None else _where(ds)
         fs = r.sample_rate_hz
         if not r.frequency_hz < fs / 2:
             raise InputError(
@@ -81,7 +81,7 @@ def check_runs(spec, ds) -> None:
         peak = float(np.max(np.abs(r.channel("ram_m"))))
         if peak > RAM_STROKE_M:
             raise InputError(
-                f"run {r.id!r}: ram_m reaches {peak:g} m, beyond the rig's ram stroke"
+                f"run {r.id!r}: ram_m reaches {peak:.3g} m, beyond the rig's ram stroke"
                 f" (|ram_m| <= {RAM_STROKE_M:g} m)",
                 where=where,
             )

@@ -1,0 +1,234 @@
+"""Bad datasets: files outside the dataset folder, files that are not traces, and data that
+load but cannot be right for a fit (Nyquist, dead channels, ram stroke, heights). Each is one
+`error:` line naming the run, channel or key, exit 2, nothing written; and valid data that
+were refused (non-integer window lengths, timestamp jitter) are accepted."""
+
+import os
+import shutil
+
+import numpy as np
+import pytest
+import yaml
+from conftest import refused
+
+import pantojax as pj
+from fit.__main__ import main as fit_main
+from fit._checks import check_height, window_notes
+from fit._spec import parse_fit_spec
+from fit._windows import cut_windows
+
+
+@pytest.fixture
+def ds(tiny, tmp_path):
+    """A private copy of the tiny dataset, to spoil."""
+    d = tmp_path / "ds"
+    shutil.copytree(tiny["dataset"], d)
+    return d
+
+
+def _manifest(ds, edit):
+    p = ds / "manifest.yaml"
+    doc = yaml.safe_load(p.read_text())
+    edit(doc)
+    p.write_text(yaml.safe_dump(doc, sort_keys=False))
+
+
+def _column(ds, run, name, fn):
+    """Rewrite one CSV column through fn(t, values) -> values."""
+    p = ds / f"{run}.csv"
+    t, ch = pj.read_trace_csv(p)
+    lines = p.read_text().splitlines()
+    head = [s for s in lines if s.startswith("#")]
+    cols = ["t_s", *ch]
+    ch = dict(ch)
+    ch[name] = fn(t, ch[name])
+    rows = [
+        ",".join([f"{t[i]:.12g}"] + [f"{ch[c][i]:.9g}" for c in cols[1:]]) for i in range(len(t))
+    ]
+    p.write_text("\n".join([*head, ",".join(cols), *rows]) + "\n")
+
+
+def _fit(capsys, tiny, ds, tmp_path, *causes):
+    return refused(capsys, fit_main, ["--config", tiny["config"], "--data", ds, "--quiet"],
+                   *causes, roots=[tmp_path, tiny["root"]])
+
+
+# --- files outside the dataset folder ------------------------------------------------------
+
+
+def test_a_manifest_path_up_to_etc_passwd_is_refused_without_echo(tiny, ds, tmp_path, capsys):
+    _manifest(ds, lambda d: d["runs"][0].update(file="../../../../../../../etc/passwd"))
+    line = _fit(capsys, tiny, ds, tmp_path, "runs[0]", "resolves outside the dataset folder")
+    assert "root:" not in line
+
+
+def test_a_foreign_csv_beside_the_dataset_is_refused(tiny, ds, tmp_path, capsys):
+    shutil.copy(ds / "f04.csv", tmp_path / "foreign.csv")
+    _manifest(ds, lambda d: d["runs"][0].update(file="../foreign.csv"))
+    _fit(capsys, tiny, ds, tmp_path, "'../foreign.csv'", "outside the dataset folder")
+
+
+def test_a_symlink_out_of_the_dataset_is_refused(tiny, ds, tmp_path, capsys):
+    shutil.copy(ds / "f04.csv", tmp_path / "elsewhere.csv")
+    (ds / "f04.csv").unlink()
+    os.symlink(tmp_path / "elsewhere.csv", ds / "f04.csv")
+    _fit(capsys, tiny, ds, tmp_path, "'f04.csv'", "after following links")
+
+
+def test_a_symlink_to_etc_passwd_is_refused_without_echo(tiny, ds, tmp_path, capsys):
+    (ds / "f04.csv").unlink()
+    os.symlink("/etc/passwd", ds / "f04.csv")
+    line = _fit(capsys, tiny, ds, tmp_path, "outside the dataset folder")
+    assert "root:" not in line
+
+
+def test_a_symlink_that_stays_inside_is_fine(ds):
+    (ds / "raw").mkdir()
+    shutil.move(ds / "f04.csv", ds / "raw" / "f04.csv")
+    os.symlink("raw/f04.csv", ds / "f04.csv")
+    assert pj.load_dataset(ds).run("f04").n_samples > 100
+
+
+def test_a_text_file_that_is_not_a_trace_is_not_echoed(tiny, ds, tmp_path, capsys):
+    (ds / "notes.txt").write_text("password: hunter2, token s3cr3t\nmore private text\n")
+    _manifest(ds, lambda d: d["runs"][0].update(file="notes.txt"))
+    (ds / "f04.csv").unlink()
+    line = _fit(capsys, tiny, ds, tmp_path, "notes.txt", "not a trace CSV")
+    assert "hunter2" not in line and "s3cr3t" not in line
+
+
+def test_a_binary_file_as_a_run_is_one_line(tiny, ds, tmp_path, capsys):
+    (ds / "f04.csv").write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(range(256)))
+    _fit(capsys, tiny, ds, tmp_path, "f04.csv", "not UTF-8")
+
+
+def test_a_long_garbage_cell_is_echoed_only_in_part(tiny, ds, tmp_path, capsys):
+    p = ds / "f04.csv"
+    lines = p.read_text().splitlines()
+    k = next(i for i, s in enumerate(lines) if s.startswith("t_s")) + 3
+    cells = lines[k].split(",")
+    cells[1] = "SECRET" + "x" * 200
+    lines[k] = ",".join(cells)
+    p.write_text("\n".join(lines) + "\n")
+    line = _fit(capsys, tiny, ds, tmp_path, "f04.csv", f"line {k + 1}", "is not a number")
+    assert "x" * 30 not in line
+
+
+def test_a_manifest_with_a_duplicate_key_names_both_lines(tiny, ds, tmp_path, capsys):
+    p = ds / "manifest.yaml"
+    p.write_text(p.read_text() + "operating_height_m: 3.0\n")
+    _fit(capsys, tiny, ds, tmp_path, "duplicate key 'operating_height_m'", "lines ")
+
+
+def test_a_latin1_manifest_is_one_line(tiny, ds, tmp_path, capsys):
+    p = ds / "manifest.yaml"
+    p.write_bytes(p.read_bytes().replace(b"description: ", b"description: caf\xe9 "))
+    _fit(capsys, tiny, ds, tmp_path, "manifest.yaml", "not UTF-8")
+
+
+# --- data that load but cannot be right ----------------------------------------------------
+
+
+def test_a_nominal_frequency_above_nyquist_is_refused(tiny, ds, tmp_path, capsys):
+    """1e6 Hz quietly moved the run from fitted to held out."""
+    _manifest(ds, lambda d: d["runs"][1].update(frequency_hz=1.0e6))
+    _fit(capsys, tiny, ds, tmp_path, "run 'f06'", "frequency_hz = 1e+06", "Nyquist")
+
+
+def test_a_run_with_every_channel_at_zero_is_refused(tiny, ds, tmp_path, capsys):
+    """The gap was reported as 3518 for a run of zeros."""
+    for c in ("ram_m", "head_rel_m", "frame_m"):
+        _column(ds, "f06", c, lambda t, x: np.zeros_like(x))
+    _fit(capsys, tiny, ds, tmp_path, "run 'f06'", "ram_m is constant")
+
+
+def test_a_dead_fitted_sensor_is_refused(tiny, ds, tmp_path, capsys):
+    _column(ds, "f04", "frame_m", lambda t, x: np.full_like(x, 0.0012))
+    _fit(capsys, tiny, ds, tmp_path, "run 'f04'", "frame_m is constant", "dead sensor")
+
+
+def test_a_fitted_channel_with_no_samples_is_refused(tiny, ds, tmp_path, capsys):
+    _column(ds, "f04", "head_rel_m", lambda t, x: np.full_like(x, np.nan))
+    _fit(capsys, tiny, ds, tmp_path, "run 'f04'", "head_rel_m has no samples")
+
+
+def test_a_ram_beyond_its_stroke_is_refused(tiny, ds, tmp_path, capsys):
+    _column(ds, "f04", "ram_m", lambda t, x: 0.37 * np.sin(2 * np.pi * 4.0 * t))
+    _fit(capsys, tiny, ds, tmp_path, "run 'f04'", "ram_m reaches 0.37 m", "stroke")
+
+
+def test_an_unreachable_dataset_height_names_the_height_and_the_range(tiny, ds, tmp_path,
+                                                                       capsys):
+    """It used to be blamed on the config's starting values and bounds."""
+    _manifest(ds, lambda d: d.update(operating_height_m=5.0))
+    line = _fit(capsys, tiny, ds, tmp_path, "operating_height_m = 5 m", "reachable")
+    assert "starting values" not in line
+
+
+def test_a_dataset_height_other_than_the_configs_is_used_with_a_warning(tiny, ds):
+    _manifest(ds, lambda d: d.update(operating_height_m=2.2))
+    warnings = []
+    check_height(pj.load_config(str(tiny["config"])), pj.load_dataset(ds), warnings.append)
+    assert len(warnings) == 1
+    assert "2.2 m" in warnings[0] and "uses the dataset's 2.2 m" in warnings[0]
+
+
+def test_diagnose_checks_the_dataset_too(tiny, ds, tmp_path, capsys):
+    _manifest(ds, lambda d: d.update(operating_height_m=5.0))
+    refused(capsys, fit_main, ["diagnose", "--config", tiny["config"], "--data", ds, "--quiet"],
+            "operating_height_m = 5 m", roots=[tmp_path, tiny["root"]])
+
+
+def test_only_held_out_runs_is_refused(tiny, ds, tmp_path, capsys):
+    _manifest(ds, lambda d: [r.update(frequency_hz=7.0) for r in d["runs"]])
+    _fit(capsys, tiny, ds, tmp_path, "no run is left to fit")
+
+
+# --- valid data that were refused ----------------------------------------------------------
+
+
+def _windows(tiny, ds, **win):
+    cfg = pj.load_config(str(tiny["config"]))
+    spec = parse_fit_spec(cfg, dataset_override=str(ds))
+    data = pj.load_dataset(ds)
+    kw = dict(channels=spec.channels, length_s=0.3, per_run=3, skip_s=0.5) | win
+    return spec, data, cut_windows(data, [r.id for r in data.runs], **kw)
+
+
+def test_a_window_length_off_the_sample_grid_snaps_to_it(tiny, ds):
+    """length_s = 0.333 failed with 'no sample with both frame_m and head_rel_m'."""
+    _, data, W = _windows(tiny, ds, length_s=0.333)
+    assert W.t.shape[1] == 167 and np.allclose(W.t[:, -1] - W.t[:, 0], 0.332)
+    for k in range(W.n_windows):
+        run = data.run(W.run_ids[W.run[k]])
+        assert run.t_s[0] <= W.t[k, 0] and W.t[k, -1] <= run.t_s[-1] + 1e-12
+    assert W.mask.all()
+
+
+def test_timestamp_jitter_is_accepted(tiny, ds):
+    rng = np.random.default_rng(5)
+    for run in ("f04", "f06", "f07"):
+        p = ds / f"{run}.csv"
+        lines = p.read_text().splitlines()
+        k0 = next(i for i, s in enumerate(lines) if s.startswith("t_s")) + 1
+        for k in range(k0, len(lines)):
+            t, rest = lines[k].split(",", 1)
+            lines[k] = f"{float(t) + rng.uniform(-2e-4, 2e-4) if k > k0 else float(t):.9g},{rest}"
+        p.write_text("\n".join(lines) + "\n")
+    spec, data, W = _windows(tiny, ds, length_s=0.5, per_run=4)
+    assert W.n_windows == 12 and np.isfinite(W.target).all()
+    notes = window_notes(spec, data)
+    assert any("jitter" in n for n in notes)
+
+
+def test_the_fit_logs_the_snapped_window_length(tiny, ds, tmp_path, capsys):
+    doc = yaml.safe_load(tiny["config"].read_text())
+    doc["fit"]["windows"]["length_s"] = 0.301
+    doc["fit"]["output"] = str(tmp_path / "results")
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(yaml.safe_dump(doc))
+    argv = ["--config", cfg, "--data", ds, "--max-iterations", "0", "--no-figures"]
+    rc = fit_main([str(a) for a in argv])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert "windows of 0.301 s snap to 0.3 s (151 samples at 500 Hz)" in err
