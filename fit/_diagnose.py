@@ -543,7 +543,7 @@ def fitted_values(path: str, spec: FitSpec) -> dict:
                 f"parameters.{key}.value must be a finite number, got {v!r}", where=path
             )
         lo, hi = spec.bounds[key]
-        if not lo < v < hi:
+        if not lo <= v <= hi:  # a fit may end at a bound (fitted.json says at_bound)
             raise InputError(
                 f"parameters.{key}.value = {v} lies outside the config's bounds [{lo}, {hi}]",
                 where=path,

@@ -96,6 +96,10 @@ def cut_windows(
 ) -> WindowSet:
     """Cut `per_run` evenly spaced windows of `length_s` from each run after `skip_s`.
 
+    The length snaps to a whole number of grid steps (`snapped_samples`); each window starts
+    on the first sample at or after its nominal start with both positions measured, or on
+    the last such sample before it where the run's end (or timestamp jitter) leaves no room.
+
     Raises:
         InputError: a run too short for its windows, or with no usable start sample.
     """

@@ -145,3 +145,18 @@ def test_diagnose_fitted_json_with_a_bad_value_is_one_line(tiny, tmp_path, value
     p.write_text(json.dumps({"parameters": params}))
     with pytest.raises(InputError, match=r"fitted.json: parameters.head.K_h.value must be"):
         fitted_values(str(p), spec)
+
+
+def test_diagnose_reads_a_fitted_json_with_a_parameter_at_its_bound(tiny, tmp_path):
+    """A fit that ends at a bound writes the bound itself; `fit diagnose --fitted` refused it
+    as 'outside the config's bounds'."""
+    from fit._diagnose import fitted_values
+    from fit._spec import parse_fit_spec
+    from pantojax import load_config
+
+    spec = parse_fit_spec(load_config(str(tiny["config"])))
+    params = {k.split(".")[1]: {"key": k, "value": spec.start[k]} for k in spec.parameters}
+    params["m_red"]["value"] = spec.bounds["rig.m_red"][0]
+    p = tmp_path / "fitted.json"
+    p.write_text(json.dumps({"parameters": params}))
+    assert fitted_values(str(p), spec)["rig.m_red"] == spec.bounds["rig.m_red"][0]
