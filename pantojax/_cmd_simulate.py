@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ._cli import add_common, check_new_file, emit_json
+from ._data import _excerpt
 from ._errors import InputError
 from ._loads import RAM_STROKE_M
 from ._output import atomic_target
@@ -122,9 +123,15 @@ def read_ram_trace(path: str) -> tuple[np.ndarray, np.ndarray]:
     hline, header = rows[0]
     names = [c.strip().strip('"') for c in header.split(",")]
     missing = [c for c in ("t_s", "ram_m") if c not in names]
+    if len(missing) == 2:  # not a trace: say so without echoing what the file holds
+        raise InputError(
+            "not a ram trace: the header row names neither t_s nor ram_m",
+            where=f"{path}: line {hline}",
+        )
     if missing:
         raise InputError(
-            f"missing column {', '.join(missing)} (columns: {', '.join(names)})",
+            f"missing column {', '.join(missing)} (columns:"
+            f" {', '.join(_excerpt(n) for n in names)})",
             where=f"{path}: line {hline}",
         )
     jt, jr = names.index("t_s"), names.index("ram_m")
@@ -140,7 +147,8 @@ def read_ram_trace(path: str) -> tuple[np.ndarray, np.ndarray]:
             ti, ri = float(cells[jt]), float(cells[jr])
         except ValueError:
             raise InputError(
-                f"t_s and ram_m must be numbers, got {cells[jt].strip()!r}, {cells[jr].strip()!r}",
+                f"t_s and ram_m must be numbers, got {_excerpt(cells[jt])},"
+                f" {_excerpt(cells[jr])}",
                 where=f"{path}: line {i}",
             ) from None
         if not (math.isfinite(ti) and math.isfinite(ri)):

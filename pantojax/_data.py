@@ -549,6 +549,13 @@ def read_trace_csv(path: str | os.PathLike) -> tuple[np.ndarray, dict[str, np.nd
     return t, columns
 
 
+def _excerpt(text: str, n: int = 20) -> str:
+    """A bad cell or line quoted for an error message, cut to `n` characters, so that an
+    error never prints more than a fragment of a file that may not be a trace at all."""
+    text = text.strip()
+    return repr(text) if len(text) <= n else repr(text[:n]) + "..."
+
+
 def _clean_name(cell: str) -> str:
     name = cell.strip()
     if len(name) >= 2 and name[0] == name[-1] == '"':
@@ -574,7 +581,7 @@ def _parse_cells(cells: list[str], names: list[str], line_no: np.ndarray, where:
         except ValueError:
             row, col = divmod(k, ncol)
             raise InputError(
-                f"column {names[col]!r}: {cell.strip()[:20]!r} is not a number; expected a decimal "
+                f"column {names[col]!r}: {_excerpt(cell)} is not a number; expected a decimal "
                 "number (or an empty cell for a missing sample)",
                 where=f"{where}: line {line_no[row]}",
             ) from None
@@ -997,7 +1004,7 @@ def _read_wpd_single(path: Path) -> tuple[np.ndarray, np.ndarray]:
             cells.pop()
         if len(cells) != 2:
             raise InputError(
-                f"{len(cells)} fields ({line.strip()!r}); expected two columns x,y",
+                f"{len(cells)} fields ({_excerpt(line)}); expected two columns x,y",
                 where=f"{where}: line {line_no}",
             )
         try:
@@ -1007,13 +1014,13 @@ def _read_wpd_single(path: Path) -> tuple[np.ndarray, np.ndarray]:
                 first = False
                 continue
             raise InputError(
-                f"{line.strip()!r} is not a pair of numbers; expected x,y",
+                f"{_excerpt(line)} is not a pair of numbers; expected x,y",
                 where=f"{where}: line {line_no}",
             ) from None
         first = False
         if not (math.isfinite(x) and math.isfinite(y)):
             raise InputError(
-                f"{line.strip()!r} is not finite; expected x,y numbers",
+                f"{_excerpt(line)} is not finite; expected x,y numbers",
                 where=f"{where}: line {line_no}",
             )
         xs.append(x)
@@ -1038,7 +1045,7 @@ def _read_wpd_multi(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     for j in range(n_series):
         if [cell.upper() for cell in xy_row[2 * j : 2 * j + 2]] != ["X", "Y"]:
             raise InputError(
-                f"expected the second row to read X,Y,X,Y..., got {xy_line.strip()!r}",
+                f"expected the second row to read X,Y,X,Y..., got {_excerpt(xy_line)}",
                 where=f"{where}: line {xy_no}",
             )
     names = [names_row[2 * j] for j in range(n_series)]
@@ -1068,13 +1075,13 @@ def _read_wpd_multi(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
                 x, y = float(cx), float(cy)
             except ValueError:
                 raise InputError(
-                    f"dataset {name!r}: ({cx!r}, {cy!r}) is not a pair of numbers; expected "
-                    "x,y or two empty cells",
+                    f"dataset {name!r}: ({_excerpt(cx)}, {_excerpt(cy)}) is not a pair of"
+                    " numbers; expected x,y or two empty cells",
                     where=f"{where}: line {line_no}",
                 ) from None
             if not (math.isfinite(x) and math.isfinite(y)):
                 raise InputError(
-                    f"dataset {name!r}: ({cx!r}, {cy!r}) is not finite",
+                    f"dataset {name!r}: ({_excerpt(cx)}, {_excerpt(cy)}) is not finite",
                     where=f"{where}: line {line_no}",
                 )
             points[j][0].append(x)

@@ -187,3 +187,39 @@ def test_bad_fit_options(tiny, tmp_path, capsys, argv, causes):
 )
 def test_bad_model_command_options(tmp_path, capsys, argv, causes):
     refused(capsys, pj_main, argv, *causes, roots=[tmp_path])
+
+
+# --- what a careful user tries next --------------------------------------------------------
+
+
+def test_an_empty_config_is_one_line(tmp_path, capsys):
+    refused(capsys, pj_main, ["static", "--config", _write(tmp_path, "")], "mapping of sections",
+            roots=[tmp_path])
+
+
+def test_a_config_that_is_a_list_is_one_line(tmp_path, capsys):
+    refused(capsys, pj_main, ["static", "--config", _write(tmp_path, "- frame\n- head\n")],
+            "mapping of sections", roots=[tmp_path])
+
+
+def test_a_dataset_manifest_given_as_the_config_is_one_line(tiny, tmp_path, capsys):
+    refused(capsys, fit_main, ["--config", tiny["dataset"] / "manifest.yaml"],
+            "unknown section 'format'", roots=[tmp_path])
+
+
+def test_data_naming_a_csv_instead_of_a_dataset_is_one_line(tiny, tmp_path, capsys):
+    refused(capsys, fit_main, ["--config", tiny["config"], "--data", tiny["dataset"] / "f04.csv"],
+            "f04.csv", roots=[tmp_path, tiny["root"]])
+
+
+def test_a_config_with_a_byte_order_mark_is_fine(tmp_path, capsys):
+    cfg = _write(tmp_path, "\ufeff" + SHIPPED)
+    assert pj_main(["static", "--config", str(cfg), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)
+
+
+def test_json_mode_prints_nothing_on_stdout_for_bad_input(tiny, tmp_path, capsys):
+    cfg = _edited(tiny, tmp_path, lambda d: d["fit"]["windows"].update(rate_hz=1))
+    assert fit_main(["--config", str(cfg), "--json"]) == 2
+    out = capsys.readouterr()
+    assert out.out == "" and out.err.startswith("error:")

@@ -232,3 +232,27 @@ def test_the_fit_logs_the_snapped_window_length(tiny, ds, tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 0, err
     assert "windows of 0.301 s snap to 0.3 s (151 samples at 500 Hz)" in err
+
+
+# --- other readers of user files never echo a foreign file ---------------------------------
+
+
+def test_simulate_ram_trace_naming_a_foreign_file_is_not_echoed(tmp_path, capsys):
+    from pantojax.__main__ import main as pj_main
+
+    f = tmp_path / "passwd"
+    f.write_text("root:x:0:0:root:/root:/bin/bash\ndaemon:x:1:1::/usr/sbin:/bin/false\n")
+    line = refused(capsys, pj_main, ["simulate", "--ram-trace", f, "--out", tmp_path / "r.csv"],
+                   "not a ram trace", roots=[tmp_path])
+    assert "root:" not in line
+
+
+def test_webplotdigitizer_import_of_a_foreign_file_echoes_at_most_a_fragment(tmp_path):
+    from pantojax._data import import_webplotdigitizer
+
+    secret = "token=" + "s3cr3t" * 10 + "," + "x" * 50
+    (tmp_path / "ram.csv").write_text("0,0\n1,1\n" + secret + "\n")
+    with pytest.raises(pj.InputError) as e:
+        import_webplotdigitizer({"ram_m": str(tmp_path / "ram.csv")}, run_id="r",
+                                frequency_hz=1.0, sample_rate_hz=10.0, scale_m=0.01)
+    assert "line 3" in str(e.value) and "s3cr3t" * 3 not in str(e.value)
