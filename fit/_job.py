@@ -167,8 +167,8 @@ def _fit(args, log, t_start, setup: _Setup) -> int:
         write_checkpoint(out.path(CHECKPOINT), setup.fp, state_doc)
         written.append(state_doc["iteration"])
 
-    log("compiling the window solver (first iteration includes compilation) ...")
-    try:
+    try:  # the log line inside: a Ctrl-C right after it is still this handler's
+        log("compiling the window solver (first iteration includes compilation) ...")
         res = run_lm(
             prob,
             start,
