@@ -1,4 +1,5 @@
-"""`python -m fit --config bs129.yaml` (the fit) and `python -m fit diagnose ...`."""
+"""`python -m fit --config bs129.yaml` (the fit), `python -m fit diagnose ...` and
+`python -m fit design ...`."""
 
 import argparse
 import sys
@@ -14,6 +15,12 @@ def main(argv=None) -> int:
             from . import _diagnose_cmd as cmd
 
             p = _Parser(prog="python -m fit diagnose", description=cmd.HELP)
+            cmd.build(p)
+            return cmd.run(p.parse_args(argv[1:]))
+        if argv and argv[0] == "design":
+            from .design import _cmd as cmd
+
+            p = _Parser(prog="python -m fit design", description=cmd.HELP)
             cmd.build(p)
             return cmd.run(p.parse_args(argv[1:]))
         from . import _job as cmd

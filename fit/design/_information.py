@@ -1,0 +1,192 @@
+"""The Fisher information of rig runs, from the fit's own windowed residuals.
+
+For white Gaussian sensor noise of standard deviation sigma_c on channel c, the fit's
+residual divided by sigma_c has unit variance, and the Fisher information of the fitted
+parameters in one window is J^T J of that whitened residual. The fit's problem already
+takes a per-channel scale, so a design problem is the fit's problem with scale 1 / sigma_c.
+Every window also carries the fit's nuisance (the two unmeasured initial rates); the
+information that is left for the parameters once those are estimated too is the Schur
+complement A^T A - A^T B (B^T B)^-1 B^T A, which `fit._optimise._schur` computes for the
+fit's own steps and covariance. It is used here as it is (at lambda = 0), per run, so the
+information of a set of runs is the sum of theirs.
+
+The information is reported for log-parameters (relative errors), d log p / du being the
+fit's own bounded-log transform; log det is then the D-criterion up to a constant.
+"""
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pantojax import RamLoad, delta3, make_field, simulate_batch, trace
+
+from .._loss import linearize, make_problem, window_arrays
+from .._optimise import _blocks, _schur, fit_nuisance
+from .._run import window_solver_options
+from .._windows import WindowSet
+from ._candidates import SENSOR_RANGE_M
+
+
+@dataclasses.dataclass(frozen=True)
+class Point:
+    """Where the information is taken: parameter values and the noise that weighs it.
+
+    Attributes:
+        values: config key -> value, in the spec's order.
+        sigma_m: channel -> sensor noise standard deviation, m.
+        source: where the values and the noise came from, in words.
+    """
+
+    values: dict
+    sigma_m: dict
+    source: dict
+
+
+def design_problem(cfg, spec, point: Point, *, height: float):
+    """The fit's problem at `point`, weighted by 1 / sigma per channel; and its u."""
+    keys = list(spec.parameters)
+    prob = make_problem(
+        cfg.model,
+        (),
+        keys,
+        [spec.bounds[k] for k in keys],
+        height=height,
+        channels=spec.channels,
+        scale=[1.0 / point.sigma_m[c] for c in spec.channels],
+        options=window_solver_options(spec.window_s),
+    )
+    u = np.asarray(prob.from_params(jnp.asarray([point.values[k] for k in keys])))
+    return prob, u
+
+
+def profiled_by_group(A, B, group, n_groups: int) -> np.ndarray:
+    """Information of the globals with each window's nuisance profiled out, summed per
+    group (run): (G, P, P), by the fit's Schur complement (lambda = 0)."""
+    r = np.zeros(A.shape[:2])
+    out = np.zeros((n_groups, A.shape[2], A.shape[2]))
+    for g in range(n_groups):
+        sel = np.flatnonzero(group == g)
+        if sel.size:
+            S, _, _ = _schur(_blocks(r[sel], A[sel], B[sel]), 0.0)
+            out[g] = S
+    return out
+
+
+def to_log_params(prob, u, info_u: np.ndarray) -> np.ndarray:
+    """Information in u (the fit's bounded-log coordinates) -> in log-parameters."""
+    uu = jnp.asarray(u)
+    d = np.asarray(prob.dparams_du(uu)) / np.asarray(prob.to_params(uu))
+    return info_u / np.multiply.outer(d, d)
+
+
+def run_information(prob, u, V, W: WindowSet) -> np.ndarray:
+    """(R, P, P) information per run of a window set, in log-parameters; raises
+    RuntimeError if a window cannot be simulated."""
+    _, A, B, ok = linearize(prob, jnp.asarray(u), jnp.asarray(V), window_arrays(W))
+    if not np.all(ok):
+        bad = [W.run_ids[W.run[k]] for k in np.flatnonzero(~np.asarray(ok))]
+        raise RuntimeError(f"windows of {sorted(set(bad))} could not be simulated")
+    info_u = profiled_by_group(np.asarray(A), np.asarray(B), W.run, len(W.run_ids))
+    return to_log_params(prob, u, info_u)
+
+
+def in_hand_information(prob, u, W: WindowSet) -> np.ndarray:
+    """Per-run information of the data in hand, in the fit's windows: the rates are
+    refined at the parameters as the fit leaves them (`fit_nuisance`)."""
+    V = fit_nuisance(prob, jnp.asarray(u), W.rate0.copy(), window_arrays(W))
+    return run_information(prob, u, V, W)
+
+
+# --------------------------------------------------------------------------------------------
+# Candidate runs: simulated from rest at the parameters, windows cut as the fit cuts them
+
+
+@dataclasses.dataclass(frozen=True)
+class Simulated:
+    """Candidate runs simulated, as the fit would window them.
+
+    W: windows of every simulated candidate (target = the model itself, so r = 0).
+    V: the windows' true initial rates.
+    kept: indices (into the candidate list) of the runs in W, in W.run order.
+    dropped: index -> why (not simulable, outside a sensor's range).
+    peak_m: index -> channel -> peak |displacement| over the record.
+    """
+
+    W: WindowSet
+    V: np.ndarray
+    kept: tuple
+    dropped: dict
+    peak_m: dict
+
+
+def window_starts(spec, duration_s: float) -> np.ndarray:
+    """Where `fit._windows.cut_windows` starts the fit's windows in a run of `duration_s`."""
+    t_end = duration_s - spec.window_s
+    if spec.windows_per_run == 1:
+        return np.asarray([spec.skip_s])
+    return np.linspace(spec.skip_s, t_end, spec.windows_per_run)
+
+
+def _simulate(prob, u, cands, *, rate_hz, settle_s):
+    model, effects = prob.build(jnp.asarray(u))
+    span = settle_s + max(c.duration_s for c in cands)
+    ts = np.arange(int(round(span * rate_hz)) + 1) / rate_hz
+    rams = jnp.asarray(np.stack([c.ram(ts) for c in cands]))
+
+    def build(ram):
+        return make_field(model, RamLoad(trace(jnp.asarray(ts), ram)), prob.height, effects)
+
+    fields = eqx.filter_vmap(build)(rams)
+    opts = dataclasses.replace(prob.options, max_steps=int(20000 * span))
+    sim = simulate_batch(fields, ts=ts, options=opts, throw=False)
+    return ts, sim, model
+
+
+def simulate_candidates(prob, u, cands, spec, *, rate_hz: float, settle_s: float) -> Simulated:
+    """Simulate every candidate from rest for `settle_s` (the rig's run-up, not recorded)
+    plus its duration, and cut the fit's windows from the record."""
+    ts, sim, model = _simulate(prob, u, cands, rate_hz=rate_hz, settle_s=settle_s)
+    ok = sim.ok()
+    n = int(round(spec.window_s * rate_hz)) + 1
+    ch = {k: np.asarray(sim.channels[k]) for k in ("ram_m", "frame_m", "head_rel_m")}
+    x = np.asarray(sim.ys["x"])
+    d3 = np.asarray(jax.vmap(jax.vmap(lambda th: delta3(model.frame, th)))(jnp.asarray(x[..., 0])))
+    out = {k: [] for k in ("t", "ram", "target", "pos0", "rate0", "run")}
+    kept, dropped, peak = [], {}, {}
+    for i, c in enumerate(cands):
+        rec = (ts >= settle_s - 1e-9) & (ts <= settle_s + c.duration_s + 1e-9)
+        peak[i] = {k: float(np.max(np.abs(ch[k][i][rec]))) for k in ch} if ok[i] else {}
+        if not ok[i]:
+            dropped[i] = "the model could not be simulated"
+            continue
+        over = [k for k, lim in SENSOR_RANGE_M.items() if peak[i][k] > lim]
+        if over:
+            dropped[i] = f"{over[0]} peaks at {peak[i][over[0]] * 1e3:.1f} mm, beyond its sensor"
+            continue
+        for s in window_starts(spec, c.duration_s):
+            j = int(round((settle_s + s) * rate_hz))
+            sl = slice(j, j + n)
+            rate_f = x[i, j, 1] * d3[i, j]
+            out["t"].append(ts[sl])
+            out["ram"].append(ch["ram_m"][i][sl])
+            out["target"].append([ch[k][i][sl] for k in spec.channels])
+            out["pos0"].append([ch["frame_m"][i][j], ch["head_rel_m"][i][j]])
+            out["rate0"].append([rate_f, x[i, j, 3] - rate_f])
+            out["run"].append(len(kept))
+        kept.append(i)
+    target = np.asarray(out["target"])
+    W = WindowSet(
+        t=np.asarray(out["t"]),
+        ram=np.asarray(out["ram"]),
+        target=target,
+        mask=np.ones_like(target),
+        pos0=np.asarray(out["pos0"]),
+        rate0=np.asarray(out["rate0"]),
+        run=np.asarray(out["run"]),
+        run_ids=tuple(str(i) for i in kept),
+        channels=tuple(spec.channels),
+    )
+    return Simulated(W, W.rate0.copy(), tuple(kept), dropped, peak)
