@@ -212,6 +212,9 @@ def run(args) -> int:
             " |correlation| > 0.98 with another",
         },
     }
+    from .design._identify import fitted_identifiability
+
+    doc["identifiability"] = fitted_identifiability(prob, u, res.cov_u, names)
     if not args.no_figures:
         rate = spec.rate_hz or float(min(r.sample_rate_hz for r in ds.runs))
         free = free_runs(prob, u, ds, [r.id for r in ds.runs], rate)

@@ -1,5 +1,6 @@
 """`python -m fit design`: the next rig runs to make, and the standard errors they give."""
 
+import dataclasses
 import json
 import sys
 import time
@@ -116,13 +117,29 @@ def _out_dir(args, spec, cfg) -> Path:
     return d
 
 
-def run(args) -> int:
-    t0 = time.perf_counter()
+@dataclasses.dataclass
+class _Run:
+    """What one design call has found so far (filled in by the steps of `run`)."""
 
-    def log(msg):
-        if not args.quiet:
-            print(msg, file=sys.stderr, flush=True)
+    cfg: object
+    spec: object
+    ds: object
+    point: object
+    prob: object
+    u: np.ndarray
+    rate: float
+    names: list = dataclasses.field(default_factory=list)
+    values: list = dataclasses.field(default_factory=list)
+    cands: list = dataclasses.field(default_factory=list)
+    sim: object = None
+    info_c: np.ndarray = None
+    cost: np.ndarray = None
+    prep: object = None
+    info_h: np.ndarray = None
 
+
+def _setup(args):
+    """Every check before any simulation; then the design point and problem."""
     cfg = load_config(args.config)
     spec = parse_fit_spec(cfg, dataset_override=args.data)
     grid = check_options(args, spec)
@@ -135,62 +152,72 @@ def run(args) -> int:
     ds = load_dataset(spec.dataset)
     point = design_point(args, spec, ds)
     prob, u = design_problem(cfg, spec, point, height=float(ds.operating_height_m))
-    names = [short_name(k) for k in spec.parameters]
-    values = [point.values[k] for k in spec.parameters]
+    st = _Run(
+        cfg, spec, ds, point, prob, u, spec.rate_hz or float(min(r.sample_rate_hz for r in ds.runs))
+    )
+    st.names = [short_name(k) for k in spec.parameters]
+    st.values = [point.values[k] for k in spec.parameters]
+    st.cands = candidates(grid, fit_role=None if args.include_heldout else spec.role)
+    return st, out
 
-    cands = candidates(grid, fit_role=None if args.include_heldout else spec.role)
-    rate = spec.rate_hz or float(min(r.sample_rate_hz for r in ds.runs))
-    log(f"simulating {len(cands)} candidate runs ...")
-    sim = simulate_candidates(prob, u, cands, spec, rate_hz=rate, settle_s=args.settle_s)
-    if not sim.kept:
+
+def _informations(st: _Run, args, log) -> None:
+    """The candidates simulated and their information; the data in hand's."""
+    log(f"simulating {len(st.cands)} candidate runs ...")
+    st.sim = simulate_candidates(
+        st.prob, st.u, st.cands, st.spec, rate_hz=st.rate, settle_s=args.settle_s
+    )
+    if not st.sim.kept:
         raise InputError(
             "no candidate run could be simulated within the sensors' ranges;"
             " try smaller --amplitudes",
             where="--amplitudes",
         )
-    log(f"information of {len(sim.kept)} candidates ({sim.W.n_windows} windows) ...")
-    info_c = _checked(run_information, prob, u, sim.V, sim.W)
-    cost = np.asarray([cands[i].duration_s for i in sim.kept])
-    if cost.min() > args.budget_s:
+    log(f"information of {len(st.sim.kept)} candidates ({st.sim.W.n_windows} windows) ...")
+    st.info_c = _checked(run_information, st.prob, st.u, st.sim.V, st.sim.W)
+    st.cost = np.asarray([st.cands[i].duration_s for i in st.sim.kept])
+    if st.cost.min() > args.budget_s:
         raise InputError(
             f"impossible budget: no candidate run fits in {args.budget_s:g} s", where="--budget-s"
         )
-    log(f"data in hand: {ds.name} ...")
-    prep = prepare(spec, ds)
-    info_h = _checked(in_hand_information, prob, u, prep.W_fit)
-    plan, table = best_plan(
-        info_c, cost, args.budget_s, base=info_h.sum(0) if args.augment else None
-    )
+    log(f"data in hand: {st.ds.name} ...")
+    st.prep = prepare(st.spec, st.ds)
+    st.info_h = _checked(in_hand_information, st.prob, st.u, st.prep.W_fit)
+
+
+def run(args) -> int:
+    t0 = time.perf_counter()
+
+    def log(msg):
+        if not args.quiet:
+            print(msg, file=sys.stderr, flush=True)
+
+    st, out = _setup(args)
+    _informations(st, args, log)
+    base = st.info_h.sum(0) if args.augment else None
+    plan, table = best_plan(st.info_c, st.cost, args.budget_s, base=base)
     log(f"plan: {int(plan.counts.sum())} runs, {plan.seconds:g} s ({table['chosen']})")
-    doc = _document(
-        args,
-        spec,
-        cfg,
-        ds,
-        point,
-        names,
-        values,
-        cands,
-        sim,
-        info_c,
-        cost,
-        prep,
-        info_h,
-        plan,
-        table,
-    )
+    doc = _document(args, st, plan, table)
     if args.effects:
         from ._detect import detectability
 
         doc["effects"] = detectability(
-            effect_names(args.effects), prob, u, sim, plan.counts, prep, args.size, rate, log
+            effect_names(args.effects),
+            st.prob,
+            st.u,
+            st.sim,
+            plan.counts,
+            st.prep,
+            args.size,
+            st.rate,
+            log,
         )
-    runs = planned_runs(cands, sim.kept, plan.counts, spec)
+    runs = planned_runs(st.cands, st.sim.kept, plan.counts, st.spec)
     plan_doc = plan_document(
         runs,
-        config=cfg.path,
-        height=float(ds.operating_height_m),
-        spec=spec,
+        config=st.cfg.path,
+        height=float(st.ds.operating_height_m),
+        spec=st.spec,
         settle_s=args.settle_s,
         doc=doc,
     )
@@ -199,20 +226,22 @@ def run(args) -> int:
     rows = {
         k: doc[k]["predicted"]["relative_stderr"] for k in ("in_hand", "plan", "in_hand_plus_plan")
     }
-    write_folder(
-        out,
-        plan=plan_doc,
-        runs=runs,
-        doc=doc,
-        figure=lambda p: figure(
-            p, names=names, rows=rows, cand_table=doc["candidates"]["runs"], plan_counts=plan.counts
-        ),
-    )
+
+    def fig(p):
+        figure(
+            p,
+            names=st.names,
+            rows=rows,
+            cand_table=doc["candidates"]["runs"],
+            plan_counts=plan.counts,
+        )
+
+    write_folder(out, plan=plan_doc, runs=runs, doc=doc, figure=fig)
     if args.json:
         json.dump(doc, sys.stdout, indent=2, allow_nan=False)
         sys.stdout.write("\n")
     else:
-        print("\n".join(_summary(doc, names)))
+        print("\n".join(_summary(doc, st.names)))
         print(f"\nwrote {out}/plan.yaml, design.json, design.png ({doc['wall_time_s']:.0f} s)")
     return 0
 
@@ -231,43 +260,25 @@ def _report(info, names, values, fix):
     }
 
 
-def _document(
-    args, spec, cfg, ds, point, names, values, cands, sim, info_c, cost, prep, info_h, plan, table
-):
-    labels = [cands[i].label for i in sim.kept]
-    fix = fixers_from(info_c, cost, labels)
-    I_plan = np.einsum("i,ipq->pq", plan.counts, info_c)
-    I_hand = info_h.sum(0)
+def _document(args, st: _Run, plan, table):
+    spec, names, values, sim = st.spec, st.names, st.values, st.sim
+    fix = fixers_from(st.info_c, st.cost, [st.cands[i].label for i in sim.kept])
+    I_plan = np.einsum("i,ipq->pq", plan.counts, st.info_c)
+    I_hand = st.info_h.sum(0)
     weak = identifiability(I_plan + I_hand, names)["combinations"][0]["vector"]
     v = np.asarray([weak[n] for n in names])
-    cand_rows = []
-    for j, i in enumerate(sim.kept):
-        c = cands[i]
-        cand_rows.append(
-            {
-                "label": c.label,
-                "kind": c.kind,
-                "frequencies_hz": list(c.frequencies_hz),
-                "amplitude_m": c.amplitude_m,
-                "duration_s": c.duration_s,
-                "planned": int(plan.counts[j]),
-                "logdet": float(np.linalg.slogdet(info_c[j])[1]),
-                "weak_info_per_s": float(v @ info_c[j] @ v / cost[j]),
-                "peak_m": sim.peak_m[i],
-                "information": np.round(info_c[j], 9).tolist(),
-            }
-        )
+    cand_rows = _candidate_rows(st, plan, v)
     return {
         "format": "pantojax-design/1",
-        "config": cfg.path,
+        "config": st.cfg.path,
         "parameters": {
             n: {"key": k, "value": x, "unit": spec.units[k]}
             for n, k, x in zip(names, spec.parameters, values)
         },
         "point": {
-            "values": point.source["values"],
-            "noise_m": point.sigma_m,
-            "noise_source": point.source["noise"],
+            "values": st.point.source["values"],
+            "noise_m": st.point.sigma_m,
+            "noise_source": st.point.source["noise"],
         },
         "budget_s": args.budget_s,
         "objective": "log det of the information of the fitted parameters (log-parameters)"
@@ -282,15 +293,15 @@ def _document(
             "dataset": str(spec.dataset),
             "runs": [
                 {"id": rid, "information": np.round(m, 9).tolist()}
-                for rid, m in zip(prep.fit_ids, info_h)
+                for rid, m in zip(st.prep.fit_ids, st.info_h)
             ],
             **_report(I_hand, names, values, fix),
         },
         "in_hand_plus_plan": _report(I_hand + I_plan, names, values, fix),
         "candidates": {
-            "count": len(cands),
+            "count": len(st.cands),
             "simulated": len(sim.kept),
-            "dropped": [{"label": cands[i].label, "why": w} for i, w in sim.dropped.items()],
+            "dropped": [{"label": st.cands[i].label, "why": w} for i, w in sim.dropped.items()],
             "runs": cand_rows,
         },
         "windows": {
@@ -308,6 +319,29 @@ def _document(
             " information's diagonal (linearised, white Gaussian noise, model right)",
         },
     }
+
+
+def _candidate_rows(st: _Run, plan, v) -> list:
+    """One row per simulated candidate: what it is, its information, its share of the
+    weakest combination `v` per second."""
+    rows = []
+    for j, i in enumerate(st.sim.kept):
+        c = st.cands[i]
+        rows.append(
+            {
+                "label": c.label,
+                "kind": c.kind,
+                "frequencies_hz": list(c.frequencies_hz),
+                "amplitude_m": c.amplitude_m,
+                "duration_s": c.duration_s,
+                "planned": int(plan.counts[j]),
+                "logdet": float(np.linalg.slogdet(st.info_c[j])[1]),
+                "weak_info_per_s": float(v @ st.info_c[j] @ v / st.cost[j]),
+                "peak_m": st.sim.peak_m[i],
+                "information": np.round(st.info_c[j], 9).tolist(),
+            }
+        )
+    return rows
 
 
 def _summary(doc, names) -> list:

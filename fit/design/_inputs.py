@@ -24,7 +24,9 @@ DEFAULT_SIGMA_M = {"frame_m": 2.0e-5, "head_rel_m": 1.5e-5, "base_m": 1.0e-5}
 def check_options(args, spec) -> Grid:
     """Budget, grid and effects, or InputError naming the option."""
     if not (math.isfinite(args.budget_s) and args.budget_s > 0):
-        raise InputError(f"must be a number of seconds > 0, got {args.budget_s:g}", "--budget-s")
+        raise InputError(
+            f"must be a number of seconds > 0, got {args.budget_s:g}", where="--budget-s"
+        )
     for d in args.durations_s:
         if not (math.isfinite(d) and d > spec.skip_s + spec.window_s):
             raise InputError(
@@ -39,6 +41,7 @@ def check_options(args, spec) -> Grid:
             where="--budget-s",
         )
     freqs = args.frequencies or [float(f) for f in range(int(RIG_F_MIN_HZ), int(RIG_F_MAX_HZ) + 1)]
+    check_rig(Grid(tuple(freqs), tuple(args.amplitudes), tuple(args.durations_s)))
     fit_freqs = sorted({f for f in freqs if args.include_heldout or spec.role(f) == "fit"})
     if not fit_freqs:
         raise InputError(
@@ -52,7 +55,6 @@ def check_options(args, spec) -> Grid:
         durations_s=tuple(sorted(set(args.durations_s))),
         chirps=((fit_freqs[0], fit_freqs[-1]),) if len(fit_freqs) > 1 else (),
     )
-    check_rig(grid)
     effect_names(args.effects)
     return grid
 
@@ -79,9 +81,11 @@ def check_out(out: str | None) -> None:
         return
     p = Path(out)
     if p.exists() and (not p.is_dir() or any(p.iterdir())):
-        raise InputError(f"{out} exists and is not an empty folder; choose another --out", "--out")
+        raise InputError(
+            f"{out} exists and is not an empty folder; choose another --out", where="--out"
+        )
     if not p.parent.resolve().is_dir():
-        raise InputError(f"the folder {str(p.parent)!r} above {out} does not exist", "--out")
+        raise InputError(f"the folder {str(p.parent)!r} above {out} does not exist", where="--out")
 
 
 def read_fitted(path: str, spec) -> tuple[dict, dict]:

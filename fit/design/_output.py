@@ -67,7 +67,7 @@ def write_folder(out: Path, *, plan: dict, runs, doc: dict, figure) -> None:
     parent = out.parent
     parent.mkdir(parents=True, exist_ok=True)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise InputError(f"{out} appeared while the design ran; nothing written", "--out")
+        raise InputError(f"{out} appeared while the design ran; nothing written", where="--out")
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
     try:
         (tmp / "plan.yaml").write_text(yaml.safe_dump(plan, sort_keys=False))

@@ -1,0 +1,277 @@
+"""Validation of `python -m fit design`: predicted against empirical standard errors.
+
+    python -m benchmarks.design [--draws N] [--duration-s S] [--json FILE]
+
+For the shipped model (configs/bs129.yaml at its configured values, every run fitted: no
+held-out split), the design command plans runs for a budget equal to the thesis's 17-run
+sweep (17 runs of `--duration-s`). Both the plan and the sweep (the shipped sweep's nominal
+frequencies and amplitudes) are then made by this file's own data maker: pantojax's
+simulator driven by the ram (an ideal sine, or the plan's own ram trace file) from rest for
+the run-up, with white Gaussian noise of the design's default sensor noise added to the
+response channels (the ram is recorded noise-free: the design assumes a known ram). The
+data maker shares no code with the design modules (`fit.design`); it does share the model,
+which is what the information calculation is about. Every noise draw is fitted with the fit
+itself (`fit._run.prepare`, `run_lm`, started at the truth), and the standard deviation of
+the fitted values over draws is compared with the predicted standard errors, and the two
+designs with each other. Results: benchmarks/README_design.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import math
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+import pantojax as pj
+from fit.__main__ import main as fit_main
+from fit._run import build_problem, prepare, run_lm, short_name
+from fit._spec import parse_fit_spec
+
+ROOT = Path(__file__).resolve().parent.parent
+RATE_HZ = 500.0
+
+
+def bench_config(tmp: Path) -> Path:
+    doc = yaml.safe_load((ROOT / "configs" / "bs129.yaml").read_text())
+    doc["fit"]["dataset"] = str(ROOT / "datasets" / "bs129-sweep")
+    doc["fit"]["split"] = {"heldout_hz": [], "fit_max_hz": 25.0}
+    doc["fit"]["output"] = str(tmp / "results")
+    p = tmp / "bench.yaml"
+    p.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return p
+
+
+def sweep_runs(duration_s: float) -> list[dict]:
+    man = yaml.safe_load((ROOT / "datasets" / "bs129-sweep" / "manifest.yaml").read_text())
+    return [
+        {
+            "id": r["id"],
+            "excitation": "sine",
+            "frequency_hz": float(r["frequency_hz"]),
+            "frequencies_hz": [float(r["frequency_hz"])],
+            "amplitude_m": float(r["amplitude_m"]),
+            "duration_s": duration_s,
+        }
+        for r in man["runs"]
+    ]
+
+
+# ---- the data maker (pantojax's simulator plus noise; nothing from fit.design)
+
+
+def _ram_signal(run: dict, plan_dir: Path, settle_s: float):
+    if run["excitation"] == "sine":
+        return pj.Sine(run["amplitude_m"], run["frequencies_hz"][0])
+    t, cols = pj.read_trace_csv(plan_dir / run["ram_trace"])
+    # the trace file starts with the motion; the run-up repeats nothing: it is the start
+    return pj.trace(t, cols["ram_m"])
+
+
+def make_clean(runs, model, *, plan_dir: Path, settle_s: float) -> list[dict]:
+    """Noise-free records of every run: t from the end of the run-up."""
+    out = []
+    for run in runs:
+        sim = pj.simulate(
+            model,
+            pj.RamLoad(_ram_signal(run, plan_dir, settle_s)),
+            height=2.0,
+            duration=settle_s + run["duration_s"],
+            sample_rate=RATE_HZ,
+            options=pj.SolverOptions(max_steps=2_000_000),
+            name=run["id"],
+        )
+        ts = np.asarray(sim.ts)
+        rec = ts >= settle_s - 1e-9
+        out.append(
+            {
+                "run": run,
+                "t": ts[rec] - ts[rec][0],
+                "ch": {
+                    k: np.asarray(sim.channels[k])[rec] for k in ("ram_m", "frame_m", "head_rel_m")
+                },
+            }
+        )
+    return out
+
+
+def noisy_dataset(clean, sigma, rng, name) -> pj.Dataset:
+    runs = []
+    for c in clean:
+        ch = dict(c["ch"])
+        for k, s in sigma.items():
+            ch[k] = ch[k] + rng.normal(0.0, s, ch[k].shape)
+        r = c["run"]
+        runs.append(
+            pj.Run(
+                id=r["id"],
+                file=None,
+                frequency_hz=r["frequency_hz"],
+                amplitude_m=r["amplitude_m"],
+                t_s=c["t"],
+                channels=ch,
+            )
+        )
+    return pj.Dataset(
+        name=name,
+        description="benchmark draw",
+        synthetic=True,
+        provenance="benchmarks/design.py: pantojax simulator + white noise",
+        operating_height_m=2.0,
+        runs=tuple(runs),
+    )
+
+
+def fit_draws(cfg, spec, clean, sigma, *, draws: int, seed: int, name: str) -> np.ndarray:
+    vals = []
+    for d in range(draws):
+        ds = noisy_dataset(clean, sigma, np.random.default_rng(seed + d), name)
+        prep = prepare(spec, ds)
+        prob, start = build_problem(cfg, prep)
+        res = run_lm(prob, start, prep.W_fit, spec)
+        p = np.asarray(prob.to_params(res.state.u))
+        vals.append(p)
+        print(
+            f"  {name} draw {d + 1}/{draws}: {res.n_iterations} it, "
+            + " ".join(f"{x:.6g}" for x in p),
+            file=sys.stderr,
+            flush=True,
+        )
+    return np.asarray(vals)
+
+
+# ---- predictions
+
+
+def predicted_sweep(cfg, spec, runs, sigma, settle_s) -> dict:
+    """The design code's prediction for the sweep (the thing under test)."""
+    from fit.design._candidates import Candidate
+    from fit.design._identify import predicted
+    from fit.design._information import Point, design_problem, run_information, simulate_candidates
+
+    point = Point({k: spec.start[k] for k in spec.parameters}, sigma, {})
+    prob, u = design_problem(cfg, spec, point, height=2.0)
+    cands = [
+        Candidate("sine", (r["frequency_hz"],), r["amplitude_m"], r["duration_s"]) for r in runs
+    ]
+    sim = simulate_candidates(prob, u, cands, spec, rate_hz=RATE_HZ, settle_s=settle_s)
+    assert len(sim.kept) == len(cands), sim.dropped
+    info = run_information(prob, u, sim.V, sim.W).sum(0)
+    names = [short_name(k) for k in spec.parameters]
+    return predicted(info, names, [spec.start[k] for k in spec.parameters])["stderr"]
+
+
+def ratio_ci(n: int) -> tuple[float, float]:
+    """95 % range of (sample std / true std) for n normal draws (chi-square, n-1 dof)."""
+    nd = statistics.NormalDist()
+    k = n - 1
+
+    def q(p):  # Wilson-Hilferty chi-square quantile
+        z = nd.inv_cdf(p)
+        return k * (1 - 2 / (9 * k) + z * math.sqrt(2 / (9 * k))) ** 3
+
+    return math.sqrt(q(0.025) / k), math.sqrt(q(0.975) / k)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m benchmarks.design",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("--draws", type=int, default=20)
+    ap.add_argument("--duration-s", type=float, default=20.0)
+    ap.add_argument("--settle-s", type=float, default=3.0)
+    ap.add_argument("--seed", type=int, default=1400)
+    ap.add_argument("--json", metavar="FILE", help="write the results (new file)")
+    a = ap.parse_args(argv)
+    if a.json and Path(a.json).exists():
+        ap.error(f"{a.json} exists")
+    tmp = Path(tempfile.mkdtemp(prefix="bench-design-"))
+    cfg_path = bench_config(tmp)
+    cfg = pj.load_config(str(cfg_path))
+    spec = parse_fit_spec(cfg)
+    names = [short_name(k) for k in spec.parameters]
+    budget = 17 * a.duration_s
+    t0 = time.perf_counter()
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = fit_main(
+            [
+                "design",
+                "--config",
+                str(cfg_path),
+                "--out",
+                str(tmp / "design"),
+                "--budget-s",
+                f"{budget:g}",
+                "--durations-s",
+                f"{a.duration_s:g}",
+                "--settle-s",
+                f"{a.settle_s:g}",
+                "--json",
+                "--quiet",
+            ]
+        )
+    t_design = time.perf_counter() - t0
+    assert rc == 0, "fit design failed"
+    doc = json.loads(buf.getvalue())
+    sigma = doc["point"]["noise_m"]
+    plan = yaml.safe_load((tmp / "design" / "plan.yaml").read_text())["runs"]
+    sweep = sweep_runs(a.duration_s)
+    print(f"design: {t_design:.0f} s; plan {len(plan)} runs; noise {sigma}", file=sys.stderr)
+    pred = {
+        "plan": doc["plan"]["predicted"]["stderr"],
+        "sweep": predicted_sweep(cfg, spec, sweep, sigma, a.settle_s),
+    }
+    emp = {}
+    for name, runs in (("plan", plan), ("sweep", sweep)):
+        clean = make_clean(runs, cfg.model, plan_dir=tmp / "design", settle_s=a.settle_s)
+        v = fit_draws(cfg, spec, clean, sigma, draws=a.draws, seed=a.seed, name=name)
+        emp[name] = {n: float(np.std(v[:, i], ddof=1)) for i, n in enumerate(names)}
+        emp[name + "_bias"] = {
+            n: float(np.mean(v[:, i]) - spec.start[k])
+            for i, (n, k) in enumerate(zip(names, spec.parameters))
+        }
+    lo, hi = ratio_ci(a.draws) if a.draws >= 5 else (math.nan, math.nan)
+    rel_plan = {n: pred["plan"][n] / spec.start[k] for n, k in zip(names, spec.parameters)}
+    worst = max(rel_plan, key=rel_plan.get)
+    out = {
+        "draws": a.draws,
+        "duration_s": a.duration_s,
+        "budget_s": budget,
+        "design_wall_s": t_design,
+        "noise_m": sigma,
+        "plan_runs": [r["id"] for r in plan],
+        "method_comparison": doc["method_comparison"],
+        "predicted": pred,
+        "empirical": emp,
+        "ratio_empirical_over_predicted": {
+            d: {n: emp[d][n] / pred[d][n] for n in names} for d in ("plan", "sweep")
+        },
+        "ratio_95_range_if_exact": [lo, hi],
+        "worst_plan_parameter": worst,
+        "worst_plan_over_sweep": {
+            "predicted": pred["plan"][worst] / pred["sweep"][worst],
+            "empirical": emp["plan"][worst] / emp["sweep"][worst],
+        },
+        "wall_s": time.perf_counter() - t0,
+    }
+    text = json.dumps(out, indent=2)
+    print(text)
+    if a.json:
+        Path(a.json).write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
