@@ -29,6 +29,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 import yaml
 
@@ -36,6 +38,7 @@ import pantojax as pj
 from fit.__main__ import main as fit_main
 from fit._run import build_problem, prepare, run_lm, short_name
 from fit._spec import parse_fit_spec
+from pantojax._config import leaf_getter
 
 ROOT = Path(__file__).resolve().parent.parent
 RATE_HZ = 500.0
@@ -68,39 +71,31 @@ def sweep_runs(duration_s: float) -> list[dict]:
 
 # ---- the data maker (pantojax's simulator plus noise; nothing from fit.design)
 
+TIGHT = pj.SolverOptions(rtol=1e-9, atol=1e-12, max_steps=4_000_000)
 
-def _ram_signal(run: dict, plan_dir: Path, settle_s: float):
+
+def _ram_samples(run: dict, plan_dir: Path, ts: np.ndarray) -> np.ndarray:
+    """The ram as the recorder samples it (the fit drives the model with that record)."""
     if run["excitation"] == "sine":
-        return pj.Sine(run["amplitude_m"], run["frequencies_hz"][0])
+        return run["amplitude_m"] * np.sin(2 * np.pi * run["frequencies_hz"][0] * ts)
     t, cols = pj.read_trace_csv(plan_dir / run["ram_trace"])
-    # the trace file starts with the motion; the run-up repeats nothing: it is the start
-    return pj.trace(t, cols["ram_m"])
+    return np.interp(ts, t, cols["ram_m"])
 
 
 def make_clean(runs, model, *, plan_dir: Path, settle_s: float) -> list[dict]:
-    """Noise-free records of every run: t from the end of the run-up."""
+    """Noise-free records of every run (tight tolerances, driven by the sampled ram from
+    rest): t from the end of the run-up."""
     out = []
     for run in runs:
+        ts = np.arange(int(round((settle_s + run["duration_s"]) * RATE_HZ)) + 1) / RATE_HZ
+        ram = _ram_samples(run, plan_dir, ts)
         sim = pj.simulate(
-            model,
-            pj.RamLoad(_ram_signal(run, plan_dir, settle_s)),
-            height=2.0,
-            duration=settle_s + run["duration_s"],
-            sample_rate=RATE_HZ,
-            options=pj.SolverOptions(max_steps=2_000_000),
-            name=run["id"],
+            model, pj.RamLoad(pj.trace(ts, ram)), height=2.0, ts=ts, options=TIGHT, name=run["id"]
         )
-        ts = np.asarray(sim.ts)
         rec = ts >= settle_s - 1e-9
-        out.append(
-            {
-                "run": run,
-                "t": ts[rec] - ts[rec][0],
-                "ch": {
-                    k: np.asarray(sim.channels[k])[rec] for k in ("ram_m", "frame_m", "head_rel_m")
-                },
-            }
-        )
+        ch = {k: np.asarray(sim.channels[k])[rec] for k in ("frame_m", "head_rel_m")}
+        ch["ram_m"] = ram[rec]
+        out.append({"run": run, "t": ts[rec] - ts[rec][0], "ch": ch})
     return out
 
 
@@ -131,13 +126,14 @@ def noisy_dataset(clean, sigma, rng, name) -> pj.Dataset:
     )
 
 
-def fit_draws(cfg, spec, clean, sigma, *, draws: int, seed: int, name: str) -> np.ndarray:
+def fit_draws(cfg, spec, clean, sigma, truth, *, draws: int, seed: int, name: str):
+    """Fitted values of every noise draw, each fit started at the truth."""
     vals = []
     for d in range(draws):
         ds = noisy_dataset(clean, sigma, np.random.default_rng(seed + d), name)
         prep = prepare(spec, ds)
-        prob, start = build_problem(cfg, prep)
-        res = run_lm(prob, start, prep.W_fit, spec)
+        prob, _ = build_problem(cfg, prep)
+        res = run_lm(prob, truth, prep.W_fit, spec)
         p = np.asarray(prob.to_params(res.state.u))
         vals.append(p)
         print(
@@ -152,22 +148,33 @@ def fit_draws(cfg, spec, clean, sigma, *, draws: int, seed: int, name: str) -> n
 # ---- predictions
 
 
-def predicted_sweep(cfg, spec, runs, sigma, settle_s) -> dict:
+def predicted_sweep(cfg, spec, runs, sigma, truth, settle_s):
     """The design code's prediction for the sweep (the thing under test)."""
     from fit.design._candidates import Candidate
     from fit.design._identify import predicted
-    from fit.design._information import Point, design_problem, run_information, simulate_candidates
+    from fit.design._information import (
+        Point,
+        design_problem,
+        run_information,
+        scatter,
+        simulate_candidates,
+    )
 
-    point = Point({k: spec.start[k] for k in spec.parameters}, sigma, {})
+    point = Point(dict(truth), sigma, {})
     prob, u = design_problem(cfg, spec, point, height=2.0)
     cands = [
         Candidate("sine", (r["frequency_hz"],), r["amplitude_m"], r["duration_s"]) for r in runs
     ]
     sim = simulate_candidates(prob, u, cands, spec, rate_hz=RATE_HZ, settle_s=settle_s)
     assert len(sim.kept) == len(cands), sim.dropped
-    info = run_information(prob, u, sim.V, sim.W).sum(0)
+    info = run_information(prob, u, sim.V, sim.W, (sigma["frame_m"], sigma["head_rel_m"]))
     names = [short_name(k) for k in spec.parameters]
-    return predicted(info, names, [spec.start[k] for k in spec.parameters])["stderr"]
+    vals = [truth[k] for k in spec.parameters]
+    S, Q = info.S.sum(0), info.Q.sum(0)
+    return (
+        predicted(scatter(S, Q), names, vals)["stderr"],
+        predicted(np.linalg.inv(S), names, vals)["stderr"],
+    )
 
 
 def ratio_ci(n: int) -> tuple[float, float]:
@@ -180,6 +187,70 @@ def ratio_ci(n: int) -> tuple[float, float]:
         return k * (1 - 2 / (9 * k) + z * math.sqrt(2 / (9 * k))) ** 3
 
     return math.sqrt(q(0.025) / k), math.sqrt(q(0.975) / k)
+
+
+def _quiet_main(argv) -> dict | None:
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = fit_main(argv)
+    assert rc == 0, f"{argv[:1]} failed"
+    return json.loads(buf.getvalue()) if "--json" in argv else None
+
+
+def shipped_fit(tmp: Path) -> tuple[Path, dict]:
+    """python -m fit on the shipped config and data: the design point and its noise."""
+    out = tmp / "fit"
+    _quiet_main(["--config", "bs129.yaml", "--out", str(out), "--no-figures", "--quiet"])
+    doc = json.loads((out / "fitted.json").read_text())
+    return out / "fitted.json", {e["key"]: e["value"] for e in doc["parameters"].values()}
+
+
+def run_design(cfg_path, fitted, tmp, a) -> tuple[dict, float]:
+    t0 = time.perf_counter()
+    doc = _quiet_main(
+        [
+            "design",
+            "--config",
+            str(cfg_path),
+            "--fitted",
+            str(fitted),
+            "--out",
+            str(tmp / "design"),
+            "--budget-s",
+            f"{17 * a.duration_s:g}",
+            "--durations-s",
+            f"{a.duration_s:g}",
+            "--settle-s",
+            f"{a.settle_s:g}",
+            "--json",
+            "--quiet",
+        ]
+    )
+    return doc, time.perf_counter() - t0
+
+
+def truth_model(cfg, values):
+    m = cfg.model
+    for k, v in values.items():
+        m = eqx.tree_at(leaf_getter(k), m, jnp.asarray(v))
+    return m
+
+
+def compare(names, keys, truth, pred, emp, draws) -> dict:
+    lo, hi = ratio_ci(draws) if draws >= 5 else (math.nan, math.nan)
+    rel_plan = {n: pred["plan"][n] / truth[k] for n, k in zip(names, keys)}
+    worst = max(rel_plan, key=rel_plan.get)
+    return {
+        "ratio_empirical_over_predicted": {
+            d: {n: emp[d][n] / pred[d][n] for n in names} for d in ("plan", "sweep")
+        },
+        "ratio_95_range_if_exact": [lo, hi],
+        "worst_plan_parameter": worst,
+        "worst_plan_over_sweep": {
+            "predicted": pred["plan"][worst] / pred["sweep"][worst],
+            "empirical": emp["plan"][worst] / emp["sweep"][worst],
+        },
+    }
 
 
 def main(argv=None) -> int:
@@ -196,74 +267,58 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.json and Path(a.json).exists():
         ap.error(f"{a.json} exists")
+    t0 = time.perf_counter()
     tmp = Path(tempfile.mkdtemp(prefix="bench-design-"))
+    fitted, truth = shipped_fit(tmp)
     cfg_path = bench_config(tmp)
     cfg = pj.load_config(str(cfg_path))
     spec = parse_fit_spec(cfg)
-    names = [short_name(k) for k in spec.parameters]
-    budget = 17 * a.duration_s
-    t0 = time.perf_counter()
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        rc = fit_main(
-            [
-                "design",
-                "--config",
-                str(cfg_path),
-                "--out",
-                str(tmp / "design"),
-                "--budget-s",
-                f"{budget:g}",
-                "--durations-s",
-                f"{a.duration_s:g}",
-                "--settle-s",
-                f"{a.settle_s:g}",
-                "--json",
-                "--quiet",
-            ]
-        )
-    t_design = time.perf_counter() - t0
-    assert rc == 0, "fit design failed"
-    doc = json.loads(buf.getvalue())
+    keys = list(spec.parameters)
+    names = [short_name(k) for k in keys]
+    doc, t_design = run_design(cfg_path, fitted, tmp, a)
     sigma = doc["point"]["noise_m"]
     plan = yaml.safe_load((tmp / "design" / "plan.yaml").read_text())["runs"]
     sweep = sweep_runs(a.duration_s)
     print(f"design: {t_design:.0f} s; plan {len(plan)} runs; noise {sigma}", file=sys.stderr)
-    pred = {
-        "plan": doc["plan"]["predicted"]["stderr"],
-        "sweep": predicted_sweep(cfg, spec, sweep, sigma, a.settle_s),
-    }
+    sw, sw_white = predicted_sweep(cfg, spec, sweep, sigma, truth, a.settle_s)
+    pred = {"plan": doc["plan"]["predicted"]["stderr"], "sweep": sw}
+    pred_white = {"plan": doc["plan"]["predicted_white"]["stderr"], "sweep": sw_white}
+    model = truth_model(cfg, truth)
+    start = np.asarray([truth[k] for k in keys])
     emp = {}
     for name, runs in (("plan", plan), ("sweep", sweep)):
-        clean = make_clean(runs, cfg.model, plan_dir=tmp / "design", settle_s=a.settle_s)
-        v = fit_draws(cfg, spec, clean, sigma, draws=a.draws, seed=a.seed, name=name)
-        emp[name] = {n: float(np.std(v[:, i], ddof=1)) for i, n in enumerate(names)}
-        emp[name + "_bias"] = {
-            n: float(np.mean(v[:, i]) - spec.start[k])
-            for i, (n, k) in enumerate(zip(names, spec.parameters))
+        clean = make_clean(runs, model, plan_dir=tmp / "design", settle_s=a.settle_s)
+        v = fit_draws(cfg, spec, clean, sigma, start, draws=a.draws, seed=a.seed, name=name)
+        v0 = fit_draws(
+            cfg,
+            spec,
+            clean,
+            {k: 0.0 for k in sigma},
+            start,
+            draws=1,
+            seed=0,
+            name=name + " noise-free",
+        )[0]
+        emp[name + "_noise_free_offset_in_stderr"] = {
+            n: float((v0[i] - start[i]) / pred[name][n]) for i, n in enumerate(names)
         }
-    lo, hi = ratio_ci(a.draws) if a.draws >= 5 else (math.nan, math.nan)
-    rel_plan = {n: pred["plan"][n] / spec.start[k] for n, k in zip(names, spec.parameters)}
-    worst = max(rel_plan, key=rel_plan.get)
+        emp[name] = {n: float(np.std(v[:, i], ddof=1)) for i, n in enumerate(names)}
+        emp[name + "_mean_minus_truth"] = {
+            n: float(np.mean(v[:, i]) - start[i]) for i, n in enumerate(names)
+        }
     out = {
         "draws": a.draws,
         "duration_s": a.duration_s,
-        "budget_s": budget,
+        "budget_s": 17 * a.duration_s,
         "design_wall_s": t_design,
+        "truth": truth,
         "noise_m": sigma,
         "plan_runs": [r["id"] for r in plan],
         "method_comparison": doc["method_comparison"],
         "predicted": pred,
+        "predicted_white_noise_only": pred_white,
         "empirical": emp,
-        "ratio_empirical_over_predicted": {
-            d: {n: emp[d][n] / pred[d][n] for n in names} for d in ("plan", "sweep")
-        },
-        "ratio_95_range_if_exact": [lo, hi],
-        "worst_plan_parameter": worst,
-        "worst_plan_over_sweep": {
-            "predicted": pred["plan"][worst] / pred["sweep"][worst],
-            "empirical": emp["plan"][worst] / emp["sweep"][worst],
-        },
+        **compare(names, keys, truth, pred, emp, a.draws),
         "wall_s": time.perf_counter() - t0,
     }
     text = json.dumps(out, indent=2)

@@ -20,7 +20,9 @@ from fit.design._information import (
     design_problem,
     profiled_by_group,
     run_information,
+    scatter,
     simulate_candidates,
+    start_noise_share,
     to_log_params,
 )
 from fit.design._plan import exchange, logdet, relaxation
@@ -44,8 +46,10 @@ def test_linear_gaussian_information_with_profiled_offsets_is_the_closed_form():
     A = np.broadcast_to(X, (K, m, 3)).copy()
     B = np.ones((K, m, 1)) / sigma
     info = profiled_by_group(A, B, np.zeros(K, int), 1)[0]
-    closed = K / sigma**2 * np.array(
-        [[m / 2, 0.0, s @ tc], [0.0, m / 2, c @ tc], [s @ tc, c @ tc, tc @ tc]]
+    closed = (
+        K
+        / sigma**2
+        * np.array([[m / 2, 0.0, s @ tc], [0.0, m / 2, c @ tc], [s @ tc, c @ tc, tc @ tc]])
     )
     np.testing.assert_allclose(info, closed, rtol=1e-9, atol=1e-9 * np.abs(closed).max())
     const = profiled_by_group(np.ones((K, m, 1)), B, np.zeros(K, int), 1)[0]
@@ -58,15 +62,48 @@ def test_ols_covariance_matches_the_inverse_information():
     K, m, sigma = 4, 30, 0.5
     t = np.linspace(0, 1, m)
     A = np.stack([np.sin(7 * t), t**2], axis=1)
-    info = profiled_by_group(np.broadcast_to(A / sigma, (K, m, 2)).copy(),
-                             np.ones((K, m, 1)) / sigma, np.zeros(K, int), 1)[0]
+    info = profiled_by_group(
+        np.broadcast_to(A / sigma, (K, m, 2)).copy(),
+        np.ones((K, m, 1)) / sigma,
+        np.zeros(K, int),
+        1,
+    )[0]
     design = np.zeros((K * m, 2 + K))
     design[:, :2] = np.tile(A, (K, 1))
     for k in range(K):
-        design[k * m:(k + 1) * m, 2 + k] = 1.0
-    est = [np.linalg.lstsq(design, rng.normal(0, sigma, K * m), rcond=None)[0][:2]
-           for _ in range(4000)]
+        design[k * m : (k + 1) * m, 2 + k] = 1.0
+    est = [
+        np.linalg.lstsq(design, rng.normal(0, sigma, K * m), rcond=None)[0][:2] for _ in range(4000)
+    ]
     np.testing.assert_allclose(np.cov(np.asarray(est).T), np.linalg.inv(info), rtol=0.08)
+
+
+def test_start_noise_sandwich_matches_monte_carlo():
+    """Least squares over (a, b, each window's slope nuisance) with each window's start
+    offset drawn, not estimated: its scatter is S^-1 (S + Q) S^-1."""
+    rng = np.random.default_rng(5)
+    K, m, sigma, s0 = 6, 25, 0.3, 0.4
+    t = np.linspace(0, 1, m)
+    A1 = np.stack([np.sin(5 * t), np.exp(-2 * t)], axis=1)
+    B1 = t[:, None]  # the nuisance (a rate)
+    G1 = np.exp(-3 * t)[:, None]  # what a start offset leaves
+    A = np.broadcast_to(A1 / sigma, (K, m, 2)).copy()
+    B = np.broadcast_to(B1 / sigma, (K, m, 1)).copy()
+    G = np.broadcast_to(G1 / sigma, (K, m, 1)).copy()
+    g = np.zeros(K, int)
+    S = profiled_by_group(A, B, g, 1)[0]
+    Q = start_noise_share(A, B, G, np.eye(1) * s0**2, g, 1)[0]
+    X = np.zeros((K * m, 2 + K))
+    X[:, :2] = np.tile(A1, (K, 1))
+    for k in range(K):
+        X[k * m : (k + 1) * m, 2 + k] = t
+    est = []
+    for _ in range(4000):
+        y = rng.normal(0, sigma, K * m) + np.repeat(rng.normal(0, s0, K), m) * np.tile(G1[:, 0], K)
+        est.append(np.linalg.lstsq(X, y, rcond=None)[0][:2])
+    np.testing.assert_allclose(np.cov(np.asarray(est).T), scatter(S, Q), rtol=0.08, atol=1e-4)
+    # and here it matters: the white-noise formula alone would be far off
+    assert np.trace(scatter(S, Q)) > 2 * np.trace(np.linalg.inv(S))
 
 
 # ---- on the rig model: the fit's own windows and normal matrix
@@ -79,8 +116,9 @@ def small():
     import dataclasses
 
     spec = dataclasses.replace(spec, window_s=0.2, windows_per_run=2, skip_s=0.3)
-    point = Point({k: spec.start[k] for k in spec.parameters},
-                  {"frame_m": 2e-5, "head_rel_m": 1.5e-5}, {})
+    point = Point(
+        {k: spec.start[k] for k in spec.parameters}, {"frame_m": 2e-5, "head_rel_m": 1.5e-5}, {}
+    )
     prob, u = design_problem(cfg, spec, point, height=2.0)
     cands = [Candidate("sine", (6.0,), 0.003, 1.5), Candidate("sine", (12.0,), 0.003, 1.5)]
     sim = simulate_candidates(prob, u, cands, spec, rate_hz=250.0, settle_s=1.0)
@@ -92,8 +130,10 @@ def test_profiled_information_is_the_fits_schur_normal_matrix(small):
     windows = the inverse of the globals' block of the inverse of the full (globals plus
     every window's rates) Gauss-Newton matrix."""
     prob, u, sim = small["prob"], small["u"], small["sim"]
-    _, A, B, ok = (np.asarray(x) for x in linearize(prob, jnp.asarray(u), jnp.asarray(sim.V),
-                                                     window_arrays(sim.W)))
+    _, A, B, ok = (
+        np.asarray(x)
+        for x in linearize(prob, jnp.asarray(u), jnp.asarray(sim.V), window_arrays(sim.W))
+    )
     assert ok.all()
     per_run = profiled_by_group(A, B, sim.W.run, len(sim.W.run_ids))
     S, _, _ = _schur(_blocks(np.zeros(A.shape[:2]), A, B), 0.0)
@@ -102,12 +142,12 @@ def test_profiled_information_is_the_fits_schur_normal_matrix(small):
     N = B.shape[2]
     J = np.zeros((K * m, P + N * K))
     for k in range(K):
-        J[k * m:(k + 1) * m, :P] = A[k]
-        J[k * m:(k + 1) * m, P + N * k:P + N * (k + 1)] = B[k]
+        J[k * m : (k + 1) * m, :P] = A[k]
+        J[k * m : (k + 1) * m, P + N * k : P + N * (k + 1)] = B[k]
     full = np.linalg.inv(J.T @ J)[:P, :P]
     np.testing.assert_allclose(np.linalg.inv(full), S, rtol=1e-5)
     # and the log-parameter form is the same information under d log p / du
-    info = run_information(prob, u, sim.V, sim.W).sum(0)
+    info = run_information(prob, u, sim.V, sim.W, (2e-5, 1.5e-5)).S.sum(0)
     np.testing.assert_allclose(info, to_log_params(prob, u, S), rtol=1e-9)
 
 
@@ -128,8 +168,15 @@ def test_in_hand_prediction_is_the_fits_gauss_newton_stderr():
     import dataclasses
 
     cfg = load_config("bs129.yaml")
-    spec = dataclasses.replace(parse_fit_spec(cfg, dataset_override=str(
-        find_config("bs129.yaml").parent.parent / "datasets" / "bs129-mini")), max_iterations=2)
+    spec = dataclasses.replace(
+        parse_fit_spec(
+            cfg,
+            dataset_override=str(
+                find_config("bs129.yaml").parent.parent / "datasets" / "bs129-mini"
+            ),
+        ),
+        max_iterations=2,
+    )
     ds = load_dataset(spec.dataset)
     prep = prepare(spec, ds)
     from fit._run import build_problem
@@ -142,7 +189,7 @@ def test_in_hand_prediction_is_the_fits_gauss_newton_stderr():
     sigma = {c: np.sqrt(res.sigma2) / s for c, s in zip(spec.channels, prep.scale)}
     point = Point(dict(zip(spec.parameters, p)), sigma, {})
     dprob, du = design_problem(cfg, spec, point, height=prep.height)
-    info = run_information(dprob, du, res.state.V, prep.W_fit).sum(0)
+    info = run_information(dprob, du, res.state.V, prep.W_fit, (1e-5, 1e-5)).S.sum(0)
     se = np.sqrt(np.diag(np.linalg.inv(info))) * p
     np.testing.assert_allclose(se, [table[n]["stderr"] for n in names], rtol=1e-4)
 
@@ -190,8 +237,9 @@ def test_words_name_the_combination():
     assert combination_words(np.array([0.7, 0.05, 0.7]), names) == "K_h and BRKWY move together"
     assert "trades off against BRKWY" in combination_words(np.array([0.7, 0.0, -0.7]), names)
     assert combination_words(np.array([0.0, 1.0, 0.1]), names) == "B_h on its own"
-    rep = identifiability(np.array([[1e6, 0, 0], [0, 1e4, 0], [0, 0, 1.0]]), names,
-                          fixers=lambda v: ["sine 6 Hz"])
+    rep = identifiability(
+        np.array([[1e6, 0, 0], [0, 1e4, 0], [0, 0, 1.0]]), names, fixers=lambda v: ["sine 6 Hz"]
+    )
     assert rep["combinations"][0]["words"] == "BRKWY on its own"
     assert rep["combinations"][0]["weak"] and "sine 6 Hz" in rep["summary"]
 
@@ -200,8 +248,16 @@ def test_fitted_identifiability_from_a_covariance():
     cfg = load_config("bs129.yaml")
     spec = parse_fit_spec(cfg)
     keys = list(spec.parameters)
-    prob = make_problem(cfg.model, (), keys, [spec.bounds[k] for k in keys], height=2.0,
-                        channels=spec.channels, scale=[1.0, 1.0], options=None)
+    prob = make_problem(
+        cfg.model,
+        (),
+        keys,
+        [spec.bounds[k] for k in keys],
+        height=2.0,
+        channels=spec.channels,
+        scale=[1.0, 1.0],
+        options=None,
+    )
     u = np.asarray(prob.from_params(jnp.asarray([spec.start[k] for k in keys])))
     d = np.asarray(prob.dparams_du(jnp.asarray(u))) / np.asarray(prob.to_params(jnp.asarray(u)))
     corr = np.eye(5)
@@ -232,8 +288,24 @@ def tiny_config(tmp_path_factory):
 
 
 def _quick(cfg, *extra):
-    return ["design", "--config", str(cfg), "--frequencies", "2", "6", "--amplitudes", "0.003",
-            "--durations-s", "1.5", "--settle-s", "1", "--budget-s", "3", "--quiet", *extra]
+    return [
+        "design",
+        "--config",
+        str(cfg),
+        "--frequencies",
+        "2",
+        "6",
+        "--amplitudes",
+        "0.003",
+        "--durations-s",
+        "1.5",
+        "--settle-s",
+        "1",
+        "--budget-s",
+        "3",
+        "--quiet",
+        *extra,
+    ]
 
 
 def test_design_writes_plan_json_and_figure_and_never_overwrites(tiny_config, capsys):
@@ -282,8 +354,11 @@ def test_bad_options_exit_2_with_one_line(tiny_config, capsys, extra, match):
     [
         ("{not json", "not valid JSON"),
         ('{"parameters": {}}', "no value for head.K_h"),
-        ('{"parameters": {"K_h": {"value": 9580}, "B_h": {"value": 300}, "BRKWY": {"value":'
-         ' 260}, "K_f": {"value": 6e4}, "m_red": {"value": 6}}}', "residual_variance"),
+        (
+            '{"parameters": {"K_h": {"value": 9580}, "B_h": {"value": 300}, "BRKWY": {"value":'
+            ' 260}, "K_f": {"value": 6e4}, "m_red": {"value": 6}}}',
+            "residual_variance",
+        ),
     ],
 )
 def test_bad_fitted_json_exits_2(tiny_config, tmp_path, capsys, content, match):
@@ -299,25 +374,39 @@ def test_design_on_the_shipped_sweep_predicts_the_fits_stderr(tmp_path, capsys):
     """The whole chain on the shipped data: python -m fit, then python -m fit design
     --fitted; the in-hand prediction is the fit's Gauss-Newton stderr (within 1 %: the
     design refines the rates at the fitted parameters itself)."""
-    assert main(["--config", "bs129.yaml", "--out", str(tmp_path / "fit"), "--no-figures",
-                 "--quiet"]) == 0
+    assert (
+        main(["--config", "bs129.yaml", "--out", str(tmp_path / "fit"), "--no-figures", "--quiet"])
+        == 0
+    )
     fitted = json.loads((tmp_path / "fit" / "fitted.json").read_text())
     assert "identifiability" in fitted
     capsys.readouterr()
-    assert main(["design", "--config", "bs129.yaml", "--fitted",
-                 str(tmp_path / "fit" / "fitted.json"), "--out", str(tmp_path / "d"),
-                 "--json", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "design",
+                "--config",
+                "bs129.yaml",
+                "--fitted",
+                str(tmp_path / "fit" / "fitted.json"),
+                "--out",
+                str(tmp_path / "d"),
+                "--json",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     doc = json.loads(capsys.readouterr().out)
     for n, e in fitted["parameters"].items():
-        assert doc["in_hand"]["predicted"]["stderr"][n] == pytest.approx(e["stderr"], rel=0.01)
+        assert doc["in_hand"]["predicted_white"]["stderr"][n] == pytest.approx(e["stderr"], rel=0.01)
 
 
 def test_effects_detectability_is_reported(tiny_config, capsys):
     """--effects: the smallest ram delay the score test would see, for plan and data in
     hand; more information means a smaller detectable delay."""
     root, cfg = tiny_config
-    assert main(_quick(cfg, "--out", str(root / "d-eff"), "--json", "--effects",
-                       "ram_delay")) == 0
+    assert main(_quick(cfg, "--out", str(root / "d-eff"), "--json", "--effects", "ram_delay")) == 0
     e = json.loads(capsys.readouterr().out)["effects"]
     d = e["effects"]["ram_delay"]
     assert d["unit"] == "s" and 0 < d["plan_detectable"] < 0.015

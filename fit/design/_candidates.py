@@ -56,8 +56,10 @@ class Candidate:
         f = "-".join(f"{x:g}" for x in self.frequencies_hz).replace(".", "p")
         return f"d{i:02d}_{self.kind}_{f}hz_{self.amplitude_m * 1e3:g}mm".replace(".", "p")
 
-    def ram(self, t):
-        """Ram displacement at times t (s from the start of the motion), m."""
+    def ram(self, t, start_s: float = 0.0):
+        """Ram displacement at times t (s from the start of the motion), m. A chirp holds
+        its first frequency until `start_s` (the run-up) and sweeps over the recorded
+        duration after it."""
         t = np.asarray(t, dtype=float)
         a = self.amplitude_m
         if self.kind == "sine":
@@ -65,8 +67,8 @@ class Candidate:
         if self.kind == "multisine":
             return a * _multisine(self.frequencies_hz, t)
         f0, f1 = self.frequencies_hz
-        T = self.duration_s
-        return a * np.sin(2 * np.pi * (f0 * t + 0.5 * (f1 - f0) / T * t**2))
+        tau = np.clip(t - start_s, 0.0, self.duration_s)
+        return a * np.sin(2 * np.pi * (f0 * t + 0.5 * (f1 - f0) / self.duration_s * tau**2))
 
     def to_manifest(self, ident: str, trace_file: str | None) -> dict:
         d = {

@@ -18,9 +18,10 @@ from ._information import (
     design_problem,
     in_hand_information,
     run_information,
+    scatter,
     simulate_candidates,
 )
-from ._inputs import check_options, check_out, design_point, effect_names
+from ._inputs import DEFAULT_SIGMA_M, check_options, check_out, design_point, effect_names
 from ._output import figure, plan_document, planned_runs, write_folder
 from ._plan import best_plan
 
@@ -32,6 +33,7 @@ HELP = (
     " test-time budget. Writes plan.yaml, design.json and design.png into a new folder."
 )
 DEFAULT_BUDGET_S = 340.0  # the thesis's sweep: 17 runs of 20 s
+START_CHANNELS = ("frame_m", "head_rel_m")  # the measured start positions of every window
 
 
 def build(p) -> None:
@@ -128,14 +130,15 @@ class _Run:
     prob: object
     u: np.ndarray
     rate: float
+    start_sigma: tuple = ()
     names: list = dataclasses.field(default_factory=list)
     values: list = dataclasses.field(default_factory=list)
     cands: list = dataclasses.field(default_factory=list)
     sim: object = None
-    info_c: np.ndarray = None
+    info_c: object = None  # Information of the simulated candidates
     cost: np.ndarray = None
     prep: object = None
-    info_h: np.ndarray = None
+    info_h: object = None  # Information of the data in hand's runs
 
 
 def _setup(args):
@@ -155,6 +158,7 @@ def _setup(args):
     st = _Run(
         cfg, spec, ds, point, prob, u, spec.rate_hz or float(min(r.sample_rate_hz for r in ds.runs))
     )
+    st.start_sigma = tuple(point.sigma_m.get(c, DEFAULT_SIGMA_M[c]) for c in START_CHANNELS)
     st.names = [short_name(k) for k in spec.parameters]
     st.values = [point.values[k] for k in spec.parameters]
     st.cands = candidates(grid, fit_role=None if args.include_heldout else spec.role)
@@ -174,7 +178,7 @@ def _informations(st: _Run, args, log) -> None:
             where="--amplitudes",
         )
     log(f"information of {len(st.sim.kept)} candidates ({st.sim.W.n_windows} windows) ...")
-    st.info_c = _checked(run_information, st.prob, st.u, st.sim.V, st.sim.W)
+    st.info_c = _checked(run_information, st.prob, st.u, st.sim.V, st.sim.W, st.start_sigma)
     st.cost = np.asarray([st.cands[i].duration_s for i in st.sim.kept])
     if st.cost.min() > args.budget_s:
         raise InputError(
@@ -182,7 +186,7 @@ def _informations(st: _Run, args, log) -> None:
         )
     log(f"data in hand: {st.ds.name} ...")
     st.prep = prepare(st.spec, st.ds)
-    st.info_h = _checked(in_hand_information, st.prob, st.u, st.prep.W_fit)
+    st.info_h = _checked(in_hand_information, st.prob, st.u, st.prep.W_fit, st.start_sigma)
 
 
 def run(args) -> int:
@@ -194,8 +198,8 @@ def run(args) -> int:
 
     st, out = _setup(args)
     _informations(st, args, log)
-    base = st.info_h.sum(0) if args.augment else None
-    plan, table = best_plan(st.info_c, st.cost, args.budget_s, base=base)
+    hand = {"base": st.info_h.S.sum(0), "base_q": st.info_h.Q.sum(0)} if args.augment else {}
+    plan, table = best_plan(st.info_c.S, st.cost, args.budget_s, q=st.info_c.Q, **hand)
     log(f"plan: {int(plan.counts.sum())} runs, {plan.seconds:g} s ({table['chosen']})")
     doc = _document(args, st, plan, table)
     if args.effects:
@@ -236,7 +240,7 @@ def run(args) -> int:
             plan_counts=plan.counts,
         )
 
-    write_folder(out, plan=plan_doc, runs=runs, doc=doc, figure=fig)
+    write_folder(out, plan=plan_doc, runs=runs, doc=doc, figure=fig, run_up_s=args.settle_s)
     if args.json:
         json.dump(doc, sys.stdout, indent=2, allow_nan=False)
         sys.stdout.write("\n")
@@ -253,19 +257,23 @@ def _checked(fn, *a):
         raise InputError(f"{e} at the design point; check the parameters", where="--fitted")
 
 
-def _report(info, names, values, fix):
+def _report(S, Q, names, values, fix):
+    cov = scatter(S, Q)
     return {
-        "predicted": predicted(info, names, values),
-        "identifiability": identifiability(info, names, fixers=fix),
+        "predicted": predicted(cov, names, values),
+        "predicted_white": predicted(np.linalg.pinv(S), names, values),
+        "identifiability": identifiability(np.linalg.pinv(cov), names, fixers=fix),
     }
 
 
 def _document(args, st: _Run, plan, table):
     spec, names, values, sim = st.spec, st.names, st.values, st.sim
-    fix = fixers_from(st.info_c, st.cost, [st.cands[i].label for i in sim.kept])
-    I_plan = np.einsum("i,ipq->pq", plan.counts, st.info_c)
-    I_hand = st.info_h.sum(0)
-    weak = identifiability(I_plan + I_hand, names)["combinations"][0]["vector"]
+    fix = fixers_from(st.info_c.S, st.cost, [st.cands[i].label for i in sim.kept])
+    S_plan = np.einsum("i,ipq->pq", plan.counts, st.info_c.S)
+    Q_plan = np.einsum("i,ipq->pq", plan.counts, st.info_c.Q)
+    S_hand, Q_hand = st.info_h.S.sum(0), st.info_h.Q.sum(0)
+    cov_all = scatter(S_plan + S_hand, Q_plan + Q_hand)
+    weak = identifiability(np.linalg.pinv(cov_all), names)["combinations"][0]["vector"]
     v = np.asarray([weak[n] for n in names])
     cand_rows = _candidate_rows(st, plan, v)
     return {
@@ -281,23 +289,27 @@ def _document(args, st: _Run, plan, table):
             "noise_source": st.point.source["noise"],
         },
         "budget_s": args.budget_s,
-        "objective": "log det of the information of the fitted parameters (log-parameters)"
+        "objective": "-log det of the covariance of the fitted parameters (log-parameters)"
         + (", added to the data in hand" if args.augment else ", plan alone"),
         "method_comparison": table,
         "plan": {
             "seconds": plan.seconds,
             "runs": [r for r in cand_rows if r["planned"]],
-            **_report(I_plan, names, values, fix),
+            **_report(S_plan, Q_plan, names, values, fix),
         },
         "in_hand": {
             "dataset": str(spec.dataset),
             "runs": [
-                {"id": rid, "information": np.round(m, 9).tolist()}
-                for rid, m in zip(st.prep.fit_ids, st.info_h)
+                {
+                    "id": rid,
+                    "information": np.round(m, 9).tolist(),
+                    "start_noise_share": np.round(q, 9).tolist(),
+                }
+                for rid, m, q in zip(st.prep.fit_ids, st.info_h.S, st.info_h.Q)
             ],
-            **_report(I_hand, names, values, fix),
+            **_report(S_hand, Q_hand, names, values, fix),
         },
-        "in_hand_plus_plan": _report(I_hand + I_plan, names, values, fix),
+        "in_hand_plus_plan": _report(S_hand + S_plan, Q_hand + Q_plan, names, values, fix),
         "candidates": {
             "count": len(st.cands),
             "simulated": len(sim.kept),
@@ -315,8 +327,13 @@ def _document(args, st: _Run, plan, table):
             "information": "forward-mode Jacobians of the fit's windowed residuals over the"
             " sensor noise; each window's initial rates profiled out by the fit's Schur"
             " complement; in log-parameters (relative errors)",
-            "stderr": "predicted standard errors: the square roots of the inverse"
-            " information's diagonal (linearised, white Gaussian noise, model right)",
+            "start_noise_share": "Q: the scatter that the sensor noise of each window's"
+            " measured start positions adds (the fit starts from them and does not estimate"
+            " them); the fit's estimate scatters as S^-1 (S + Q) S^-1",
+            "predicted": "standard errors of the fit as it is (white sensor noise and the"
+            " noise of the measured start positions; linearised, model right)",
+            "predicted_white": "white sensor noise only: the fit's own Gauss-Newton formula"
+            " (what fitted.json's stderr report)",
         },
     }
 
@@ -335,10 +352,11 @@ def _candidate_rows(st: _Run, plan, v) -> list:
                 "amplitude_m": c.amplitude_m,
                 "duration_s": c.duration_s,
                 "planned": int(plan.counts[j]),
-                "logdet": float(np.linalg.slogdet(st.info_c[j])[1]),
-                "weak_info_per_s": float(v @ st.info_c[j] @ v / st.cost[j]),
+                "logdet": float(np.linalg.slogdet(st.info_c.S[j])[1]),
+                "weak_info_per_s": float(v @ st.info_c.S[j] @ v / st.cost[j]),
                 "peak_m": st.sim.peak_m[i],
-                "information": np.round(st.info_c[j], 9).tolist(),
+                "information": np.round(st.info_c.S[j], 9).tolist(),
+                "start_noise_share": np.round(st.info_c.Q[j], 9).tolist(),
             }
         )
     return rows

@@ -13,10 +13,9 @@ WEAK_RELATIVE = 0.05  # as the fit's own weakly_identified rule: relative stderr
 BIG_COMPONENT = 0.3  # an eigenvector component that counts in the words
 
 
-def predicted(info: np.ndarray, names, values) -> dict:
-    """Standard errors and correlations that the information `info` (log-parameters)
-    predicts at `values` (same order as `names`)."""
-    cov = np.linalg.pinv(info)
+def predicted(cov: np.ndarray, names, values) -> dict:
+    """Standard errors and correlations from a covariance of log-parameters, at `values`
+    (same order as `names`); `logdet` is -log det cov (the design criterion)."""
     rel = np.sqrt(np.maximum(np.diag(cov), 0.0))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = np.nan_to_num(cov / np.outer(rel, rel))
@@ -24,7 +23,7 @@ def predicted(info: np.ndarray, names, values) -> dict:
         "stderr": {n: float(r * v) for n, r, v in zip(names, rel, values)},
         "relative_stderr": {n: float(r) for n, r in zip(names, rel)},
         "correlation": {"names": list(names), "matrix": np.round(corr, 6).tolist()},
-        "logdet": float(np.linalg.slogdet(info)[1]),
+        "logdet": -float(np.linalg.slogdet(cov)[1]),
     }
 
 

@@ -10,6 +10,15 @@ complement A^T A - A^T B (B^T B)^-1 B^T A, which `fit._optimise._schur` computes
 fit's own steps and covariance. It is used here as it is (at lambda = 0), per run, so the
 information of a set of runs is the sum of theirs.
 
+The fit starts every window from the *measured* positions, whose sensor noise is not
+estimated: a start error e_k (covariance D, the two channels' noise) leaves a transient
+G_k e_k in window k (G = d residual / d start position), which the white-noise formula
+ignores and which, at the shipped noise, dominates the scatter of the fitted values
+(benchmarks/README_design.md). Each window's share of it is additive too,
+Q = sum_k (A~_k^T G_k) D (G_k^T A~_k) with A~_k = A_k profiled against that window's rates,
+and the fit's estimate then scatters with the sandwich covariance S^-1 (S + Q) S^-1.
+`Information` carries both S and Q.
+
 The information is reported for log-parameters (relative errors), d log p / du being the
 fit's own bounded-log transform; log det is then the D-criterion up to a constant.
 """
@@ -82,22 +91,56 @@ def to_log_params(prob, u, info_u: np.ndarray) -> np.ndarray:
     return info_u / np.multiply.outer(d, d)
 
 
-def run_information(prob, u, V, W: WindowSet) -> np.ndarray:
-    """(R, P, P) information per run of a window set, in log-parameters; raises
-    RuntimeError if a window cannot be simulated."""
-    _, A, B, ok = linearize(prob, jnp.asarray(u), jnp.asarray(V), window_arrays(W))
+@dataclasses.dataclass(frozen=True)
+class Information:
+    """Per run (R, P, P), log-parameters: S, the white-noise information with the rates
+    profiled out (the fit's Schur complement); Q, the start-position noise's share."""
+
+    S: np.ndarray
+    Q: np.ndarray
+
+
+def start_noise_share(A, B, G, D, group, n_groups: int) -> np.ndarray:
+    """sum over each group's windows of (A~^T G) D (G^T A~), A~ = A profiled against B."""
+    AtG = np.einsum("kmp,kmj->kpj", A, G)
+    AtB = np.einsum("kmp,kmq->kpq", A, B)
+    BtG = np.einsum("kmp,kmj->kpj", B, G)
+    BtB = np.einsum("kmp,kmq->kpq", B, B)
+    X = AtG - np.einsum("kpq,kqj->kpj", AtB, np.linalg.solve(BtB, BtG))
+    per_window = np.einsum("kpi,ij,kqj->kpq", X, D, X)
+    out = np.zeros((n_groups, A.shape[2], A.shape[2]))
+    np.add.at(out, group, per_window)
+    return out
+
+
+def run_information(prob, u, V, W: WindowSet, start_sigma_m) -> Information:
+    """Information per run of a window set (see `Information`); `start_sigma_m`: noise of
+    the two measured start positions (frame_m, head_rel_m), m. Raises RuntimeError if a
+    window cannot be simulated."""
+    V4 = np.concatenate([np.asarray(V)[:, :2], np.zeros((len(V), 2))], axis=1)
+    _, A, B4, ok = linearize(prob, jnp.asarray(u), jnp.asarray(V4), window_arrays(W))
     if not np.all(ok):
         bad = [W.run_ids[W.run[k]] for k in np.flatnonzero(~np.asarray(ok))]
         raise RuntimeError(f"windows of {sorted(set(bad))} could not be simulated")
-    info_u = profiled_by_group(np.asarray(A), np.asarray(B), W.run, len(W.run_ids))
-    return to_log_params(prob, u, info_u)
+    A, B4 = np.asarray(A), np.asarray(B4)
+    B, G = B4[..., :2], B4[..., 2:]
+    R = len(W.run_ids)
+    S = profiled_by_group(A, B, W.run, R)
+    Q = start_noise_share(A, B, G, np.diag(np.square(start_sigma_m)), W.run, R)
+    return Information(to_log_params(prob, u, S), to_log_params(prob, u, Q))
 
 
-def in_hand_information(prob, u, W: WindowSet) -> np.ndarray:
+def in_hand_information(prob, u, W: WindowSet, start_sigma_m) -> Information:
     """Per-run information of the data in hand, in the fit's windows: the rates are
     refined at the parameters as the fit leaves them (`fit_nuisance`)."""
     V = fit_nuisance(prob, jnp.asarray(u), W.rate0.copy(), window_arrays(W))
-    return run_information(prob, u, V, W)
+    return run_information(prob, u, V, W, start_sigma_m)
+
+
+def scatter(S: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """The fit's covariance S^-1 (S + Q) S^-1 (log-parameters)."""
+    Si = np.linalg.pinv(S)
+    return Si @ (S + Q) @ Si
 
 
 # --------------------------------------------------------------------------------------------
@@ -134,7 +177,7 @@ def _simulate(prob, u, cands, *, rate_hz, settle_s):
     model, effects = prob.build(jnp.asarray(u))
     span = settle_s + max(c.duration_s for c in cands)
     ts = np.arange(int(round(span * rate_hz)) + 1) / rate_hz
-    rams = jnp.asarray(np.stack([c.ram(ts) for c in cands]))
+    rams = jnp.asarray(np.stack([c.ram(ts, settle_s) for c in cands]))
 
     def build(ram):
         return make_field(model, RamLoad(trace(jnp.asarray(ts), ram)), prob.height, effects)

@@ -51,18 +51,18 @@ def plan_document(runs, *, config: str, height: float, spec, settle_s: float, do
     }
 
 
-def _trace_csv(c, ident: str) -> str:
-    t = np.arange(int(round(c.duration_s * TRACE_RATE_HZ)) + 1) / TRACE_RATE_HZ
+def _trace_csv(c, ident: str, run_up_s: float) -> str:
+    t = np.arange(int(round((run_up_s + c.duration_s) * TRACE_RATE_HZ)) + 1) / TRACE_RATE_HZ
     lines = [
         f"# ram command for planned run {ident}: {c.label} (python -m fit design);"
-        " t_s from the start of the motion",
+        f" t_s from the start of the motion; record from t_s = {run_up_s:g} s (the run-up)",
         "t_s,ram_m",
     ]
-    lines += [f"{a:.6f},{b:.9f}" for a, b in zip(t, c.ram(t))]
+    lines += [f"{a:.6f},{b:.9f}" for a, b in zip(t, c.ram(t, run_up_s))]
     return "\n".join(lines) + "\n"
 
 
-def write_folder(out: Path, *, plan: dict, runs, doc: dict, figure) -> None:
+def write_folder(out: Path, *, plan: dict, runs, doc: dict, figure, run_up_s: float) -> None:
     """Write everything into a temporary sibling of `out`, then rename it to `out`."""
     parent = out.parent
     parent.mkdir(parents=True, exist_ok=True)
@@ -75,7 +75,7 @@ def write_folder(out: Path, *, plan: dict, runs, doc: dict, figure) -> None:
             if "ram_trace" in e:
                 f = tmp / e["ram_trace"]
                 f.parent.mkdir(exist_ok=True)
-                f.write_text(_trace_csv(c, e["id"]))
+                f.write_text(_trace_csv(c, e["id"], run_up_s))
         figure(tmp / "design.png")
         (tmp / "design.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
         if out.exists():
