@@ -253,6 +253,37 @@ def compare(names, keys, truth, pred, emp, draws) -> dict:
     }
 
 
+def methods(n_problems: int = 60) -> dict:
+    """Exchange against rounded relaxation on random problems (P = 5, 40 candidates of 5,
+    10 or 20 s, budgets of 40, 100 or 340 s, every second one with a start-noise share Q)."""
+    from fit.design._plan import best_plan
+
+    rows = []
+    for seed in range(n_problems):
+        rng = np.random.default_rng(seed)
+        X = rng.normal(size=(40, 2, 5)) * rng.uniform(0.1, 3, size=(40, 1, 5))
+        Y = rng.normal(size=(40, 2, 5)) * 0.5
+        S, Q = np.einsum("nkp,nkq->npq", X, X), np.einsum("nkp,nkq->npq", Y, Y)
+        cost = rng.choice([5.0, 10.0, 20.0], size=40)
+        budget = float(rng.choice([40.0, 100.0, 340.0]))
+        _, t = best_plan(S, cost, budget, q=Q if seed % 2 else None)
+        rows.append([t[m]["criterion"] for m in ("exchange", "relaxation", "relaxation+exchange")])
+    r = np.asarray(rows)
+    d = r[:, 0] - r[:, 1]
+    return {
+        "problems": n_problems,
+        "exchange_better": int((d > 1e-9).sum()),
+        "equal": int((np.abs(d) <= 1e-9).sum()),
+        "relaxation_better": int((d < -1e-9).sum()),
+        "exchange_minus_relaxation": {
+            "mean": float(d.mean()),
+            "min": float(d.min()),
+            "max": float(d.max()),
+        },
+        "combined_beats_both": int((r[:, 2] > np.maximum(r[:, 0], r[:, 1]) + 1e-9).sum()),
+    }
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m benchmarks.design",
@@ -264,7 +295,15 @@ def main(argv=None) -> int:
     ap.add_argument("--settle-s", type=float, default=3.0)
     ap.add_argument("--seed", type=int, default=1400)
     ap.add_argument("--json", metavar="FILE", help="write the results (new file)")
+    ap.add_argument(
+        "--methods",
+        action="store_true",
+        help="only compare the planning methods on random problems (seconds)",
+    )
     a = ap.parse_args(argv)
+    if a.methods:
+        print(json.dumps(methods(), indent=2))
+        return 0
     if a.json and Path(a.json).exists():
         ap.error(f"{a.json} exists")
     t0 = time.perf_counter()
