@@ -1,19 +1,23 @@
 """Validation of `python -m fit design`: predicted against empirical standard errors.
 
-    python -m benchmarks.design [--draws N] [--duration-s S] [--json FILE]
+    python -m benchmarks.design [--draws N] [--duration-s S] [--json FILE] [--methods]
 
-For the shipped model (configs/bs129.yaml at its configured values, every run fitted: no
-held-out split), the design command plans runs for a budget equal to the thesis's 17-run
-sweep (17 runs of `--duration-s`). Both the plan and the sweep (the shipped sweep's nominal
-frequencies and amplitudes) are then made by this file's own data maker: pantojax's
-simulator driven by the ram (an ideal sine, or the plan's own ram trace file) from rest for
-the run-up, with white Gaussian noise of the design's default sensor noise added to the
-response channels (the ram is recorded noise-free: the design assumes a known ram). The
-data maker shares no code with the design modules (`fit.design`); it does share the model,
-which is what the information calculation is about. Every noise draw is fitted with the fit
-itself (`fit._run.prepare`, `run_lm`, started at the truth), and the standard deviation of
-the fitted values over draws is compared with the predicted standard errors, and the two
-designs with each other. Results: benchmarks/README_design.md.
+The shipped model: `python -m fit` on configs/bs129.yaml and the shipped bs129-sweep gives
+the design point (its fitted values) and the noise (its residuals). With every run fitted (a
+copy of the config without the held-out split), `python -m fit design --fitted` plans runs
+for a budget equal to the thesis's 17-run sweep (17 runs of `--duration-s`). Both the plan
+and the sweep (the shipped sweep's nominal frequencies and amplitudes) are then made by this
+file's own data maker: pantojax's simulator at tight tolerances, at the fitted values,
+driven from rest through the run-up by the ram as the recorder samples it (an ideal sine,
+or the plan's own ram trace file), with white Gaussian noise of the design's noise added to
+the two response channels (the ram is recorded noise-free: the design takes it as known).
+The data maker shares no code with the design modules (`fit.design`); it does share the
+model, which is what the information calculation is about. Every noise draw is fitted by the
+fit itself (`fit._run.prepare`, `run_lm`, started at the truth), and the standard deviation
+of the fitted values over draws is compared with the predicted standard errors, and the two
+designs with each other; one noise-free fit per design checks that the data and the fit's
+model agree to well below the noise. `--methods` compares the two planning methods on
+random problems instead. Results: benchmarks/README_design.md.
 """
 
 from __future__ import annotations
@@ -284,6 +288,40 @@ def methods(n_problems: int = 60) -> dict:
     }
 
 
+def empirical(cfg, spec, truth, sigma, pred, plan, sweep, tmp, a) -> dict:
+    """Standard deviation over noise draws of the fitted values, per design; the mean
+    offset from the truth; the noise-free fit's offset in predicted standard errors."""
+    keys = list(spec.parameters)
+    names = [short_name(k) for k in keys]
+    model = truth_model(cfg, truth)
+    start = np.asarray([truth[k] for k in keys])
+    emp = {}
+    for name, runs in (("plan", plan), ("sweep", sweep)):
+        if name not in a.designs:
+            continue
+        clean = make_clean(runs, model, plan_dir=tmp / "design", settle_s=a.settle_s)
+        v = fit_draws(cfg, spec, clean, sigma, start, draws=a.draws, seed=a.seed, name=name)
+        v0 = fit_draws(
+            cfg,
+            spec,
+            clean,
+            {k: 0.0 for k in sigma},
+            start,
+            draws=1,
+            seed=0,
+            name=name + " noise-free",
+        )[0]
+        emp[name + "_noise_free_offset_in_stderr"] = {
+            n: float((v0[i] - start[i]) / pred[name][n]) for i, n in enumerate(names)
+        }
+        emp[name] = {n: float(np.std(v[:, i], ddof=1)) for i, n in enumerate(names)}
+        emp[name + "_values"] = v.tolist()
+        emp[name + "_mean_minus_truth"] = {
+            n: float(np.mean(v[:, i]) - start[i]) for i, n in enumerate(names)
+        }
+    return emp
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m benchmarks.design",
@@ -293,7 +331,8 @@ def main(argv=None) -> int:
     ap.add_argument("--draws", type=int, default=20)
     ap.add_argument("--duration-s", type=float, default=20.0)
     ap.add_argument("--settle-s", type=float, default=3.0)
-    ap.add_argument("--seed", type=int, default=1400)
+    ap.add_argument("--seed", type=int, default=1400, help="noise seed of the first draw")
+    ap.add_argument("--designs", default="plan,sweep", help="which designs to draw")
     ap.add_argument("--json", metavar="FILE", help="write the results (new file)")
     ap.add_argument(
         "--methods",
@@ -322,29 +361,7 @@ def main(argv=None) -> int:
     sw, sw_white = predicted_sweep(cfg, spec, sweep, sigma, truth, a.settle_s)
     pred = {"plan": doc["plan"]["predicted"]["stderr"], "sweep": sw}
     pred_white = {"plan": doc["plan"]["predicted_white"]["stderr"], "sweep": sw_white}
-    model = truth_model(cfg, truth)
-    start = np.asarray([truth[k] for k in keys])
-    emp = {}
-    for name, runs in (("plan", plan), ("sweep", sweep)):
-        clean = make_clean(runs, model, plan_dir=tmp / "design", settle_s=a.settle_s)
-        v = fit_draws(cfg, spec, clean, sigma, start, draws=a.draws, seed=a.seed, name=name)
-        v0 = fit_draws(
-            cfg,
-            spec,
-            clean,
-            {k: 0.0 for k in sigma},
-            start,
-            draws=1,
-            seed=0,
-            name=name + " noise-free",
-        )[0]
-        emp[name + "_noise_free_offset_in_stderr"] = {
-            n: float((v0[i] - start[i]) / pred[name][n]) for i, n in enumerate(names)
-        }
-        emp[name] = {n: float(np.std(v[:, i], ddof=1)) for i, n in enumerate(names)}
-        emp[name + "_mean_minus_truth"] = {
-            n: float(np.mean(v[:, i]) - start[i]) for i, n in enumerate(names)
-        }
+    emp = empirical(cfg, spec, truth, sigma, pred, plan, sweep, tmp, a)
     out = {
         "draws": a.draws,
         "duration_s": a.duration_s,
@@ -357,7 +374,11 @@ def main(argv=None) -> int:
         "predicted": pred,
         "predicted_white_noise_only": pred_white,
         "empirical": emp,
-        **compare(names, keys, truth, pred, emp, a.draws),
+        **(
+            compare(names, keys, truth, pred, emp, a.draws)
+            if "plan" in emp and "sweep" in emp
+            else {}
+        ),
         "wall_s": time.perf_counter() - t0,
     }
     text = json.dumps(out, indent=2)

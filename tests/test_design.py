@@ -399,7 +399,8 @@ def test_design_on_the_shipped_sweep_predicts_the_fits_stderr(tmp_path, capsys):
     )
     doc = json.loads(capsys.readouterr().out)
     for n, e in fitted["parameters"].items():
-        assert doc["in_hand"]["predicted_white"]["stderr"][n] == pytest.approx(e["stderr"], rel=0.01)
+        white = doc["in_hand"]["predicted_white"]["stderr"][n]
+        assert white == pytest.approx(e["stderr"], rel=0.01)
 
 
 def test_effects_detectability_is_reported(tiny_config, capsys):
