@@ -95,13 +95,39 @@ def fixers_from(info_per_run, cost, labels, top: int = 3):
 
 def fitted_identifiability(prob, u, cov_u, names) -> dict:
     """The identifiability report of a fit (for fitted.json): the information is the
-    inverse of the fit's Gauss-Newton covariance, in log-parameters."""
+    inverse of the fit's Gauss-Newton covariance, in log-parameters.
+
+    A parameter pinned at a bound (its bounded-log map is flat there) or a covariance that
+    is not finite carries no information to report: such parameters are left out and
+    listed under `excluded`, so the fit still ends in a result."""
     from ._information import to_log_params
 
-    info = to_log_params(prob, u, np.linalg.pinv(np.asarray(cov_u)))
-    rep = identifiability(info, names)
+    cov_u = np.asarray(cov_u, dtype=float)
+    d = np.asarray(prob.dparams_du(np.asarray(u)))
+    keep = np.isfinite(d) & (np.abs(d) > 0) & np.all(np.isfinite(cov_u), axis=1)
+    excluded = [n for n, k in zip(names, keep) if not k]
+    if not keep.any():
+        return {"excluded": excluded, "summary": "no parameter is determined by this fit"}
+    idx = np.flatnonzero(keep)
+    sub = cov_u[np.ix_(idx, idx)]
+    info = to_log_params(_Sub(prob, idx), np.asarray(u), np.linalg.pinv(sub))
+    rep = identifiability(info, [names[i] for i in idx])
+    rep["excluded"] = excluded
     rep["note"] = (
         "from the fit's Gauss-Newton covariance; python -m fit design names the runs that"
         " would fix the weak combinations"
     )
     return rep
+
+
+class _Sub:
+    """The problem's parameter maps restricted to the kept parameters."""
+
+    def __init__(self, prob, idx):
+        self._prob, self._idx = prob, idx
+
+    def dparams_du(self, u):
+        return np.asarray(self._prob.dparams_du(u))[self._idx]
+
+    def to_params(self, u):
+        return np.asarray(self._prob.to_params(u))[self._idx]
