@@ -1,0 +1,27 @@
+"""rigsim: an independent simulator of the BS129 test rig, the withheld-effect benchmark's
+data maker.
+
+It shares no code with the model or the catalogue it tests: it imports neither `pantojax`
+nor `fit` (`tests/test_rigsim.py` checks that), and writes each piece of physics a second
+time in another formulation. It reads `configs/bs129.yaml` as data (Table 3.1, the stop law
+constants K_h, BRKWY, K_hstf, w, the PRETEN calibration target).
+
+- `_frame`: the frame in the control-bar height coordinate, energies by complex-step
+  Jacobians, tabulated;
+- `_rig`: the vector field over many lanes (runs) at once: flexing control bar, hung
+  masses, true stops with Hunt-Crossley damping, Dahl (bristle) friction, ram timing,
+  backlash, air drag, hardening frame; fixed-step RK4 at 8 kHz, the bristles advanced
+  exactly between steps;
+- `_record`: sensor lags as discrete filters, noise, anti-alias filter, quantisation,
+  pickup, drift; the `pantojax-traces/1` writer;
+- `_make`: cases to lanes and to datasets, the detectability D;
+- `_cases`: the benchmark's case list.
+
+    python -m benchmarks.rigsim --list
+    python -m benchmarks.rigsim --write-case link_mode-3 --out DIR [--seed-offset N]
+"""
+
+from ._cases import cases, expected
+from ._make import write_cases
+
+__all__ = ["cases", "expected", "write_cases"]

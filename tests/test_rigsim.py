@@ -1,0 +1,128 @@
+"""The benchmark's independent rig simulator (`benchmarks/rigsim`): it shares no code with
+pantojax, and with no effect planted it agrees with pantojax's simulate on the same ram."""
+
+import ast
+from pathlib import Path
+
+import equinox as eqx
+import numpy as np
+import pytest
+
+import pantojax as pj
+from benchmarks.rigsim import _frame, _lanes, _make, _rig
+
+PKG = Path(__file__).resolve().parent.parent / "benchmarks" / "rigsim"
+
+
+def test_imports_neither_pantojax_nor_fit():
+    for f in PKG.glob("*.py"):
+        for node in ast.walk(ast.parse(f.read_text())):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                names = [node.module or ""]
+            for n in names:
+                assert n.split(".")[0] not in ("pantojax", "fit", "jax", "equinox"), (f, n)
+
+
+def _truth_model(cfg):
+    """pantojax's model with the rigsim rig's true values (friction-free, see _lanes)."""
+    model = pj.load_config(_frame.CONFIG).model
+    lane = _lanes.base(cfg)
+    get = lambda m: (  # noqa: E731
+        m.head.Kh,
+        m.head.Bh,
+        m.head.brkwy,
+        m.rig.Kf,
+        m.rig.m_red,
+        m.head.Bhc,
+        m.frame.Bbc,
+    )
+    vals = [lane[k] for k in ("Kh", "Bh", "brkwy", "Kf", "m_red", "Bhc", "Bbc")]
+    return eqx.tree_at(get, model, tuple(np.float64(v) for v in vals))
+
+
+def test_frame_against_thesis_numbers():
+    cfg = _frame.read_config()
+    fr = _lanes.frame_for(cfg)
+    M, _ = _frame.inertia_and_lever(fr, np.array([1.0, 2.0, 3.0]))
+    # Table 2.1's M_F (21.0 / 22.5 / 29.7 kg; pantojax 21.16 / 22.77 / 30.07)
+    np.testing.assert_allclose(M, [21.16, 22.77, 30.07], atol=0.01)
+    uplift = -_frame.dV(fr, 2.0) - cfg["head"]["m_h"] * fr.g
+    assert abs(uplift - 90.0) < 1e-6  # PRETEN calibrated as the config asks
+
+
+def test_rest_is_an_equilibrium_with_every_effect():
+    cfg = _frame.read_config()
+    tab = _frame.tables(_lanes.frame_for(cfg), (1.3, 2.0))
+    lanes = []
+    for h in (1.3, 2.0):
+        ln = _lanes.base(cfg)
+        ln.update(H=h)
+        for kind, v in (("link_mode", 1.0), ("head_mode", 0.3), ("bar_flex", 40.0),
+                        ("stop_stiff", (2e6, 3e-5)), ("head_friction", 8.0)):  # fmt: skip
+            _make.apply(ln, kind, v, cfg)
+        lanes.append(ln)
+    L = _lanes.stack(lanes, tab)
+    d = _rig.rates(0.0, _rig.initial_state(L), L, tab)
+    assert np.max(np.abs(d)) < 1e-9
+
+
+def test_dahl_bristle_is_rate_independent():
+    b = np.array([0.3e-6, -0.8e-6])
+    one = _rig._dahl(b, np.array([2e-6, -5e-7]), 1e-6)
+    half = np.array([1e-6, -2.5e-7])
+    two = _rig._dahl(_rig._dahl(b, half, 1e-6), half, 1e-6)
+    np.testing.assert_allclose(one, two, rtol=1e-12)
+
+
+def test_null_rig_agrees_with_pantojax():
+    """Same ram (the benchmark's command: fade-in, harmonics, off-nominal frequency), no
+    effect: the two simulators agree to far below the sensor noise (15-20 um)."""
+    cfg = _frame.read_config()
+    heights, runs = (1.3, 2.6), (0, 6)  # 3 and 18 Hz nominal
+    tab = _frame.tables(_lanes.frame_for(cfg), heights)
+    cmds, _ = _make.rams(7)
+    lanes = []
+    for h in heights:
+        for i in runs:
+            ln = _lanes.base(cfg)
+            ln.update(cmds[i], H=h)
+            lanes.append(ln)
+    L = _lanes.stack(lanes, tab)
+    t, fm, hm = _rig.integrate(L, tab, duration=1.5, rate_hz=8000.0, save_every=4)
+    model = _truth_model(cfg)
+    row = 0
+    for h in heights:
+        for i in runs:
+            one = {k: L[k][row] for k in cmds[0]} | {"ramp": 0.5}
+            ram = _rig.command(one, t)[0]
+            sim = pj.simulate(model, pj.RamLoad(pj.trace(t, ram)), height=h, ts=t)
+            for ch, mine in (("frame_m", fm[row]), ("head_rel_m", hm[row])):
+                ref = np.asarray(sim.channels[ch])
+                assert np.std(ref) > 1e-4  # the run moves
+                rms = np.sqrt(np.mean((ref - mine) ** 2))
+                assert rms < 0.5e-6, (h, i, ch, rms)  # measured 0.01-0.15 um
+            row += 1
+
+
+@pytest.mark.slow
+def test_integrator_converged():
+    """Halving the step changes a run with stops, friction, flex and modes by < 0.5 um."""
+    cfg = _frame.read_config()
+    tab = _frame.tables(_lanes.frame_for(cfg), (2.0,))
+    cmds, _ = _make.rams(3)
+    lanes = []
+    for i in (1, 5):
+        ln = _lanes.base(cfg)
+        ln.update(cmds[i])
+        for kind, v in (("link_mode", 1.0), ("bar_flex", 35.0), ("stop_stiff", (6e6, 3e-5)),
+                        ("head_friction", 8.0), ("frame_friction", 2.0)):  # fmt: skip
+            _make.apply(ln, kind, v, cfg)
+        lanes.append(ln)
+    L = _lanes.stack(lanes, tab)
+    _, f8, h8 = _rig.integrate(L, tab, duration=2.0, rate_hz=8000.0, save_every=4)
+    _, f16, h16 = _rig.integrate(L, tab, duration=2.0, rate_hz=16000.0, save_every=8)
+    assert np.max(np.abs(f8 - f16)) < 0.5e-6
+    assert np.max(np.abs(h8 - h16)) < 0.5e-6
