@@ -41,11 +41,11 @@ def main(argv=None) -> int:
         )
         return 2
     res = write_cases([match[0]], out.parent, folders=[out])[0]
+    each = res["detectability_each"]
     print(
-        f"wrote {res['folder']} (D = {res['detectability']:.1f}"
-        + (f", each {res['detectability_each']}" if res["detectability_each"] else "")
-        + ")"
+        f"wrote {res['folder']} (D = {res['detectability']:.1f}{f', each {each}' if each else ''})"
     )
+    print(f"diagnose it: python -m fit diagnose --config {res['folder'] / 'diagnose.yaml'}")
     return 0
 
 

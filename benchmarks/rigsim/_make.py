@@ -7,6 +7,8 @@ A case is a dict: `name`, `effects` [(kind, value), ...], `seed`, and optionally
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from . import _frame, _lanes, _record, _rig
@@ -193,12 +195,31 @@ def recorded(sims, t, ci, case, cfg):
     ]
 
 
+def diagnosis_config(data, path, *, source=None):
+    """Write the config the benchmark diagnoses a case with (`python -m fit diagnose
+    --config PATH`): configs/bs129.yaml with the case's dataset, the benchmark's split
+    (fit on 3, 8, 13, 18 Hz; refits judged on TEST_HZ), short windows, and the rig's
+    friction-free truth for the two Coulomb frictions (see `_lanes.FRICTION_FREE`)."""
+    import yaml
+
+    doc = yaml.safe_load(Path(source or _frame.CONFIG).read_text())
+    doc["head"]["B_hc"]["value"] = 0.0
+    doc["frame"]["B_bc"]["value"] = 0.0
+    doc["fit"]["dataset"] = str(Path(data).resolve())
+    doc["fit"]["split"] = {"heldout_hz": list(TEST_HZ), "fit_max_hz": 100.0}
+    doc["fit"]["windows"] = {"length_s": 0.5, "per_run": 2, "skip_s": 1.0}
+    doc["fit"]["optimiser"] = {"max_iterations": 12, "tolerance": 1e-6}
+    doc["fit"]["bands_hz"] = [6.0, 13.5]
+    doc["diagnose"] = {"test_hz": list(TEST_HZ), "refit_iterations": 10}
+    Path(path).write_text(yaml.safe_dump(doc, sort_keys=False))
+    return Path(path)
+
+
 def write_cases(cases, root, cfg=None, folders=None):
     """Simulate `cases` in one batch and write each as a dataset folder root/<name> (or
     the matching entry of `folders`);
     returns one dict per case: folder, detectability, detectability_each, seconds."""
     import time
-    from pathlib import Path
 
     cfg = _frame.read_config() if cfg is None else cfg
     t0 = time.perf_counter()
@@ -229,5 +250,6 @@ def write_cases(cases, root, cfg=None, folders=None):
             runs=runs,
             truth=truth,
         )
+        diagnosis_config(folder, folder / "diagnose.yaml")
         out.append(dict(folder=folder, detectability=D, detectability_each=each, seconds=per))
     return out
