@@ -1,458 +1,291 @@
-"""Withheld-effect benchmark of `python -m fit diagnose`.
+"""Withheld-effect benchmark of `python -m fit diagnose`, on data nobody here simulated.
 
-    python -m benchmarks.diagnose [--quick] [--jobs N] [--json FILE]
+    python -m benchmarks.diagnose [--quick] [--nulls N] [--jobs N] [--seed-offset N]
+                                  [--json FILE] [--keep DIR]
 
-Each case is a small dataset made by this file's own data-making code (not the shipped
-dataset): the rig model of `configs/bs129.yaml` driven by a distorted ram command slightly off
-each nominal frequency, started from rest with a lead-in, plus ONE withheld effect, with white
-sensor noise on every channel (the ram's included). The diagnosis then fits the baseline
-model, which has never seen the effect, and says what it finds. Three kinds of case:
+Every case's dataset is written by `benchmarks/rigsim`, a rig simulator that shares no code
+with pantojax or the catalogue of `fit/_effects.py` (another coordinate, integrator and
+formulation of each effect; see its docstring): 7 runs of 4.5 s at 250 samples/s (3 to 18
+Hz, 1.5 mm, a distorted ram off each nominal frequency), white sensor noise (ram 10 um or as
+the case says, head 15 um, frame 20 um). Each case is diagnosed by the command's own entry
+(`python -m fit diagnose --config <case>/diagnose.yaml`, run in-process, guarded: a crash is
+counted, not fatal), and its `diagnosis.json` read (`verdict`, `chosen`, `effects` when the
+diagnosis gives that list, `ranking`, the baseline's parameters).
 
-- catalogued effects, several magnitudes each (planted with the catalogue's own physics, or
-  with an exact version of it: the sensor lags are true first-order filters here, the time
-  base is a global clock-rate error);
-- null cases: no effect at all, different noise and phases;
-- effects outside the catalogue, implemented here only: quadratic air drag on the head, a
-  hardening (amplitude-dependent) frame stiffness, a backlash (dead zone) in the ram's
-  attachment to the head.
+Groups (benchmarks/rigsim/_cases.py): `single` catalogued effects at several magnitudes;
+`flex` a control bar flexing in the load path; `stop` true stops 10-30 x stiffer than the
+config's K_hstf and narrower than w; `pair` two catalogued effects at once; `lag_both` one
+lag on both response sensors; `null` nothing withheld, ram noise 5 or 10 um; `artefact`
+nothing physical withheld, recorded through anti-alias filters, A/D quantisation, mains
+pickup and drift; `height` cases at 1.3 and 2.6 m; `outside` effects outside the catalogue.
 
-Detectability: D = RMS over the held-out runs of (traces with the effect - traces without it,
-noise-free, same ram and start) / sensor noise RMS. The target is top-1 >= 90 % for D >= 3.
-
-Prints top-1 accuracy by effect and magnitude, the false-alarm rate on null cases and the
-verdicts on the out-of-catalogue cases; results are in benchmarks/README_diagnose.md.
+Detectability D: RMS over the test runs of the noise-free change the effect makes to the
+response channels, over the sensor noise (for pairs also each effect's alone). Metrics and
+targets (issue 11): see `summarise`; the results are in benchmarks/README_diagnose.md.
 """
 
 from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
+import contextlib
+import io
 import json
 import multiprocessing as mp
 import os
 import sys
 import tempfile
 import time
+import traceback
 from pathlib import Path
 
-import equinox as eqx
-import jax.numpy as jnp
 import numpy as np
-import yaml
 
-import pantojax as pj
-from pantojax._loads import Signal
-from pantojax._params import _f
+from benchmarks.rigsim import _frame, _lanes, cases, expected, write_cases
 
-ROOT = Path(__file__).resolve().parent.parent
-HEIGHT = 2.0
-FREQS = (3.0, 5.5, 8.0, 10.5, 13.0, 15.5, 18.0)  # nominal, Hz
-TEST_HZ = (5.5, 10.5, 15.5)  # held out: the diagnosis judges refits on these
-AMPLITUDE_M = 0.0015
-DURATION_S = 4.5  # recorded
-LEAD_S = 2.0  # simulated before the recording starts (command faded in over 0.5 s)
-RATE_HZ = 250.0
-SIM_RATE_HZ = 1000.0  # internal, before decimation (sensor lags are filtered here)
-NOISE_M = {"ram_m": 1.0e-5, "head_rel_m": 1.5e-5, "frame_m": 2.0e-5}
 DETECTABLE = 3.0
+BATCH = 24  # cases simulated together (one vectorised integration)
+# config key of each fitted parameter -> the rig's truth (benchmarks/rigsim/_lanes.py)
+TRUTH_KEYS = {"K_h": "Kh", "B_h": "Bh", "BRKWY": "brkwy", "K_f": "Kf", "m_red": "m_red"}
 
 
-# --------------------------------------------------------------------------------------------
-# The ram command and the effects outside the catalogue (this file only)
+def named(doc) -> list[str]:
+    """The effects the diagnosis names, in order: its `effects` list when it has one, else
+    `chosen`."""
+    if doc.get("effects") is not None:
+        return [e["effect"] for e in doc["effects"]]
+    return list(doc.get("chosen") or [])
 
 
-class Command(Signal):
-    """A fundamental with 2nd and 3rd harmonics, faded in over `ramp_s` (a distorted ram)."""
-
-    amplitude: jnp.ndarray = eqx.field(converter=_f)
-    frequency: jnp.ndarray = eqx.field(converter=_f)
-    h2: jnp.ndarray = eqx.field(converter=_f)
-    p2: jnp.ndarray = eqx.field(converter=_f)
-    h3: jnp.ndarray = eqx.field(converter=_f)
-    p3: jnp.ndarray = eqx.field(converter=_f)
-    p1: jnp.ndarray = eqx.field(converter=_f)
-    ramp_s: jnp.ndarray = eqx.field(converter=_f, default=0.5)
-
-    def __call__(self, t):
-        w = 2 * jnp.pi * self.frequency
-        a1, a2, a3 = w * t + self.p1, 2 * (w * t + self.p1) + self.p2, 3 * (w * t + self.p1)
-        a3 = a3 + self.p3
-        s = jnp.sin(a1) + self.h2 * jnp.sin(a2) + self.h3 * jnp.sin(a3)
-        sd = w * (jnp.cos(a1) + 2 * self.h2 * jnp.cos(a2) + 3 * self.h3 * jnp.cos(a3))
-        u = jnp.clip(t / self.ramp_s, 0.0, 1.0)
-        e = jnp.where(t < self.ramp_s, 0.5 * (1 - jnp.cos(jnp.pi * u)), 1.0)
-        ed = jnp.where(t < self.ramp_s, 0.5 * jnp.pi / self.ramp_s * jnp.sin(jnp.pi * u), 0.0)
-        return self.amplitude * e * s, self.amplitude * (ed * s + e * sd)
-
-
-class AirDrag(pj.Effect):
-    """Quadratic aerodynamic drag on the head: -c |v| v on the absolute head velocity."""
-
-    c: jnp.ndarray = eqx.field(converter=_f)  # N s^2/m^2
-
-    def terms(self, model, kin, a, F_h, F_c):
-        z = jnp.zeros(())
-        v = kin.y_h_dot
-        return pj.EffectTerms(z, -self.c * jnp.abs(v) * v, z, z, z, jnp.zeros((0,)))
-
-
-class FrameHardening(pj.Effect):
-    """A hardening frame: an extra restoring force -k3 dy^3 at the control bar, dy its
-    displacement from rest (an amplitude-dependent frame stiffness)."""
-
-    k3: jnp.ndarray = eqx.field(converter=_f)  # N/m^3
-    height: jnp.ndarray = eqx.field(converter=_f)  # m
-
-    def terms(self, model, kin, a, F_h, F_c):
-        z = jnp.zeros(())
-        dy = kin.y_c - self.height
-        return pj.EffectTerms(-self.k3 * dy**3 * kin.delta3, z, z, z, z, jnp.zeros((0,)))
-
-
-class RamBacklash(pj.Effect):
-    """A backlash of +-b in the ram's attachment to the head: the head-flex spring K_f carries
-    no force over a dead zone of its deflection d (smoothed: d - b tanh(d / b))."""
-
-    b: jnp.ndarray = eqx.field(converter=_f)  # m, half width of the dead zone
-    y_h0: jnp.ndarray = eqx.field(converter=_f)  # m, head height at rest
-
-    def terms(self, model, kin, a, F_h, F_c):
-        z = jnp.zeros(())
-        d = (kin.y_h - self.y_h0) - kin.ram
-        return pj.EffectTerms(
-            z, model.rig.Kf * self.b * jnp.tanh(d / self.b), z, z, z, jnp.zeros((0,))
-        )
-
-
-class ClockSkew(pj.Effect):
-    """A global clock-rate error of the ram recorder: the head sees the recorded ram at
-    (1 + eps) t (the recording starts at t = LEAD_S of the simulation)."""
-
-    eps: jnp.ndarray = eqx.field(converter=_f)
-
-    def input_shift_from(self, model, a, t, load):
-        tr = t - LEAD_S
-        r1, rd1 = load.input(t + self.eps * tr)
-        r0, rd0 = load.input(t)
-        return r1 - r0, (1 + self.eps) * rd1 - rd0
-
-
-# --------------------------------------------------------------------------------------------
-# Cases
-
-
-def _catalogue_effect(kind, value, model):
-    """(model, effects, post) for a catalogued effect of magnitude `value`; `post` filters
-    the recorded channels (the sensor lags)."""
-    from fit import _effects as E
-
-    if kind == "link_mode":
-        return model, (E.LinkMode(value, 12.7, 0.04),), None
-    if kind == "head_mode":
-        return model, (E.HeadMode(value, 21.0, 0.04),), None
-    if kind == "stop_element":
-        return eqx.tree_at(lambda m: m.head.w, model, value), (), None
-    if kind == "impact_damping":
-        return eqx.tree_at(lambda m: m.head.B_imp, model, value), (), None
-    if kind == "head_friction":
-        return eqx.tree_at(lambda m: m.head.Bhc, model, value), (), None
-    if kind == "frame_friction":
-        return eqx.tree_at(lambda m: m.frame.Bbc, model, value), (), None
-    if kind == "ram_delay":
-        return model, (E.RamDelay(value + E.DELAY_OFFSET_S),), None
-    if kind == "time_base":
-        return model, (ClockSkew(value),), None
-    if kind == "sensor_lag_frame":
-        return model, (), ("frame_m", value)
-    if kind == "sensor_lag_head":
-        return model, (), ("head_rel_m", value)
-    if kind == "air_drag":
-        return model, (AirDrag(value),), None
-    if kind == "frame_hardening":
-        return model, (FrameHardening(value, HEIGHT),), None
-    if kind == "ram_backlash":
-        eq = pj.equilibrium(model, HEIGHT, pj.RamLoad(pj.Sine(0.0, 1.0)))
-        return model, (RamBacklash(value, eq.y_h),), None
-    if kind == "null":
-        return model, (), None
-    raise KeyError(kind)
-
-
-# magnitudes: small, medium, large (units: kg, kg, m, N s/m, N, N m, s, 1, s, s)
-MAGNITUDES = {
-    "link_mode": (0.3, 1.0, 3.0),
-    "head_mode": (0.1, 0.3, 1.0),
-    "stop_element": (0.6e-3, 0.3e-3, 0.1e-3),
-    "impact_damping": (100.0, 400.0, 1500.0),
-    "head_friction": (14.0, 20.0, 35.0),
-    "frame_friction": (2.0, 4.0, 10.0),
-    "ram_delay": (0.3e-3, 1.0e-3, 3.0e-3),
-    "time_base": (1e-4, 3e-4, 1e-3),
-    "sensor_lag_frame": (0.3e-3, 1.0e-3, 3.0e-3),
-    "sensor_lag_head": (0.3e-3, 1.0e-3, 3.0e-3),
-}
-OUTSIDE = {
-    "air_drag": (300.0, 1500.0),  # N s^2/m^2
-    "frame_hardening": (3e7, 1.5e8),  # N/m^3
-    "ram_backlash": (5e-5, 2e-4),  # m
-}
-
-
-def cases(quick: bool, seed_offset: int = 0):
-    """The benchmark's cases; `seed_offset` shifts every seed (a fresh draw of noise, phases,
-    frequency offsets), for checking the thresholds on cases they were not chosen on."""
-    out = _cases(quick)
-    for c in out:
-        c["seed"] += seed_offset
-    return out
-
-
-def _cases(quick: bool):
-    out = []
-    if quick:
-        for kind, i in (
-            ("link_mode", 2),
-            ("stop_element", 2),
-            ("impact_damping", 2),
-            ("ram_delay", 1),
-            ("sensor_lag_frame", 2),
-        ):
-            out.append(dict(kind=kind, value=MAGNITUDES[kind][i], level=i, seed=11 + i))
-        out += [dict(kind="null", value=0.0, level=0, seed=s) for s in (101, 102)]
-        out += [
-            dict(kind="air_drag", value=OUTSIDE["air_drag"][1], level=1, seed=201),
-            dict(kind="frame_hardening", value=OUTSIDE["frame_hardening"][1], level=1, seed=202),
-        ]
-        return out
-    for kind, mags in MAGNITUDES.items():
-        for i, v in enumerate(mags):
-            out.append(dict(kind=kind, value=v, level=i, seed=11 + 7 * i + len(out)))
-    out += [dict(kind="null", value=0.0, level=0, seed=s) for s in range(101, 107)]
-    for kind, mags in OUTSIDE.items():
-        for i, v in enumerate(mags):
-            out.append(dict(kind=kind, value=v, level=i, seed=201 + len(out)))
-    return out
-
-
-# --------------------------------------------------------------------------------------------
-# Data making (this file's own code)
-
-
-def _lag(x, tau, rate):
-    """Exact first-order lag (zero-order-hold discretisation) along the last axis."""
-    if tau <= 0:
-        return x
-    a = np.exp(-1.0 / (tau * rate))
-    y = np.empty_like(x)
-    y[..., 0] = x[..., 0]
-    for i in range(1, x.shape[-1]):
-        y[..., i] = a * y[..., i - 1] + (1 - a) * x[..., i]
-    return y
-
-
-def make_dataset(case, folder: Path):
-    """Write the case's dataset; return its detectability D."""
-    rng = np.random.default_rng(case["seed"])
-    model = pj.load_config(ROOT / "configs" / "bs129.yaml").model
-    m_eff, effects, post = _catalogue_effect(case["kind"], case["value"], model)
-    n = len(FREQS)
-    f = np.asarray(FREQS) + rng.uniform(-0.15, 0.15, n)
-    h2 = rng.uniform(0.02, 0.08, n)
-    cols = [
-        np.full(n, AMPLITUDE_M),
-        f,
-        h2,
-        rng.uniform(-np.pi, np.pi, n),
-        0.6 * h2,
-        rng.uniform(-np.pi, np.pi, n),
-        rng.uniform(-np.pi, np.pi, n),
-    ]
-
-    def fields(mm, effs):
-        def build(*c):
-            return pj.make_field(mm, pj.RamLoad(Command(*c)), HEIGHT, effs)
-
-        return eqx.filter_vmap(build)(*[jnp.asarray(c) for c in cols])
-
-    ts = np.arange(int(round((LEAD_S + DURATION_S) * SIM_RATE_HZ)) + 1) / SIM_RATE_HZ
-    opts = pj.SolverOptions(max_steps=2_000_000)
-    names = [f"{x:g} Hz" for x in FREQS]
-    sim = pj.simulate_batch(fields(m_eff, effects), ts=ts, options=opts, names=names)
-    ch = {k: np.asarray(sim.channels[k]) for k in NOISE_M}
-    if post is not None:
-        ch[post[0]] = _lag(ch[post[0]], post[1], SIM_RATE_HZ)
-    clean = None
-    if case["kind"] != "null":
-        s0 = pj.simulate_batch(fields(model, ()), ts=ts, options=opts, names=names)
-        clean = {k: np.asarray(s0.channels[k]) for k in NOISE_M}
-    step = int(round(SIM_RATE_HZ / RATE_HZ))
-    idx = int(round(LEAD_S * SIM_RATE_HZ)) + step * np.arange(int(DURATION_S * RATE_HZ) + 1)
-    t = np.round(np.arange(idx.size) / RATE_HZ, 6)
-    runs = []
-    for i, fn in enumerate(FREQS):
-        rec = {k: ch[k][i, idx] + rng.normal(0, NOISE_M[k], idx.size) for k in NOISE_M}
-        runs.append(
-            dict(
-                id=f"r{i}",
-                frequency_hz=fn,
-                actual_frequency_hz=round(float(f[i]), 4),
-                amplitude_m=AMPLITUDE_M,
-                t_s=t,
-                channels=rec,
-            )
-        )
-    pj.write_dataset(
-        folder,
-        f"bench-{case['kind']}",
-        runs,
-        description="withheld-effect benchmark case",
-        synthetic=True,
-        provenance="benchmarks/diagnose.py",
-        operating_height_m=HEIGHT,
-    )
-    if clean is None:
-        return 0.0
-    test = [i for i, fn in enumerate(FREQS) if fn in TEST_HZ]
-    skip = int(1.0 * RATE_HZ)
-    num = den = 0.0
-    for k in ("frame_m", "head_rel_m"):
-        d = (ch[k] - clean[k])[test][:, idx[skip:]]
-        num += float(np.mean(d**2)) / NOISE_M[k] ** 2
-        den += 1.0
-    return float(np.sqrt(num / den))
-
-
-def config_for(data: Path, folder: Path) -> Path:
-    doc = yaml.safe_load((ROOT / "configs" / "bs129.yaml").read_text())
-    doc["fit"]["dataset"] = str(data)
-    doc["fit"]["split"] = {"heldout_hz": list(TEST_HZ), "fit_max_hz": 100.0}
-    doc["fit"]["windows"] = {"length_s": 0.5, "per_run": 2, "skip_s": 1.0}
-    doc["fit"]["optimiser"] = {"max_iterations": 12, "tolerance": 1e-6}
-    doc["fit"]["bands_hz"] = [6.0, 13.5]
-    doc["diagnose"] = {"test_hz": list(TEST_HZ), "refit_iterations": 10}
-    p = folder / "bench.yaml"
-    p.write_text(yaml.safe_dump(doc, sort_keys=False))
-    return p
-
-
-def run_case(case) -> dict:
-    from fit import _diagnose as D
-    from fit._spec import parse_fit_spec
+def run_case(case, folder) -> dict:
+    """Diagnose one written case with `python -m fit diagnose`; never raises."""
+    from fit.__main__ import main as fit_main
 
     t0 = time.perf_counter()
+    out = dict(name=case["name"], group=case["group"], effects=case["effects"],
+               expected=expected(case), seed=case["seed"], height=case.get("height", 2.0),
+               ram_noise_m=case.get("ram_noise_m", 1e-5))  # fmt: skip
+    err = io.StringIO()
     with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        detect = make_dataset(case, tmp / "data")
-        t_data = time.perf_counter() - t0
-        cfg = pj.load_config(config_for(tmp / "data", tmp))
-        spec = parse_fit_spec(cfg)
-        ds = pj.load_dataset(spec.dataset)
-        doc = D.diagnose(cfg, spec, ds, opts=D.parse_options(cfg), log=lambda m: None)
-    by_score = sorted(doc["ranking"], key=lambda e: -e["score"])
+        argv = ["diagnose", "--config", str(Path(folder) / "diagnose.yaml"),
+                "--out", str(Path(tmp) / "d"), "--no-figures", "--quiet"]  # fmt: skip
+        try:
+            with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+                rc = fit_main(argv)
+        except Exception:  # noqa: BLE001 - a crash is a result here
+            out.update(status="traceback", error=traceback.format_exc(limit=6))
+            rc = None
+        if rc is not None and rc != 0:
+            out.update(status="error", error=err.getvalue().strip()[-500:])
+        elif rc == 0:
+            doc = json.loads((Path(tmp) / "d" / "diagnosis.json").read_text())
+            out.update(status="ok", **_digest(doc))
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def _digest(doc) -> dict:
+    ranking = doc.get("ranking") or []
+    effects = doc.get("effects")
     return dict(
-        case,
-        detectability=detect,
         verdict=doc["verdict"],
-        chosen=doc["chosen"],
-        top1=doc["ranking"][0]["effect"],
-        top1_score=by_score[0]["effect"],
-        scores={e["effect"]: round(e["score"], 1) for e in doc["ranking"]},
-        refitted={
-            e["effect"]: {
-                "explained_fraction": round(e["explained_fraction"], 3),
-                "penalised_improvement": round(e["penalised_improvement"], 1),
-                "fitted": e["fitted"],
-            }
-            for e in doc["ranking"]
-            if e["refitted"]
-        },
-        heldout_gap_before=doc["heldout_gap_before"],
-        heldout_gap_after=doc["heldout_gap_after"],
-        seconds_data=t_data,
-        seconds=time.perf_counter() - t0,
-    )
+        named=named(doc),
+        chosen=doc.get("chosen") or [],
+        effects_list=None if effects is None else [
+            {k: e.get(k) for k in ("effect", "share_of_excess", "heldout_gap_after")}
+            for e in effects
+        ],
+        top1=ranking[0]["effect"] if ranking else None,
+        best_fraction=max((e.get("explained_fraction") or 0.0 for e in ranking
+                           if e.get("refitted")), default=None),
+        heldout_gap_before=doc.get("heldout_gap_before"),
+        heldout_gap_after=doc.get("heldout_gap_after"),
+        baseline=(doc.get("baseline") or {}).get("parameters"),
+        baseline_stderr=(doc.get("baseline") or {}).get("stderr"),
+    )  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------
-# Summary
+# Metrics
 
 
-def summarise(results) -> str:
-    L = []
-    inside = [r for r in results if r["kind"] in MAGNITUDES]
-    L.append("catalogued effects (correct = top-1 of the final ranking is the planted effect;")
-    L.append("explained = verdict 'explained' with chosen = [planted]):")
-    L.append(f"{'effect':<18} {'mag.':>9} {'D':>7}  {'top-1':<18} {'verdict':<18} {'ok':>3}")
-    for r in inside:
-        ok = r["top1"] == r["kind"]
-        L.append(
-            f"{r['kind']:<18} {r['value']:>9.3g} {r['detectability']:>7.1f}  {r['top1']:<18}"
-            f" {r['verdict']:<18} {'yes' if ok else 'no':>3}"
-        )
-    det = [r for r in inside if r["detectability"] >= DETECTABLE]
-    und = [r for r in inside if r["detectability"] < DETECTABLE]
-    for name, group in ((f"D >= {DETECTABLE:g}", det), (f"D < {DETECTABLE:g}", und)):
-        if group:
-            top1 = np.mean([r["top1"] == r["kind"] for r in group])
-            expl = np.mean([r["verdict"] == "explained" and r["chosen"] == [r["kind"]]
-                            for r in group])
-            L.append(f"  {name}: {len(group)} cases, top-1 {100 * top1:.0f} %,"
-                     f" explained correctly {100 * expl:.0f} %")
-    nulls = [r for r in results if r["kind"] == "null"]
-    if nulls:
-        fa = [r for r in nulls if r["verdict"] != "no_significant_gap"]
-        L.append(f"null cases: {len(nulls)}, false alarms {len(fa)}"
-                 f" ({', '.join(r['verdict'] for r in fa) or 'none'})")
-    outs = [r for r in results if r["kind"] in OUTSIDE]
-    if outs:
-        L.append("outside the catalogue (want 'unexplained', not a forced candidate):")
-        for r in outs:
-            L.append(
-                f"  {r['kind']:<16} {r['value']:>9.3g} D={r['detectability']:.1f}:"
-                f" {r['verdict']} (top-1 {r['top1']}, chosen {r['chosen'] or '-'})"
-            )
+def _found(r, names) -> bool:
+    return any(n in r.get("named", []) for n in names)
+
+
+def _pct(k, n):
+    return f"{k}/{n} ({100 * k / n:.0f} %)" if n else "0/0"
+
+
+def summarise(results, truth) -> str:
+    ok = [r for r in results if r["status"] == "ok"]
+    L = [f"cases {len(results)}: diagnosed {len(ok)}, tracebacks"
+         f" {sum(r['status'] == 'traceback' for r in results)}, error exits"
+         f" {sum(r['status'] == 'error' for r in results)}"]  # fmt: skip
+    one = [r for r in ok if len(r["expected"]) == 1]
+    det = [r for r in one if r["detectability"] >= DETECTABLE]
+    top1 = sum(bool(r["named"]) and r["named"][0] in r["expected"][0] for r in det)
+    rank1 = sum(r["top1"] in r["expected"][0] for r in det)
+    L.append(f"single effects, D >= {DETECTABLE:g}: named first {_pct(top1, len(det))}"
+             f" [target >= 95 %]; top of the ranking {_pct(rank1, len(det))}")  # fmt: skip
+    spur = [r for r in one if any(n not in r["expected"][0] for n in r["named"])]
+    L.append(f"single-effect cases with a spurious extra effect named: {_pct(len(spur), len(one))}"
+             " [target <= 5 %]")  # fmt: skip
+    pairs = [r for r in ok if r["group"] in ("pair", "lag_both")]
+    pdet = [r for r in pairs if r["group"] == "lag_both"
+            or min(r["detectability_each"].values()) >= DETECTABLE]  # fmt: skip
+    both = [r for r in pdet if all(_found(r, e) for e in r["expected"])]
+    L.append(f"pairs (and one lag on both sensors), D >= {DETECTABLE:g} each: both found"
+             f" {_pct(len(both), len(pdet))} [target >= 90 %]")  # fmt: skip
+    quiet = [r for r in ok if r["group"] in ("null", "artefact")
+             or (r["group"] == "height" and not r["effects"])]  # fmt: skip
+    phys = [r for r in quiet if r["named"]]
+    fa = [r for r in quiet if r["verdict"] != "no_significant_gap"]
+    L.append(
+        f"null and artefact-only: {len(quiet)} datasets, physical attributions {len(phys)}"
+        f" [target 0], false alarms {_pct(len(fa), len(quiet))} [target <= 1 %]"
+    )
+    for grp in ("null", "artefact"):
+        g = [r for r in quiet if r["group"] == grp]
+        if g:
+            L.append(f"  {grp}: false alarms {_pct(sum(r in fa for r in g), len(g))}")
+    outs = [r for r in ok if r["group"] == "outside"]
+    L.append(f"outside the catalogue: unexplained "
+             f"{_pct(sum(r['verdict'] == 'unexplained' for r in outs), len(outs))}"
+             " [target >= 90 %]")  # fmt: skip
+    L += bias_lines([r for r in ok if r["group"] == "null"], truth)
     return "\n".join(L)
+
+
+def bias_lines(nulls, truth) -> list[str]:
+    """Baseline bias on the null cases, in standard errors of the estimate (the spread of the
+    estimates over the null draws of the same ram noise)."""
+    L = ["baseline bias on null datasets, mean(fitted - truth) / sd over draws [target < 1]:"]
+    for noise in sorted({r["ram_noise_m"] for r in nulls}):
+        g = [r for r in nulls if r["ram_noise_m"] == noise and r.get("baseline")]
+        if len(g) < 2:
+            continue
+        parts = []
+        for k, tk in TRUTH_KEYS.items():
+            v = np.array([r["baseline"][k] for r in g if k in r["baseline"]])
+            if v.size < 2:
+                continue
+            sd = float(np.std(v, ddof=1))
+            parts.append(f"{k} {(np.mean(v) - truth[tk]) / sd:+.2f}"
+                         f" ({100 * (np.mean(v) / truth[tk] - 1):+.2f} %)")  # fmt: skip
+        L.append(f"  ram noise {noise * 1e6:g} um, {len(g)} draws: " + ", ".join(parts))
+    return L
+
+
+def table(results) -> str:
+    L = ["| case | group | D | verdict | named | top of ranking | best refit | gap before"
+         " -> after |",
+         "| --- | --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
+    for r in results:
+        if r["status"] != "ok":
+            last = r["error"].splitlines()[-1][:80] if r["error"] else ""
+            L.append(f"| {r['name']} | {r['group']} | {r.get('detectability', 0):.1f} |"
+                     f" **{r['status']}** | {last} | | | |")  # fmt: skip
+            continue
+        D = f"{r['detectability']:.1f}"
+        if r.get("detectability_each"):
+            D += " (" + ", ".join(f"{v:.1f}" for v in r["detectability_each"].values()) + ")"
+        bf = "-" if r["best_fraction"] is None else f"{r['best_fraction']:.2f}"
+        gb, ga = r["heldout_gap_before"], r["heldout_gap_after"]
+        gap = "-" if gb is None else f"{gb:.4f} -> {ga:.4f}"
+        L.append(f"| {r['name']} | {r['group']} | {D} | {r['verdict']} |"
+                 f" {', '.join(r['named']) or '-'} | {r['top1']} | {bf} | {gap} |")  # fmt: skip
+    return "\n".join(L)
+
+
+# --------------------------------------------------------------------------------------------
+# Command
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.diagnose",
-                                description=__doc__.splitlines()[0])
-    p.add_argument("--quick", action="store_true",
-                   help="9 cases (about 3 minutes on 2 cores; all 42: about 7)")
-    p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
-                   help="worker processes (default: %(default)s)")
+                                description=__doc__.splitlines()[0])  # fmt: skip
+    p.add_argument("--quick", action="store_true", help="one or two cases of each group")
+    p.add_argument(
+        "--nulls",
+        type=int,
+        default=None,
+        metavar="N",
+        help="null datasets (half ram noise 5 um, half 10 um; default 6, quick 2)",
+    )
+    p.add_argument("--only", metavar="GROUPS", help="comma-separated groups to run")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=min(2, os.cpu_count() or 1),
+        help="worker processes (default: %(default)s)",
+    )
     p.add_argument("--json", metavar="FILE", help="write every case's result to FILE (new file)")
-    p.add_argument("--seed-offset", type=int, default=0, metavar="N",
-                   help="shift every case's seed by N (default 0: the draw the thresholds of"
-                   " docs/diagnose.md were set on; any other N is an independent check)")
+    p.add_argument("--keep", metavar="DIR", help="keep the datasets in DIR (new folder)")
+    p.add_argument(
+        "--seed-offset",
+        type=int,
+        default=0,
+        metavar="N",
+        help="shift every seed by N: a fresh draw of noise, rams and offsets",
+    )
     args = p.parse_args(argv)
-    if args.json and Path(args.json).exists():
-        p.error(f"--json {args.json}: file exists; not overwriting it")
-    todo = cases(args.quick, args.seed_offset)
+    for opt, path in (("--json", args.json), ("--keep", args.keep)):
+        if path and Path(path).exists():
+            print(f"error: {opt} {path}: exists; not overwriting it", file=sys.stderr)
+            return 2
+    if args.nulls is not None and args.nulls < 0:
+        print(f"error: --nulls {args.nulls}: expected a count >= 0", file=sys.stderr)
+        return 2
+    todo = cases(quick=args.quick, nulls=args.nulls, seed_offset=args.seed_offset)
+    if args.only:
+        groups = set(args.only.split(","))
+        todo = [c for c in todo if c["group"] in groups]
+    with contextlib.ExitStack() as stack:
+        root = (
+            Path(args.keep)
+            if args.keep
+            else Path(stack.enter_context(tempfile.TemporaryDirectory()))
+        )
+        results = _run(todo, root, args)
+    truth = _lanes.base(_frame.read_config())
+    print()
+    print(summarise(results, truth))
+    print()
+    print(table(results))
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=1, default=str) + "\n")
+    return 0
+
+
+def _run(todo, root, args):
     t0 = time.perf_counter()
     print(f"{len(todo)} cases on {args.jobs} worker(s), seed offset {args.seed_offset} ...",
-          flush=True)
-    results = []
+          flush=True)  # fmt: skip
+    results, info = [], {}
     ctx = mp.get_context("spawn")
     with cf.ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx) as ex:
-        futs = {ex.submit(run_case, c): c for c in todo}
+        futs = {}
+        for b in range(0, len(todo), BATCH):
+            batch = todo[b : b + BATCH]
+            for c, made in zip(batch, write_cases(batch, root)):
+                info[c["name"]] = made
+                futs[ex.submit(run_case, c, made["folder"])] = c
+            print(f"  [{time.perf_counter() - t0:5.0f} s] wrote {b + len(batch)} datasets",
+                  flush=True)  # fmt: skip
         for fut in cf.as_completed(futs):
             r = fut.result()
+            made = info[r["name"]]
+            r.update(detectability=made["detectability"],
+                     detectability_each=made["detectability_each"])  # fmt: skip
             results.append(r)
-            print(
-                f"  [{time.perf_counter() - t0:5.0f} s] {r['kind']} {r['value']:g}:"
-                f" D={r['detectability']:.1f} -> {r['verdict']} {r['chosen']}"
-                f" (top-1 {r['top1']}, {r['seconds']:.0f} s)",
-                flush=True,
-            )
-    key = [(c["kind"], c["value"], c["seed"]) for c in todo]
-    results.sort(key=lambda r: key.index((r["kind"], r["value"], r["seed"])))
-    print()
-    print(summarise(results))
+            print(f"  [{time.perf_counter() - t0:5.0f} s] {r['name']}: D={r['detectability']:.1f}"
+                  f" -> {r.get('verdict', r['status'])} {r.get('named', '')}"
+                  f" ({r['seconds']:.0f} s)", flush=True)  # fmt: skip
+    order = [c["name"] for c in todo]
+    results.sort(key=lambda r: order.index(r["name"]))
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")
-    if args.json:
-        Path(args.json).write_text(json.dumps(results, indent=1, default=float) + "\n")
-    return 0
+    return results
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import pantojax as pj
-from benchmarks.rigsim import _frame, _lanes, _make, _rig
+from benchmarks.rigsim import _frame, _lanes, _make, _record, _rig
 
 PKG = Path(__file__).resolve().parent.parent / "benchmarks" / "rigsim"
 
@@ -126,3 +126,28 @@ def test_integrator_converged():
     _, f16, h16 = _rig.integrate(L, tab, duration=2.0, rate_hz=16000.0, save_every=8)
     assert np.max(np.abs(f8 - f16)) < 0.5e-6
     assert np.max(np.abs(h8 - h16)) < 0.5e-6
+
+
+def test_lag_filter_is_the_continuous_lag():
+    """Steady state of 18 Hz through a 3 ms lag at 2 kHz: gain and phase of 1 / (1 + tau s)."""
+    rate, f, tau = 2000.0, 18.0, 3e-3
+    t = np.arange(int(2.0 * rate)) / rate
+    y = _record.lag(np.sin(2 * np.pi * f * t)[None, :], tau, rate)[0]
+    tail = t > 1.0
+    X = np.column_stack([np.sin(2 * np.pi * f * t), np.cos(2 * np.pi * f * t)])[tail]
+    a, b = np.linalg.lstsq(X, y[tail], rcond=None)[0]
+    wt = 2 * np.pi * f * tau
+    np.testing.assert_allclose(np.hypot(a, b), 1 / np.sqrt(1 + wt**2), rtol=2e-3)
+    np.testing.assert_allclose(np.arctan2(b, a), -np.arctan(wt), atol=2e-3)
+
+
+def test_recorder_artefacts():
+    rate, step = 2000.0, 8
+    t = (np.arange(int(3.0 * rate)) / rate)[None, :]
+    x = 1e-3 * np.sin(2 * np.pi * 5.0 * t) * np.ones((2, 1))
+    rec = dict(aa_hz=50.0, bits=10, pickup_m=2e-5, pickup_hz=60.0, drift_m=3e-5)
+    y = _record.channel(x, rate=rate, step=step, sigma=1.5e-5, rng=np.random.default_rng(0),
+                        rec=rec, t=t)  # fmt: skip
+    assert y.shape == (2, x.shape[1] // step) and np.all(np.isfinite(y))
+    q = 2 * _record.FULL_SCALE_M / 2**10
+    np.testing.assert_allclose(y / q, np.round(y / q), atol=1e-9)  # on the converter's steps

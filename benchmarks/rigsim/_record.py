@@ -4,7 +4,7 @@
 The simulator's channels arrive at the internal output rate (2 kHz). Per channel, in order:
 
 1. sensor lag (response sensors only): a first-order lag 1 / (1 + tau s) as a discrete
-   filter with the exact (impulse-invariant) pole exp(-dt / tau);
+   filter, exact for an input linear between the 2 kHz samples;
 2. mains pickup A sin(2 pi f t + phi) and a slow drift (a ramp plus a 0.05-0.2 Hz swing);
 3. with an anti-alias filter: analog white noise at 2 kHz (its density that of the stated
    sigma at the recording rate), then a 4th-order Butterworth low-pass (bilinear transform,
@@ -25,11 +25,13 @@ FULL_SCALE_M = 0.005  # +- range of every channel's converter
 
 
 def lag(x, tau, rate):
-    """First-order lag of time constant tau (s) along the last axis, from rest."""
+    """First-order lag of time constant tau (s) along the last axis, from rest: exact for
+    an input linear between samples (pole exp(-dt / tau), ramp-invariant zeros)."""
     if tau <= 0:
         return x
     a = math.exp(-1.0 / (tau * rate))
-    return signal.lfilter([1 - a], [1, -a], x, axis=-1)
+    r = tau * rate
+    return signal.lfilter([1 - r * (1 - a), r * (1 - a) - a], [1, -a], x, axis=-1)
 
 
 def channel(x, *, rate, step, sigma, rng, rec, t):
@@ -42,10 +44,10 @@ def channel(x, *, rate, step, sigma, rng, rec, t):
         ph = rng.uniform(-np.pi, np.pi, (x.shape[0], 1))
         x = x + rec["pickup_m"] * np.sin(2 * np.pi * rec["pickup_hz"] * t + ph)
     if rec.get("drift_m"):
-        span = t[-1] - t[0]
+        t0, span = t[..., :1], t[..., -1:] - t[..., :1]
         fd = rng.uniform(0.05, 0.2, (x.shape[0], 1))
         sgn = rng.choice([-1.0, 1.0], (x.shape[0], 1))
-        x = x + rec["drift_m"] * (sgn * (t - t[0]) / span + 0.5 * np.sin(2 * np.pi * fd * t))
+        x = x + rec["drift_m"] * (sgn * (t - t0) / span + 0.5 * np.sin(2 * np.pi * fd * t))
     if rec.get("aa_hz"):
         x = x + rng.normal(0.0, sigma * math.sqrt(step), x.shape)
         b, a = signal.butter(4, rec["aa_hz"], fs=rate)
@@ -64,6 +66,10 @@ def write_dataset(folder: Path, *, name, description, provenance, height, runs, 
     fitting code). `runs`: dicts id, frequency_hz, actual_frequency_hz, amplitude_m, t_s,
     ram_m, head_rel_m, frame_m. Refuses a non-empty folder."""
     folder = Path(folder)
+    for r in runs:
+        for c in ("t_s", "ram_m", "head_rel_m", "frame_m"):
+            if not np.all(np.isfinite(r[c])):
+                raise ValueError(f"case {name}, run {r['id']}: non-finite {c}")
     if folder.exists() and any(folder.iterdir()):
         raise FileExistsError(f"{folder}: not empty; not overwriting it")
     folder.mkdir(parents=True, exist_ok=True)
