@@ -1,0 +1,71 @@
+"""The withheld-effect benchmark's bookkeeping (benchmarks/diagnose.py): what counts as
+found, spurious, a false alarm, and the baseline bias."""
+
+import numpy as np
+
+from benchmarks import diagnose as B
+from benchmarks.rigsim import cases, expected
+
+
+def _r(name, group, effects, named, verdict, D=5.0, each=None, **kw):
+    c = dict(name=name, group=group, effects=effects)
+    return dict(c, expected=expected(c), status="ok", named=named, verdict=verdict,
+                top1=(named or ["head_mode"])[0], detectability=D,
+                detectability_each=each or {}, ram_noise_m=kw.pop("noise", 1e-5), **kw)  # fmt: skip
+
+
+def test_named_prefers_the_effects_list():
+    assert B.named({"chosen": ["a"], "effects": [{"effect": "a"}, {"effect": "b"}]}) == ["a", "b"]
+    assert B.named({"chosen": ["a"]}) == ["a"]
+    assert B.named({"chosen": []}) == []
+
+
+def test_expected_names():
+    assert expected(dict(group="lag_both", effects=[("sensor_lag_both", 2e-3)])) == [
+        ("sensor_lag_frame",),
+        ("sensor_lag_head",),
+    ]
+    assert expected(dict(group="outside", effects=[("air_drag", 300.0)])) == []
+    assert "stop_element" in expected(dict(group="stop", effects=[("stop_stiff", (2e6, 1e-4))]))[0]
+
+
+def test_summary_counts():
+    truth = {"Kh": 100.0, "Bh": 1.0, "brkwy": 1.0, "Kf": 1.0, "m_red": 1.0}
+    res = [
+        _r("a", "single", [("link_mode", 3.0)], ["link_mode"], "explained"),
+        _r("b", "single", [("head_mode", 1.0)], ["head_mode", "ram_delay"], "explained"),
+        _r("c", "single", [("ram_delay", 1e-3)], ["time_base"], "explained"),
+        _r(
+            "p",
+            "pair",
+            [("link_mode", 1.0), ("ram_delay", 1e-3)],
+            ["ram_delay", "link_mode"],
+            "explained",
+            each={"link_mode": 4.0, "ram_delay": 6.0},
+        ),  # fmt: skip
+        _r("n1", "null", [], [], "no_significant_gap", baseline={"K_h": 101.0}, noise=5e-6),
+        _r("n2", "null", [], ["head_mode"], "unexplained", baseline={"K_h": 103.0}, noise=5e-6),
+        _r("o", "outside", [("air_drag", 300.0)], [], "unexplained"),
+        dict(name="x", group="single", effects=[], status="traceback", error="Traceback\nBoom"),
+    ]
+    s = B.summarise(res, truth)
+    assert "tracebacks 1" in s
+    assert "named first 2/3 (67 %)" in s  # head_mode with an extra still names it first
+    assert "spurious extra effect named: 2/3" in s  # ram_delay extra; time_base wrong
+    assert "both found 1/1" in s
+    assert "physical attributions 1" in s and "false alarms 1/2" in s
+    assert "unexplained 1/1" in s
+    mean, sd = 102.0, np.std([101.0, 103.0], ddof=1)
+    assert f"K_h {(mean - 100.0) / sd:+.2f}" in s
+
+
+def test_quick_cases_cover_every_group():
+    groups = {c["group"] for c in cases(quick=True)}
+    assert groups == {"single", "flex", "stop", "pair", "lag_both", "artefact", "height",
+                      "outside", "null"}  # fmt: skip
+    full = cases(nulls=4)
+    assert len({c["name"] for c in full}) == len(full)
+    assert sum(c["group"] == "pair" for c in full) >= 10
+    assert {c.get("ram_noise_m") for c in full if c["group"] == "null"} == {5e-6, 1e-5}
+    shifted = cases(nulls=4, seed_offset=100)
+    assert all(a["seed"] + 100 == b["seed"] for a, b in zip(full, shifted))
