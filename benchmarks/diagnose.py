@@ -110,7 +110,9 @@ def _digest(doc) -> dict:
 
 
 def _found(r, names) -> bool:
-    return any(n in r.get("named", []) for n in names)
+    """Whether the diagnosis named one of `names` ("a+b": both a and b)."""
+    got = r.get("named", [])
+    return any(all(p in got for p in n.split("+")) for n in names)
 
 
 def _pct(k, n):
@@ -122,7 +124,7 @@ def summarise(results, truth) -> str:
     L = [f"cases {len(results)}: diagnosed {len(ok)}, tracebacks"
          f" {sum(r['status'] == 'traceback' for r in results)}, error exits"
          f" {sum(r['status'] == 'error' for r in results)}"]  # fmt: skip
-    one = [r for r in ok if len(r["expected"]) == 1]
+    one = [r for r in ok if len(r["expected"]) == 1 and r["group"] != "lag_both"]
     det = [r for r in one if r["detectability"] >= DETECTABLE]
     top1 = sum(bool(r["named"]) and r["named"][0] in r["expected"][0] for r in det)
     rank1 = sum(r["top1"] in r["expected"][0] for r in det)
@@ -132,8 +134,14 @@ def summarise(results, truth) -> str:
     L.append(f"single-effect cases with a spurious extra effect named: {_pct(len(spur), len(one))}"
              " [target <= 5 %]")  # fmt: skip
     pairs = [r for r in ok if r["group"] in ("pair", "lag_both")]
-    pdet = [r for r in pairs if r["group"] == "lag_both"
-            or min(r["detectability_each"].values()) >= DETECTABLE]  # fmt: skip
+    pdet = [
+        r
+        for r in pairs
+        if r["group"] == "lag_both"
+        and r["detectability"] >= DETECTABLE
+        or r["group"] == "pair"
+        and min(r["detectability_each"].values()) >= DETECTABLE
+    ]
     both = [r for r in pdet if all(_found(r, e) for e in r["expected"])]
     L.append(f"pairs (and one lag on both sensors), D >= {DETECTABLE:g} each: both found"
              f" {_pct(len(both), len(pdet))} [target >= 90 %]")  # fmt: skip

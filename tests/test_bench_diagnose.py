@@ -21,10 +21,12 @@ def test_named_prefers_the_effects_list():
 
 
 def test_expected_names():
-    assert expected(dict(group="lag_both", effects=[("sensor_lag_both", 2e-3)])) == [
-        ("sensor_lag_frame",),
-        ("sensor_lag_head",),
-    ]
+    lag = _r("l", "lag_both", [("sensor_lag_both", 2e-3)], ["sensor_lag_head"], "unexplained")
+    assert not B._found(lag, lag["expected"][0])
+    lag["named"] = ["sensor_lag_head", "sensor_lag_frame"]
+    assert B._found(lag, lag["expected"][0])
+    lag["named"] = ["sensor_lag_both"]
+    assert B._found(lag, lag["expected"][0])
     assert expected(dict(group="outside", effects=[("air_drag", 300.0)])) == []
     assert "stop_element" in expected(dict(group="stop", effects=[("stop_stiff", (2e6, 1e-4))]))[0]
 

@@ -48,6 +48,8 @@ EXPECT = {k: (k,) for k in SINGLES} | {
     "bar_flex": ("bar_flex",),
     "stop_stiff": ("stop_element", "stop_stiff", "true_stop"),
     "stop_element": ("stop_element", "stop_stiff", "true_stop"),
+    # one candidate for the common lag, or the two sensors' lags together ("a+b": both)
+    "sensor_lag_both": ("sensor_lag_both", "sensor_lag_frame+sensor_lag_head"),
 }
 
 
@@ -110,13 +112,7 @@ def cases(*, quick=False, nulls=None, seed_offset=0) -> list[dict]:
 
 def expected(case) -> list[tuple]:
     """One tuple of acceptable catalogue names per planted catalogued effect ([] for a
-    null, artefact-only or out-of-catalogue case)."""
+    null, artefact-only or out-of-catalogue case); "a+b" asks for both a and b."""
     if case["group"] == "outside":
         return []
-    out = []
-    for kind, _ in case["effects"]:
-        if kind == "sensor_lag_both":
-            out += [("sensor_lag_frame",), ("sensor_lag_head",)]
-        else:
-            out.append(EXPECT[kind])
-    return out
+    return [EXPECT[kind] for kind, _ in case["effects"]]
