@@ -80,6 +80,10 @@ def run_case(case, folder) -> dict:
         elif rc == 0:
             doc = json.loads((Path(tmp) / "d" / "diagnosis.json").read_text())
             out.update(status="ok", **_digest(doc))
+            with contextlib.suppress(Exception):  # the verdict in the diagnosis's own words
+                from fit._diagnose_cmd import verdict_text
+
+                out["why"] = verdict_text(doc)
     out["seconds"] = time.perf_counter() - t0
     return out
 
@@ -130,6 +134,11 @@ def summarise(results, truth) -> str:
     rank1 = sum(r["top1"] in r["expected"][0] for r in det)
     L.append(f"single effects, D >= {DETECTABLE:g}: named first {_pct(top1, len(det))}"
              f" [target >= 95 %]; top of the ranking {_pct(rank1, len(det))}")  # fmt: skip
+    for grp in ("single", "flex", "stop", "height"):
+        g = [r for r in det if r["group"] == grp]
+        if g:
+            k = sum(bool(r["named"]) and r["named"][0] in r["expected"][0] for r in g)
+            L.append(f"  {grp}: {_pct(k, len(g))}")
     spur = [r for r in one if any(n not in r["expected"][0] for n in r["named"])]
     L.append(f"single-effect cases with a spurious extra effect named: {_pct(len(spur), len(one))}"
              " [target <= 5 %]")  # fmt: skip
