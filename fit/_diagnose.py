@@ -95,10 +95,17 @@ DEFAULTS = {
     "noise_realisations": 3,
     # held-out runs for the refit comparison, Hz (None: every second held-out run)
     "test_hz": None,
+    # sequential selection: at most this many effects are added, one after another
+    "max_effects": 4,
+    # an added effect must lower the held-out residual power by at least this share of the
+    # noise model's power on the held-out windows (the noise power is estimated to ~10 %:
+    # a smaller drop cannot be told from an error of the noise floor)
+    "step_margin": 0.1,
 }
 _INT_KEYS = (
     "ljung_box_lags",
     "top_k",
+    "max_effects",
     "refit_iterations",
     "noise_difference_order",
     "noise_realisations",
@@ -138,6 +145,8 @@ def parse_options(cfg) -> dict:
             raise InputError(f"diagnose.{k} must lie in (0, 1), got {v!r}", where=where)
         if k == "burn_in_s" and not v >= 0:
             raise InputError(f"diagnose.burn_in_s must be >= 0, got {v!r}", where=where)
+        if k == "step_margin" and not v >= 0:
+            raise InputError(f"diagnose.step_margin must be >= 0, got {v!r}", where=where)
         if k == "grid_ratio" and not v > 1.01:
             raise InputError(f"diagnose.grid_ratio must exceed 1.01, got {v!r}", where=where)
         out[k] = int(v) if k in _INT_KEYS else float(v)
@@ -499,6 +508,11 @@ class Baseline:
     source: str
     iterations: int
     seconds: float
+    # why the baseline may not represent the data: parameters that ended at their bounds,
+    # an ill-conditioned or failed fit (the diagnosis goes on from where it got)
+    at_bounds: tuple = ()
+    ill_conditioned: bool = False
+    note: str | None = None
 
 
 def _problem(model, effects, keys, bounds, prep, options):
@@ -562,14 +576,38 @@ def baseline_fit(cfg, prep, W_fit, options, *, fitted=None, log=print) -> Baseli
         return Baseline(prob, u, vals, f"read from {fitted}", 0, 0.0)
     log(f"baseline fit: {', '.join(short_name(k) for k in keys)} on {len(prep.fit_ids)} runs ...")
     start = np.asarray([spec.start[k] for k in keys])
+    u0 = np.asarray(prob.from_params(jnp.asarray(start)))
+    state = LMState(u=u0, V=W_fit.rate0.copy(), lam=1e-2, iteration=0, cost=math.nan, history=[])
+    t0 = time.perf_counter()
+    note, ill = None, False
     try:
-        res = run_lm(prob, start, W_fit, spec)
+        res = run_lm(prob, start, W_fit, spec, state=state)
+        u, iterations, reason = res.state.u, res.n_iterations, res.reason
+        cov = np.asarray(res.cov_u)
+        ill = not np.all(np.isfinite(cov)) or np.linalg.cond(cov) > 1e12
     except FitFailed as e:
-        raise InputError(f"{e}; check the starting values and bounds", where=cfg.path) from None
-    p = np.asarray(prob.to_params(jnp.asarray(res.state.u)))
+        if state.iteration == 0:
+            raise InputError(f"{e}; check the starting values and bounds", where=cfg.path) from None
+        # a lumped model that cannot represent the data can fail late in the fit: go on from
+        # its last accepted point and say so
+        u, iterations, reason, ill = state.u, state.iteration, f"stopped: {e}", True
+        note = str(e)
+    except np.linalg.LinAlgError as e:
+        u, iterations, reason, ill = state.u, state.iteration, f"stopped: {e}", True
+        note = f"singular normal matrix ({e})"
+    p = np.asarray(prob.to_params(jnp.asarray(u)))
     vals = {k: float(v) for k, v in zip(keys, p)}
-    log(f"  {res.reason} after {res.n_iterations} iterations ({res.seconds:.0f} s)")
-    return Baseline(prob, res.state.u, vals, "fitted", res.n_iterations, res.seconds)
+    at_bounds = tuple(
+        short_name(k)
+        for k in keys
+        if _inside(vals[k], *spec.bounds[k], 0.01) != vals[k]
+    )
+    secs = time.perf_counter() - t0
+    log(f"  {reason} after {iterations} iterations ({secs:.0f} s)")
+    if at_bounds or ill:
+        how = f"at the bounds of {', '.join(at_bounds)}" if at_bounds else "ill-conditioned"
+        log(f"  the baseline fit ended {how}; the diagnosis goes on from there")
+    return Baseline(prob, u, vals, "fitted", iterations, secs, at_bounds, bool(ill), note)
 
 
 def fixed_model(prob, u):
@@ -666,7 +704,10 @@ def where_analysis(W, W_noise, model_ch, rt, noise: NoiseModel, scale, ds, spec,
                 if hc is not None:
                     hd = W.target[k, hc][m]
                     hm = model_ch["head_rel_m"][k][m]
-                    thr = max(4.0 * noise.sigma_out[ri, hc] / scale[hc], 2e-4)
+                    # 4 noise sigma, or a twentieth of the head's motion in this window
+                    # (no fixed length: any amplitude)
+                    thr = max(4.0 * noise.sigma_out[ri, hc] / scale[hc],
+                              0.05 * float(np.sqrt(np.mean((hd - hd.mean()) ** 2))))
                     away_d, away_m = hd < -thr, hm < -thr
                     for name, s_ in (
                         ("on_stops", ~away_d & ~away_m),
@@ -858,6 +899,9 @@ class Outcome:
     seconds: float
     model_ch: dict
     V: np.ndarray
+    n_state: int = 0  # per-window initial effect states among the nuisance
+    # candidate name -> (((Leaf, getter key), ...), offset of its nuisance states or None)
+    keymap: dict = dataclasses.field(default_factory=dict)
 
 
 NUISANCE_ITERATIONS = 20  # per-window refinement of the nuisance with the globals fixed
@@ -959,6 +1003,7 @@ def _fit_and_judge(
         secs,
         ev.model,
         ev.V,
+        n_state,
     )
 
 
@@ -970,33 +1015,61 @@ def _inside(x, lo, hi, margin):
     return float(math.exp(min(max(math.log(x), a + margin * (b - a)), b - margin * (b - a))))
 
 
-def refit_candidate(c, col, base_model, base_keys, base_vals, spec, prep_like, W_train, W_test,
-                    ds, opts, options, log, freqs=None):
-    """Refit the baseline parameters together with candidate `c` (started from its one-step
-    estimate at the best grid value) on W_train; judge on W_test."""
+@dataclasses.dataclass(frozen=True)
+class Part:
+    """One effect of a joint refit: its candidate, the starting values of its leaves
+    (amplitude, then extras; leaf space) and the grid value its effect is built with."""
+
+    cand: object
+    leaves: tuple
+    grid: float | None = None
+
+
+def part_from_column(c, col) -> Part:
+    """A candidate started from its score column: the one-step estimate of its amplitude,
+    a mode's frequency at the best grid point, any other extra leaf at its off value."""
+    a = c.amplitude
+    vals = [_inside(col["one_step_leaf"], a.lo, a.hi, 0.02)]
+    for j, e in enumerate(c.extra):
+        g = col["grid_value"] if (c.grid and j == 0) else e.off
+        vals.append(_inside(g, e.lo, e.hi, 0.01))
+    return Part(c, tuple(vals), col["grid_value"])
+
+
+def part_from_outcome(part: Part, o: Outcome) -> Part:
+    """The same effect started where a refit left it."""
+    leaves, _ = o.keymap[part.cand.name]
+    vals = tuple(_inside(o.params[k], lf.lo, lf.hi, 0.005) for lf, k in leaves)
+    grid = vals[1] if part.cand.grid else part.grid
+    return Part(part.cand, vals, grid)
+
+
+def refit_joint(parts, base_model, base_keys, base_vals, spec, prep_like, W_train, W_test,
+                ds, opts, options, log, freqs=None):
+    """Refit the baseline parameters together with every effect of `parts` on W_train
+    (effects with per-window state nuisance first, so their states lead the nuisance);
+    judge on W_test."""
     keys = list(base_keys)
     bounds = [spec.bounds[k] for k in keys]
     start = [base_vals[k] for k in keys]
-    a = c.amplitude
-    lo, hi = a.lo, a.hi
-    leaf0 = _inside(col["one_step_leaf"], lo, hi, 0.02)
-    if c.is_model_leaf:
-        effects = ()
-        keys.append(a.key)
-    else:
-        g = col["grid_value"]
-        effects = (c.single(leaf0, g),)
-        keys.append(a.at(0))
-    bounds.append((lo, hi))
-    start.append(leaf0)
-    for e in c.extra:
-        keys.append(e.at(0))
-        g = float(col["grid_value"])
-        bounds.append((e.lo, e.hi))
-        start.append(_inside(g, e.lo, e.hi, 0.01))
-    prob = _problem(base_model, effects, keys, bounds, prep_like, options)
-    return _fit_and_judge(
-        c.name,
+    effects, keymap, n_state = [], {}, 0
+    for p in sorted(parts, key=lambda q: 0 if q.cand.state_nuisance else 1):
+        c = p.cand
+        leaves = (c.amplitude, *c.extra)
+        if c.is_model_leaf:
+            ks = [lf.key for lf in leaves]
+        else:
+            slot = len(effects)
+            effects.append(c.single(p.leaves[0], p.grid))
+            ks = [lf.at(slot) for lf in leaves]
+        keymap[c.name] = (tuple(zip(leaves, ks)), n_state if c.state_nuisance else None)
+        n_state += c.state_nuisance
+        keys += ks
+        bounds += [(lf.lo, lf.hi) for lf in leaves]
+        start += list(p.leaves)
+    prob = _problem(base_model, tuple(effects), keys, bounds, prep_like, options)
+    o = _fit_and_judge(
+        " + ".join(p.cand.name for p in parts),
         prob,
         np.asarray(start),
         W_train,
@@ -1005,32 +1078,38 @@ def refit_candidate(c, col, base_model, base_keys, base_vals, spec, prep_like, W
         opts["refit_iterations"],
         ds,
         log,
-        n_state=c.state_nuisance,
+        n_state=n_state,
         freqs=freqs,
     )
+    o.keymap = keymap
+    return o
 
 
 def refit_validity(c, o: Outcome, W_test: WindowSet, freqs) -> str | None:
-    """None for a genuine refit; else why its held-out improvement cannot be credited to the
-    effect: its amplitude ended at a bound, or (modes) the initial deflections fitted on the
-    held-out windows exceed what the base motion could drive: 3 x A x the largest
-    steady-state gain w_e^2 / |w^2 - w_e^2 + 2 i zeta w w_e| over the window's excitation
-    harmonics w_e (f/2 to 3f), A its largest measured displacement (with a tiny modal mass, a
-    huge free oscillation per window fits anything)."""
-    a = c.amplitude
-    leaf = o.params[a.key if c.is_model_leaf else a.at(0)]
-    if leaf <= _inside(a.lo, a.lo, a.hi, 0.01) or leaf >= _inside(a.hi, a.lo, a.hi, 0.01):
+    """None for a genuine refit of candidate `c` (one effect of the refit `o`); else why its
+    held-out improvement cannot be credited to the effect: its amplitude ended at a bound
+    (its physical end excepted), or (effects with per-window initial states) the initial
+    deflections fitted on the held-out windows exceed what the base motion could drive:
+    3 x A x the largest steady-state gain w_e^2 / |w^2 - w_e^2 + 2 i zeta w w_e| over the
+    window's excitation harmonics w_e (f/2 to 3f), A its largest measured displacement (with
+    a tiny modal mass, a huge free oscillation per window fits anything)."""
+    leaves, s0 = o.keymap[c.name]
+    a, akey = leaves[0]
+    leaf = o.params[akey]
+    if leaf <= _inside(a.lo, a.lo, a.hi, 0.01) or (
+        leaf >= _inside(a.hi, a.lo, a.hi, 0.01) and not a.hi_is_physical
+    ):
         return f"{a.name} ended at its bound"
-    if c.state_nuisance:
-        w = 2 * np.pi * o.params[c.extra[0].at(0)]
+    if s0 is not None:
+        w = 2 * np.pi * o.params[leaves[1][1]]
         for k in range(W_test.n_windows):
             amp = float(np.max(np.abs(W_test.target[k]))) + 1e-12
             f = freqs[W_test.run_ids[W_test.run[k]]]
             we = 2 * np.pi * f * np.array([0.5, 1.0, 2.0, 3.0])
             gain = we**2 / np.abs(w**2 - we**2 + 2j * _effects.MODE_ZETA * w * we)
             q_max = 3.0 * amp * float(np.max(gain))
-            if abs(o.V[k, 4]) > q_max or abs(o.V[k, 5]) > w * q_max:
-                return "initial mode deflection fitted beyond what the excitation drives"
+            if abs(o.V[k, 4 + s0]) > q_max or abs(o.V[k, 5 + s0]) > w * q_max:
+                return "initial deflection fitted beyond what the excitation drives"
     return None
 
 
@@ -1065,26 +1144,179 @@ def split_test(prep, ds, opts):
 # The whole diagnosis
 
 
-def decide(noise_ok, any_sig, judged, gap_on_test, ranking, explained_fraction):
+def _entry(cands, cand, col, o, prev, before, noise_rss, W_test, freqs, spec, opts):
+    """One ranking entry: the candidate's score and, when refitted (outcome `o`, with the
+    effects chosen before it), how far it got against the model before it (`prev`) and
+    against the baseline (`before`)."""
+    entry = {
+        "effect": cand.name,
+        "title": cand.title,
+        "score": col["score"],
+        "p_value": col["p_value"],
+        "significant": col["significant"],
+        "critical_score": col["critical"],
+        "admissible_sign": col["admissible"],
+        "best_grid_hz": col["grid_value"],
+        "one_step": {
+            "name": cand.amplitude.name,
+            "value": col["one_step_value"],
+            "unit": cand.amplitude.unit,
+        },
+        "refitted": o is not None,
+        "heldout_gap_before": prev.gap if prev is not None else None,
+        "heldout_gap_after": o.gap if o is not None else None,
+    }
+    if o is None:
+        return entry
+    invalid = None
+    for name in o.keymap:  # every effect of the joint refit must stay genuine
+        invalid = invalid or refit_validity(_effects.by_name(cands, name), o, W_test, freqs)
+    k_extra = 1 + len(cand.extra)
+    # the per-window initial effect states fitted on the held-out windows count too
+    k_pen = k_extra + cand.state_nuisance * W_test.n_windows
+    e_before = max(before.rss - noise_rss, 0.0)
+    e_prev = max(prev.rss - noise_rss, 0.0)
+    e_after = max(o.rss - noise_rss, 0.0)
+    leaves, _ = o.keymap[cand.name]
+    entry.update(
+        {
+            "explained_fraction": (e_before - e_after) / e_before if e_before > 0 else 0.0,
+            "share_of_excess": (e_prev - e_after) / e_before if e_before > 0 else 0.0,
+            "heldout_rss_ratio": o.rss / prev.rss,
+            "penalised_improvement": o.n * math.log(prev.rss / max(o.rss, 1e-300))
+            - k_pen * math.log(o.n),
+            "margin_ok": bool(prev.rss - o.rss >= opts["step_margin"] * noise_rss),
+            "added_parameters": k_extra,
+            "penalised_parameters": k_pen,
+            "fitted": {lf.name: {"value": lf.physical(o.params[k]), "unit": lf.unit}
+                       for lf, k in leaves},
+            "baseline_refitted": {short_name(k): o.params[k] for k in spec.parameters},
+            "heldout_by_band_after": o.by_band,
+            "valid": invalid is None,
+            "invalid_because": invalid,
+        }
+    )
+    return entry
+
+
+def select_effect(ranking):
+    """The effect to add at one step of the sequential selection, or None: among the valid
+    refits whose held-out penalised improvement over the model before them is positive and
+    whose drop in held-out residual power clears the noise margin (`margin_ok`), the one
+    with the largest penalised improvement."""
+    good = [
+        e
+        for e in ranking
+        if e["refitted"] and e["valid"] and e["penalised_improvement"] > 0 and e["margin_ok"]
+    ]
+    return max(good, key=lambda e: e["penalised_improvement"]) if good else None
+
+
+def decide(noise_ok, any_sig, judged, gap_on_test, effects, explained_fraction):
     """The verdict and the chosen effects.
 
     Arguments:
         noise_ok: every run-channel passed the noise tests.
         any_sig: some candidate's score is significant.
         judged: the held-out comparison ran; gap_on_test: it confirmed a gap.
-        ranking: entries with refitted, valid, penalised_improvement, explained_fraction.
-        explained_fraction: the share of the excess held-out power a candidate must remove.
+        effects: the effects added one after another (`select_effect` at each step), each
+            with `effect` and `explained_fraction`, the share of the baseline's excess
+            held-out power that it and those before it remove together.
+        explained_fraction: the share of the excess the combination must remove.
     """
     if (noise_ok and not any_sig) or (judged and not gap_on_test):
         # white residuals and no score significant; or whatever the noise tests or the scores
         # flagged, the held-out runs do not confirm it (their residual power is the noise
         # model's): the held-out comparison is the arbiter of both screens
         return "no_significant_gap", []
-    good = [e for e in ranking if e["refitted"] and e["valid"] and e["penalised_improvement"] > 0]
-    best = max(good, key=lambda e: e["penalised_improvement"]) if good else None
-    if best is not None and gap_on_test and best["explained_fraction"] >= explained_fraction:
-        return "explained", [best["effect"]]
+    if effects and gap_on_test and effects[-1]["explained_fraction"] >= explained_fraction:
+        return "explained", [e["effect"] for e in effects]
     return "unexplained", []
+
+
+def rescore(o, cands, W_all, noise, freqs, opts, log):
+    """The score test re-run at an augmented model `o` (fitted on the training runs) over
+    every window, for the candidates not yet in it; whitened by the baseline's noise model.
+    Returns (ranked families, columns)."""
+    ev = _evaluate(o.prob, o.u, W_all, _nuisance0(W_all, o.n_state), freqs)
+    W_score = _skip_start(W_all, opts["score_skip_fraction"])
+    r, A, B, E, ok, col_meta = score_candidates(cands, o.prob, o.u, ev.V, W_score, log)
+    bad = ~np.asarray(ok)
+    if bad.any():  # windows the augmented model cannot simulate drop out of the test
+        log(f"  {int(bad.sum())} windows could not be simulated; left out of the score test")
+        for x in (r, A, B, E):
+            x[bad] = 0.0
+    rw, Aw, Bw, Ew = whiten(W_score, noise, r, A, B, E)
+    n = int(W_score.mask[~bad].sum())
+    rt, Et, dof = project(rw, Aw, Bw, Ew, n)
+    cols, _ = column_stats(rt, Et, dof, col_meta, opts["alpha"])
+    return rank_families(cols, cands), cols
+
+
+def sequential(ctx, ranked, cands, before, noise_rss, log):
+    """Add effects one after another while the held-out runs confirm each (docs/diagnose.md).
+
+    `ctx` holds what every refit needs (model0, spec, prep, W_train, W_test, W_all, noise,
+    ds, opts, options, freqs). Returns (steps: the ranking entries of every step, effects:
+    the chosen effects in order, final: the outcome with all of them, or `before`)."""
+    opts = ctx["opts"]
+    spec = ctx["spec"]
+    steps, effects, parts, prev = [], [], [], before
+    for step in range(opts["max_effects"]):
+        if step > 0:
+            if max(prev.rss - noise_rss, 0.0) <= opts["min_excess_fraction"] * prev.rss:
+                break  # what is left is noise
+            left = [c for c in cands if c.name not in {p.cand.name for p in parts}]
+            names = ", ".join(e["effect"] for e in effects)
+            log(f"step {step + 1}: score test at the model with {names} ...")
+            ranked, _ = rescore(prev, left, ctx["W_all"], ctx["noise"], ctx["freqs"], opts, log)
+        outcomes = {}
+        base_vals = {k: prev.params[k] for k in spec.parameters} if step else ctx["base_values"]
+        for col in [c for c in ranked if c["significant"]][: opts["top_k"]]:
+            cand = _effects.by_name(cands, col["effect"])
+            try:
+                o = refit_joint(
+                    [*parts, part_from_column(cand, col)], ctx["model0"], spec.parameters,
+                    base_vals, spec, ctx["prep"], ctx["W_train"], ctx["W_test"], ctx["ds"],
+                    opts, ctx["options"], log, ctx["freqs"],
+                )
+            except FitFailed as e:
+                log(f"  {cand.name}: refit failed ({e})")
+                continue
+            outcomes[cand.name] = o
+        ranking = [
+            _entry(cands, _effects.by_name(cands, col["effect"]), col, outcomes.get(col["effect"]),
+                   prev, before, noise_rss, ctx["W_test"], ctx["freqs"], spec, opts)
+            for col in ranked
+        ]
+        steps.append(ranking)
+        best = select_effect(ranking)
+        if best is None:
+            break
+        o = outcomes[best["effect"]]
+        parts = [part_from_outcome(p, o) for p in parts]
+        parts.append(part_from_outcome(Part(_effects.by_name(cands, best["effect"]), ()), o))
+        effects.append(
+            {
+                "effect": best["effect"],
+                "title": best["title"],
+                "step": step + 1,
+                "score": best["score"],
+                "share_of_excess": best["share_of_excess"],
+                "explained_fraction": best["explained_fraction"],
+                "heldout_gap_after": o.gap,
+                "penalised_improvement": best["penalised_improvement"],
+                "fitted": {name: dict(_entry_fitted(lv, o)) for name, lv in o.keymap.items()},
+            }
+        )
+        prev = o
+    return steps, effects, prev
+
+
+def _entry_fitted(keymap_value, o):
+    leaves, _ = keymap_value
+    for lf, k in leaves:
+        yield lf.name, {"value": lf.physical(o.params[k]), "unit": lf.unit}
 
 
 def diagnose(
@@ -1121,7 +1353,9 @@ def diagnose(
     # ---- which (score pass); its projected residual also feeds the noise tests
     model0, _ = fixed_model(base.prob, base.u)
     grid = _effects.mode_grid(min(freqs.values()), max(freqs.values()), rate, opts["grid_ratio"])
-    cands = _effects.catalogue(model0, height=prep.height, grid=grid, fitted_keys=spec.parameters)
+    cands = _effects.catalogue(
+        model0, height=prep.height, grid=grid, fitted_keys=spec.parameters, rate_hz=rate
+    )
     if only is not None:
         cands = [c for c in cands if c.name in only]
     W_score = _skip_start(W_all, opts["score_skip_fraction"])
@@ -1140,19 +1374,21 @@ def diagnose(
 
     # ---- where
     scale = np.asarray(prep.scale)
+    fit_gap = _pooled_gap(ev_all, prep.fit_ids)
     where_all = where_analysis(
         W_all, W_score, ev_all.model, rt, noise, scale, ds, spec, freqs, opts, rate, roles
     )
     noise_ok = all(not e["model_error"] for e in where_all)
     any_sig = any(c["significant"] for c in ranked)
 
-    # ---- which: refits on the training runs, judged on the test runs
+    # ---- which: refits on the training runs, judged on the test runs, one effect after
+    # another
     train_ids, test_ids = split_test(prep, ds, opts)
     W_train = _cut(spec, ds, train_ids, rate, burn)
     W_test = _cut(spec, ds, test_ids, rate, burn)
-    outcomes: dict = {}
     before = None
     noise_rss_test = None
+    steps, effects, final = [], [], None
     if refit and (not noise_ok or any_sig):
         log(f"refits on {len(train_ids)} runs, judged on held-out {', '.join(test_ids)} ...")
         before = _fit_and_judge(
@@ -1171,82 +1407,39 @@ def diagnose(
             before.prob, before.u, before.V, W_test, freqs, rate, opts, before.model_ch
         )
         noise_rss_test = _noise_rss(W_test, noise_test)
-        for col in [c for c in ranked if c["significant"]][: opts["top_k"]]:
-            cand = _effects.by_name(cands, col["effect"])
-            try:
-                outcomes[cand.name] = refit_candidate(
-                    cand, col, model0, spec.parameters, base.values, spec, prep, W_train,
-                    W_test, ds, opts, options, log, freqs,
-                )
-            except FitFailed as e:
-                log(f"  {cand.name}: refit failed ({e})")
+        ctx = dict(
+            model0=model0, spec=spec, prep=prep, W_train=W_train, W_test=W_test, W_all=W_all,
+            noise=noise, ds=ds, opts=opts, options=options, freqs=freqs,
+            base_values=base.values,
+        )
+        steps, effects, final = sequential(ctx, ranked, cands, before, noise_rss_test, log)
 
     # ---- judge
     excess_before = max(before.rss - noise_rss_test, 0.0) if before is not None else None
-    ranking = []
-    for col in ranked:
-        cand = _effects.by_name(cands, col["effect"])
-        o = outcomes.get(cand.name)
-        invalid = refit_validity(cand, o, W_test, freqs) if o is not None else None
-        entry = {
-            "effect": cand.name,
-            "title": cand.title,
-            "score": col["score"],
-            "p_value": col["p_value"],
-            "significant": col["significant"],
-            "critical_score": col["critical"],
-            "admissible_sign": col["admissible"],
-            "best_grid_hz": col["grid_value"],
-            "one_step": {
-                "name": cand.amplitude.name,
-                "value": col["one_step_value"],
-                "unit": cand.amplitude.unit,
-            },
-            "refitted": o is not None,
-            "heldout_gap_before": before.gap if before is not None else None,
-            "heldout_gap_after": o.gap if o is not None else None,
-        }
-        if o is not None:
-            k_extra = 1 + len(cand.extra)
-            # the per-window initial effect states fitted on the held-out windows count too
-            k_pen = k_extra + cand.state_nuisance * W_test.n_windows
-            ex_after = max(o.rss - noise_rss_test, 0.0)
-            frac = (excess_before - ex_after) / excess_before if excess_before > 0 else 0.0
-            crit = o.n * math.log(before.rss / max(o.rss, 1e-300)) - k_pen * math.log(o.n)
-            fitted_leaves = {}
-            for lf in (cand.amplitude, *cand.extra):
-                key = lf.key if cand.is_model_leaf else lf.at(0)
-                fitted_leaves[lf.name] = {"value": lf.physical(o.params[key]), "unit": lf.unit}
-            entry.update(
-                {
-                    "explained_fraction": frac,
-                    "heldout_rss_ratio": o.rss / before.rss,
-                    "penalised_improvement": crit,
-                    "added_parameters": k_extra,
-                    "penalised_parameters": k_pen,
-                    "fitted": fitted_leaves,
-                    "baseline_refitted": {short_name(k): o.params[k] for k in spec.parameters},
-                    "heldout_by_band_after": o.by_band,
-                    "valid": invalid is None,
-                    "invalid_because": invalid,
-                }
-            )
-        ranking.append(entry)
+    if steps:
+        ranking = steps[0]
+    else:
+        ranking = [
+            _entry(cands, _effects.by_name(cands, col["effect"]), col, None, None, None, None,
+                   W_test, freqs, spec, opts)
+            for col in ranked
+        ]
     gap_on_test = (
         before is not None and excess_before > opts["min_excess_fraction"] * before.rss
     )
     verdict, chosen = decide(
-        noise_ok, any_sig, before is not None, gap_on_test, ranking, opts["explained_fraction"]
+        noise_ok, any_sig, before is not None, gap_on_test, effects, opts["explained_fraction"]
     )
-    # refitted first (by penalised held-out improvement), then the rest by score
-    ranking.sort(
-        key=lambda e: (
-            (0 if e["valid"] else 1, -e["penalised_improvement"])
-            if e["refitted"]
-            else (2, -e["score"])
+    for rk in steps or [ranking]:
+        # refitted first (by penalised held-out improvement), then the rest by score
+        rk.sort(
+            key=lambda e: (
+                (0 if e["valid"] else 1, -e["penalised_improvement"])
+                if e["refitted"]
+                else (2, -e["score"])
+            )
         )
-    )
-    after = outcomes.get(chosen[0]) if chosen else None
+    after = final if effects else None
     where_sig = sorted((e for e in where_all if e["model_error"]), key=lambda e: -e["excess_gap"])
     doc = {
         "format": "pantojax-diagnose/1",
@@ -1266,6 +1459,22 @@ def diagnose(
         ],
         "ranking": ranking,
         "chosen": chosen,
+        "effects": [
+            {k: e[k] for k in ("effect", "share_of_excess", "heldout_gap_after", "title",
+                               "step", "score", "explained_fraction", "penalised_improvement",
+                               "fitted")}
+            for e in effects
+        ],
+        "steps": [
+            [
+                {k: e.get(k) for k in ("effect", "score", "significant", "refitted", "valid",
+                                       "share_of_excess", "explained_fraction",
+                                       "heldout_gap_after", "penalised_improvement",
+                                       "margin_ok", "invalid_because")}
+                for e in rk if e["significant"] or e["refitted"]
+            ]
+            for rk in steps
+        ],
         "heldout_gap_before": before.gap if before is not None else None,
         "heldout_gap_after": (after or before).gap if before is not None else None,
         "heldout": {
@@ -1305,6 +1514,10 @@ def diagnose(
             "fit_runs": list(prep.fit_ids),
             "heldout_runs": list(prep.heldout_ids),
             "gap_all_runs": total_gap(ev_all),
+            "gap_fit_runs": fit_gap,
+            "at_bounds": list(base.at_bounds),
+            "ill_conditioned": base.ill_conditioned,
+            "note": base.note,
             "by_band_all_runs": band_gaps(spec, ds, ev_all),
         },
         "thresholds": dict(opts),
@@ -1321,6 +1534,14 @@ def diagnose(
         "freqs": freqs,
     }
     return doc
+
+
+def _pooled_gap(ev, ids):
+    """Relative gap pooled over the runs `ids` (all channels)."""
+    rows = [s for rid in ids for s in ev.per_run.get(rid, {}).values()]
+    tr = sum(s["rms_residual_m"] ** 2 for s in rows)
+    ts = sum(s["rms_signal_m"] ** 2 for s in rows)
+    return math.sqrt(tr / max(ts, 1e-30))
 
 
 def _signal_power(W, scale):

@@ -136,21 +136,39 @@ VERDICT_TEXT = {
 
 
 def verdict_text(doc) -> str:
-    """The verdict in words; for `unexplained`, how far the best valid refit got."""
+    """The verdict in words; for `unexplained`, how far the effects added one after another
+    (or, with none, the best valid refit) got; a baseline that ended at its bounds or
+    ill-conditioned is said first."""
     v = doc["verdict"]
-    text = VERDICT_TEXT[v].format(chosen=", ".join(doc["chosen"]))
+    text = VERDICT_TEXT[v].format(chosen=" + ".join(doc["chosen"]))
     if v == "unexplained":
+        need = doc["thresholds"]["explained_fraction"]
+        effects = doc.get("effects") or []
         part = [e for e in doc["ranking"] if e.get("refitted") and e.get("valid")
                 and (e.get("explained_fraction") or 0.0) > 0.0]
-        if part:
+        if effects:
+            names = " + ".join(e["effect"] for e in effects)
+            text += (
+                f" in full: {names}, added one after another, remove"
+                f" {100 * effects[-1]['explained_fraction']:.0f} % of the excess held-out power"
+                f" ({100 * need:.0f} % needed); the rest may be an effect outside the catalogue"
+            )
+        elif part:
             best = max(part, key=lambda e: e["explained_fraction"])
-            need = doc["thresholds"]["explained_fraction"]
             text += (
                 f" in full: the best, {best['effect']}, removes"
                 f" {100 * best['explained_fraction']:.0f} % of the excess held-out power"
                 f" ({100 * need:.0f} % needed); the rest may be a second effect or one outside"
                 " the catalogue"
             )
+    b = doc.get("baseline") or {}
+    if b.get("at_bounds") or b.get("ill_conditioned"):
+        how = (f"ended at the bounds of {', '.join(b['at_bounds'])}" if b.get("at_bounds")
+               else "is ill-conditioned")
+        text = (
+            f"the baseline fit {how}: the lumped model misses the fit band by"
+            f" {b['gap_fit_runs']:.3f} (relative gap on the fitted runs); " + text
+        )
     return text
 
 
@@ -292,6 +310,28 @@ def report_md(doc) -> str:
             f" | {_f(e.get('explained_fraction'), '.2f')}"
             f" | {_f(e.get('penalised_improvement'), '.0f')} | {fitted or '-'} |"
         )
+    if doc.get("effects"):
+        L += [
+            "",
+            "### Effects added one after another",
+            "",
+            "Each step re-runs the score test at the model with the effects before it and"
+            " refits the leading candidates jointly with them; an effect is added while the"
+            " held-out runs confirm it (docs/diagnose.md).",
+            "",
+            "| step | effect | share of the excess | explained (all so far) | held-out gap after"
+            " | fitted |",
+            "| --- | --- | --- | --- | --- | --- |",
+        ]
+        for e in doc["effects"]:
+            fitted = "; ".join(
+                f"{k} = {val['value']:.4g} {val['unit']}"
+                for leaves in e["fitted"].values() for k, val in leaves.items()
+            )
+            L.append(
+                f"| {e['step']} | {e['effect']} | {e['share_of_excess']:.2f}"
+                f" | {e['explained_fraction']:.2f} | {e['heldout_gap_after']:.4f} | {fitted} |"
+            )
     L += ["", "## How far: the held-out gap before and after", ""]
     h = doc["heldout"]
     if h["by_band_before"] is None:
@@ -300,7 +340,8 @@ def report_md(doc) -> str:
         L += ["Before (baseline refitted on the training runs):", ""]
         L += _band_table(h["by_band_before"])
         if h["by_band_after"] is not None:
-            L += ["", f"After (with {', '.join(doc['chosen'])}):", ""]
+            names = ", ".join(e["effect"] for e in doc.get("effects") or [])
+            L += ["", f"After (with {names}):", ""]
             L += _band_table(h["by_band_after"])
         L += ["", "| run | channel | gap before | gap after |", "| --- | --- | --- | --- |"]
         for rid, d in h["per_run_before"].items():

@@ -11,8 +11,9 @@ damping, head and frame Coulomb friction, the stop law's transition width).
 | name | physics | amplitude leaf (off value); + also refitted |
 | --- | --- | --- |
 | `link_mode` | upper-link bending mode at the control bar (Sec. 3.5) | m_l, kg (0); + f_l |
+| `bar_flex` | the control bar flexing in the load path (Sec. 3.5) | phi_b, 1 (0); + f_b, m_b |
 | `head_mode` | head-structure mode on the reduced head mass (Sec. 3.5) | m_s, kg (0); + f_s |
-| `stop_element` | a true stop instead of the stiffening spring (Sec. 3.5) | head.w, m (config) |
+| `stop_element` | a true stop, stiff and sharp (Sec. 3.5) | head.w, m (config); + K_hstf |
 | `impact_damping` | extra damping moving into the stops (Fig. 3.5) | head.B_imp, N s/m (0) |
 | `head_friction` | head-suspension Coulomb friction off its estimate | head.B_hc, N (config) |
 | `frame_friction` | base-pivot Coulomb friction off its estimate (Ch.4) | frame.B_bc, Nm (config) |
@@ -20,14 +21,16 @@ damping, head and frame Coulomb friction, the stop law's transition width).
 | `time_base` | the ram record's time base scaled by (1 + eps) | eps (0) |
 | `sensor_lag_frame` | first-order lag of the frame DCDT | tau, s (0) |
 | `sensor_lag_head` | first-order lag of the head LVDT | tau, s (0) |
+| `sensor_lag_both` | one first-order lag on both response channels | tau, s (0) |
 
-The two modes have no natural frequency at which they are "off", so the score test is run
-on a grid of frequencies (`mode_grid`), each grid point one tested column; the refit starts
-at the best one and fits the frequency too. Both modes *redistribute* mass that the lumped
-model already counts rigidly (the link's mass is in the frame, the flexible members' in
-m_red), as a modal model of a flexible member does: a mode far above the excitation then
-moves rigidly and changes nothing, one far below decouples and leaves its mass behind.
-Their damping ratio is fixed (`MODE_ZETA`).
+The two modes and the flexing bar have no natural frequency at which they are "off", so the
+score test is run on a grid of frequencies (`mode_grid`, for the bar `bar_grid`), each grid
+point one tested column; the refit starts at the best one and fits the frequency too. Both
+modes and the bar *redistribute* mass that the lumped model already counts rigidly (the
+link's and the bar's mass is in the frame, the flexible members' in m_red), as a modal model
+of a flexible member does: a mode far above the excitation then moves rigidly and changes
+nothing, one far below decouples and leaves its mass behind. Their damping ratio is fixed
+(`MODE_ZETA`).
 
 Signed parameters (the ram delay) are stored as a positive leaf plus a fixed offset, because
 the fit works in bounded log space.
@@ -48,9 +51,12 @@ from pantojax._config import model_leaf
 from pantojax._frame import conservative_torque, inertia_terms, pivot_friction_torque
 from pantojax._geometry import delta3, theta1_from_height
 from pantojax._params import _f
+from pantojax._static import static_suspension_force
+from pantojax._suspension import suspension_force
 
 NAMES = (
     "link_mode",
+    "bar_flex",
     "head_mode",
     "stop_element",
     "impact_damping",
@@ -60,6 +66,7 @@ NAMES = (
     "time_base",
     "sensor_lag_frame",
     "sensor_lag_head",
+    "sensor_lag_both",
 )  # the catalogue's candidates, in its order
 MODE_ZETA = 0.05  # damping ratio of the candidate modes (light structural damping)
 DELAY_OFFSET_S = 0.02  # leaf = delay + offset, so the delay may be negative down to -offset
@@ -71,6 +78,33 @@ def _zero():
 
 def _size(x) -> int:
     return int(np.prod(jnp.shape(x)))
+
+
+def _per(x, n):
+    """A field broadcast to one entry per mode (or bar)."""
+    return jnp.broadcast_to(jnp.reshape(x, (-1,)), (n,))
+
+
+def _frame_with_mass_off(model, kin, F_h, M, G):
+    """The torque that turns the rigid frame's th1'' into that of a frame whose control bar
+    has lost mass M to a part on a spring, which pushes on the bar with the extra force G
+    (so: (I - M d3^2) th1'' + (C - M d3 d3') th1'^2 = Q + d3 G, Q the rigid frame's torque
+    with the suspension force F_h), written so that it is exactly 0 when M = G = 0.
+    Returns (torque, y_c'')."""
+    fr, sm = model.frame, model.smoothing
+    th1, th1d = kin.theta1, kin.theta1_dot
+    d3, dd3 = jax.jvp(lambda t: delta3(fr, t), (th1,), (jnp.ones_like(th1),))
+    inertia, cent = inertia_terms(fr, th1)
+    Q0 = (
+        conservative_torque(fr, model.g, th1)
+        - pivot_friction_torque(fr, th1d, sm.frame_rate)
+        - F_h * d3
+    )
+    # I (th1''_new - th1''_rigid)
+    num = inertia * G + M * (inertia * dd3 * th1d**2 + d3 * (Q0 - cent * th1d**2))
+    torque = d3 * num / (inertia - M * d3**2)
+    th1dd = (Q0 + torque - cent * th1d**2) / inertia
+    return torque, d3 * th1dd + dd3 * th1d**2
 
 
 class _Modes(Effect):
@@ -88,8 +122,7 @@ class _Modes(Effect):
         """(q, q', w, zeta, total modal mass M, summed spring force), one entry per mode."""
         n = _size(self.m_kg)
         m = jnp.reshape(self.m_kg, (n,))
-        f = jnp.broadcast_to(jnp.reshape(self.f_hz, (-1,)), (n,))
-        zeta = jnp.broadcast_to(jnp.reshape(self.zeta, (-1,)), (n,))
+        f, zeta = _per(self.f_hz, n), _per(self.zeta, n)
         q, qd = a[:n], a[n:]
         w = 2.0 * jnp.pi * f
         F = m * (w**2 * q + 2.0 * zeta * w * qd)
@@ -111,22 +144,8 @@ class LinkMode(_Modes):
     """
 
     def terms(self, model, kin, a, F_h, F_c):
-        fr, sm = model.frame, model.smoothing
         q, qd, w, zeta, M, Fs = self._modal(a)
-        th1, th1d = kin.theta1, kin.theta1_dot
-        d3, dd3 = jax.jvp(lambda t: delta3(fr, t), (th1,), (jnp.ones_like(th1),))
-        inertia, cent = inertia_terms(fr, th1)
-        Q0 = (
-            conservative_torque(fr, model.g, th1)
-            - pivot_friction_torque(fr, th1d, sm.frame_rate)
-            - F_h * d3
-        )
-        # I (th1''_mode - th1''_rigid), written so that it is exactly 0 when m = 0
-        num = inertia * Fs + M * (inertia * dd3 * th1d**2 + d3 * (Q0 - cent * th1d**2))
-        den = inertia - M * d3**2
-        torque = d3 * num / den
-        th1dd = (Q0 + torque - cent * th1d**2) / inertia
-        ycdd = d3 * th1dd + dd3 * th1d**2
+        torque, ycdd = _frame_with_mass_off(model, kin, F_h, M, Fs)
         qdd = -(w**2) * q - 2.0 * zeta * w * qd - ycdd
         z = _zero()
         return EffectTerms(torque, z, z, z, z, jnp.concatenate([qd, qdd]))
@@ -151,6 +170,80 @@ class HeadMode(_Modes):
         qdd = -(w**2) * q - 2.0 * zeta * w * qd - yhdd
         z = _zero()
         return EffectTerms(z, head, z, z, z, jnp.concatenate([qd, qdd]))
+
+
+class BarFlex(Effect):
+    """The control bar flexing in the load path: the head suspension is carried by a bar
+    (mass m on a link spring tuned to f, damping ratio zeta, on the rigid frame's control-bar
+    point), the suspension's force passes through that spring into the frame, and the sensors
+    read the flexing bar (the frame DCDT its height, the head LVDT the head relative to it).
+
+    A stiff load path has no finite parameter at which it is off (a stiffer spring is a
+    singular limit), so the bar is given a share phi of the load path: a share phi of the
+    suspension acts between the head and the bar, the rest between the head and the rigid
+    frame; the bar's mass phi m and its spring phi m (2 pi f)^2 scale with it; the sensors
+    read the rigid point plus phi times the bar's deflection. phi = 1 is the whole load path
+    through the bar (the physical case of one flexible bar); phi = 0 is exactly off (the
+    bar's terms all carry a factor phi) with a finite first derivative there. In between it
+    is a bar that carries part of the suspension (a suspension on several attachment points,
+    some on the flexing section).
+
+    States: q, q' (the bar's deflection relative to the rigid control-bar point, m and m/s;
+    at phi = 0 it still moves but reaches nothing), starting at zero. With z = y_h - y_c:
+
+        bar:    q'' = -w^2 q - 2 zeta w q' + (F_0 - F_h(z - q, z' - q')) / m - y_c''
+        head:   suspension force (1 - phi) F_h(z, z') + phi F_h(z - q, z' - q')
+        frame:  (I - phi m d3^2) th1'' + (C - phi m d3 d3') th1'^2
+                    = Q - phi d3 (F_0 - m w^2 q - 2 zeta m w q') (the bar's link force, its
+                      weight taken out of the rigid frame with its mass)
+
+    with F_0 the suspension force at static rest (the frame's static balance at `height`),
+    which the link spring carries at q = 0. The bar's mass comes out of the rigid frame's
+    control-bar mass (the lumped model already counts it), as for `LinkMode`. Exact alone;
+    with other effects active, their torques are left out of the redistributed inertia (a
+    second-order error). `phi`, `f_hz`, `m_kg` may be arrays (several bars for the score
+    test; their first-order terms add).
+    """
+
+    phi: jax.Array = eqx.field(converter=_f)  # 1, share of the load path through the bar
+    f_hz: jax.Array = eqx.field(converter=_f)  # Hz, bar on its link spring, frame held
+    m_kg: jax.Array = eqx.field(converter=_f)  # kg, the bar's mass
+    height: float = eqx.field(static=True, default=2.0)  # m, static rest (for F_0)
+    zeta: jax.Array = eqx.field(converter=_f, default=MODE_ZETA)  # 1, link damping ratio
+
+    def n_states(self) -> int:
+        return 2 * _size(self.phi)
+
+    def _bars(self, a):
+        n = _size(self.phi)
+        phi = jnp.reshape(self.phi, (n,))
+        w = 2.0 * jnp.pi * _per(self.f_hz, n)
+        return phi, w, _per(self.m_kg, n), _per(self.zeta, n), a[:n], a[n:]
+
+    def terms(self, model, kin, a, F_h, F_c):
+        phi, w, m, zeta, q, qd = self._bars(a)
+        F_b = suspension_force(model.head, kin.z - q, kin.z_dot - qd, model.smoothing.head_velocity)
+        susp = jnp.sum(phi * (F_b - F_h))  # exactly 0 at phi = 0
+        F0 = static_suspension_force(model, jnp.asarray(self.height, dtype=jnp.float64))
+        link = F0 - m * (w**2 * q + 2.0 * zeta * w * qd)  # the link springs' forces
+        # the frame gets the link force instead of phi F_b, and loses the bar's mass
+        torque, ycdd = _frame_with_mass_off(
+            model, kin, F_h + susp, jnp.sum(phi * m), jnp.sum(phi * (F_b - link))
+        )
+        qdd = -(w**2) * q - 2.0 * zeta * w * qd + (F0 - F_b) / m - ycdd
+        z = _zero()
+        return EffectTerms(torque, z, susp, z, z, jnp.concatenate([qd, qdd]))
+
+    def observe(self, model, channels, a):
+        out = dict(channels)
+        n = _size(self.phi)
+        if jnp.ndim(a) < 2:
+            return out
+        phi = jnp.reshape(self.phi, (n,))
+        dq = a[..., :n] @ phi  # what the sensors see of the bar's deflection
+        out["frame_m"] = channels["frame_m"] + dq
+        out["head_rel_m"] = channels["head_rel_m"] - dq
+        return out
 
 
 class RamDelay(Effect):
@@ -196,7 +289,8 @@ class SensorLag(Effect):
     frequency warping (1.7 % in tau at a quarter of the Nyquist frequency)."""
 
     tau_s: jax.Array = eqx.field(converter=_f)  # s, lag time constant (off at 0)
-    channel: str = eqx.field(static=True, default="frame_m")
+    # the lagged channel, or a tuple of channels lagged alike (one recorder's filter)
+    channel: str | tuple = eqx.field(static=True, default="frame_m")
 
     def n_states(self) -> int:
         return 1
@@ -207,9 +301,14 @@ class SensorLag(Effect):
 
     def observe(self, model, channels, a):
         out = dict(channels)
-        x, t = channels[self.channel], a[..., 0]
+        names = self.channel if isinstance(self.channel, tuple) else (self.channel,)
+        for name in names:
+            out[name] = self._lagged(channels[name], a[..., 0])
+        return out
+
+    def _lagged(self, x, t):
         if jnp.ndim(x) == 0 or jnp.shape(x)[-1] < 3:
-            return out
+            return x
         tau = self.tau_s
         dt = t[1:] - t[:-1]
         ok = dt > 0
@@ -227,8 +326,7 @@ class SensorLag(Effect):
             return e_new, e_new
 
         _, es = jax.lax.scan(step, e0, (r, dx, ok))
-        out[self.channel] = x + jnp.concatenate([e0[None], es])
-        return out
+        return x + jnp.concatenate([e0[None], es])
 
 
 # --------------------------------------------------------------------------------------------
@@ -247,6 +345,8 @@ class Leaf:
         lo, hi: refit bounds on the leaf (> 0; the fit works in bounded log space).
         one_sided: only leaf > off is physical (a mass, a damper, a lag).
         offset: physical value = leaf - offset (signed parameters).
+        hi_is_physical: the upper bound is a physical end (the whole load path), not a
+            fit that ran away: ending there leaves a refit valid.
     """
 
     key: str
@@ -257,6 +357,7 @@ class Leaf:
     hi: float
     one_sided: bool
     offset: float = 0.0
+    hi_is_physical: bool = False
 
     def physical(self, leaf: float) -> float:
         return float(leaf) - self.offset
@@ -274,7 +375,8 @@ class Candidate:
         title: one line for reports.
         physics: what it is, in a sentence.
         amplitude: the leaf the score test perturbs (exactly off at `amplitude.off`).
-        extra: leaves refitted with it (a mode's frequency).
+        extra: leaves refitted with it (a mode's frequency first, started at the best grid
+            value; any other started at its `off` value).
         grid: for modes: the frequencies (Hz) at which the score test is run.
         make: builds the effect (None for model leaves): make(amplitude_leaf, grid_values).
         state_nuisance: initial values of the effect's first extra states that a refit
@@ -325,12 +427,26 @@ def mode_grid(f_min_hz: float, f_max_hz: float, rate_hz: float, ratio: float = 1
     return tuple(round(lo * ratio**k, 3) for k in range(n))
 
 
+def bar_grid(grid, rate_hz: float | None, ratio: float = 1.2):
+    """Frequencies for the flexing bar: the mode grid continued up to a fifth of the sample
+    rate (a bar in the load path is stiff: its frequency may lie well above the excitation,
+    where its quasi-static deflection under the suspension's force still shows)."""
+    grid = tuple(float(g) for g in grid)
+    if rate_hz is None:
+        return grid
+    out = list(grid)
+    while out[-1] * ratio <= rate_hz / 5.0:
+        out.append(round(out[-1] * ratio, 3))
+    return tuple(out)
+
+
 def catalogue(
     model,
     *,
     height: float,
     grid: tuple,
     fitted_keys=(),
+    rate_hz: float | None = None,
 ) -> list[Candidate]:
     """The candidates for a baseline `model` at operating `height` (m).
 
@@ -340,6 +456,7 @@ def catalogue(
         height: static control-bar height, m (bounds the link mode's mass).
         grid: mode frequencies for the score test, Hz (see `mode_grid`).
         fitted_keys: config keys the baseline already fits; candidates on them are dropped.
+        rate_hz: the residual's sample rate (extends the flexing bar's grid; see `bar_grid`).
 
     Returns:
         The list of `Candidate`s, in a fixed order.
@@ -348,8 +465,10 @@ def catalogue(
     inertia, _ = inertia_terms(model.frame, th1)
     M_F = float(inertia / delta3(model.frame, th1) ** 2)
     m_red = float(model.rig.m_red)
+    m_bar = min(float(model.frame.mc), 0.4 * M_F)  # the control bar's own mass, to start
     grid = tuple(float(g) for g in grid)
     f_lo, f_hi = min(grid) / 1.5, max(grid) * 1.5
+    bgrid = bar_grid(grid, rate_hz)
     out = [
         Candidate(
             "link_mode",
@@ -360,6 +479,20 @@ def catalogue(
             (Leaf("effects[{i}].f_hz", "f_l", "Hz", 0.0, f_lo, f_hi, False),),
             grid,
             lambda m, f: LinkMode(m, f),
+            2,
+        ),
+        Candidate(
+            "bar_flex",
+            "control-bar flexibility in the load path",
+            "the control bar flexing on the frame (bar mass on a link spring; the suspension's"
+            " force passes through it; the sensors read the flexing bar)",
+            Leaf("effects[{i}].phi", "phi_b", "1", 0.0, 1e-3, 1.0, True, hi_is_physical=True),
+            (
+                Leaf("effects[{i}].f_hz", "f_b", "Hz", 0.0, f_lo, 1.5 * max(bgrid), False),
+                Leaf("effects[{i}].m_kg", "m_b", "kg", m_bar, 0.02 * M_F, 0.5 * M_F, False),
+            ),
+            bgrid,
+            lambda p, f: BarFlex(p, f, m_bar, height=float(height)),
             2,
         ),
         Candidate(
@@ -381,37 +514,45 @@ def catalogue(
             return Leaf(key, name, unit, v, max(v * lo_factor, floor), v * hi_factor, False)
         return Leaf(key, name, unit, 0.0, floor, ceiling, True)
 
+    stiff = () if "head.K_hstf" in fitted_keys else (
+        leaf("head.K_hstf", "K_hstf", "N/m", 0.2, 100.0, 1e3, 1e8),
+    )
     model_cands = [
         (
             "stop_element",
-            "true stop element (sharper stop transition)",
-            "the suspension's Region II transition width w: w -> 0 is a true stop element"
-            " instead of the stiffening spring of Eq. (3.1)",
+            "true stop element (stiffer and sharper stops)",
+            "the suspension's stops: their Region II transition width w (w -> 0 is a true"
+            " stop instead of the stiffening spring of Eq. (3.1)) and their stiffness K_hstf,"
+            " freed together",
             leaf("head.w", "w", "m", 0.01, 5.0, 1e-6, 5e-3),
+            stiff,
         ),
         (
             "impact_damping",
             "impact-region damping",
             "extra viscous damping while the head moves into the stops (Fig. 3.5)",
             leaf("head.B_imp", "B_imp", "Ns/m", 0.01, 100.0, 0.1, 2e4),
+            (),
         ),
         (
             "head_friction",
             "head-suspension Coulomb friction",
             "Coulomb friction in the head suspension away from its configured value",
             leaf("head.B_hc", "B_hc", "N", 0.01, 20.0, 0.01, 200.0),
+            (),
         ),
         (
             "frame_friction",
             "frame Coulomb friction",
             "Coulomb friction at the base pivot away from its configured value",
             leaf("frame.B_bc", "B_bc", "Nm", 0.01, 50.0, 0.01, 50.0),
+            (),
         ),
     ]
-    for name, title, physics, lf in model_cands:
+    for name, title, physics, lf, extra in model_cands:
         if lf.key in fitted_keys:
             continue
-        out.append(Candidate(name, title, physics, lf))
+        out.append(Candidate(name, title, physics, lf, extra))
     out += [
         Candidate(
             "ram_delay",
@@ -449,6 +590,14 @@ def catalogue(
             "a first-order lag of the relative head displacement sensor",
             Leaf("effects[{i}].tau_s", "tau_head", "s", 0.0, 1e-5, 0.03, True),
             make=lambda x, _=None: SensorLag(x, "head_rel_m"),
+        ),
+        Candidate(
+            "sensor_lag_both",
+            "response recorder lag (both sensors alike)",
+            "one first-order lag on both response channels (their recorder's filter; the ram"
+            " recorded without it)",
+            Leaf("effects[{i}].tau_s", "tau_both", "s", 0.0, 1e-5, 0.03, True),
+            make=lambda x, _=None: SensorLag(x, ("frame_m", "head_rel_m")),
         ),
     ]
     return out

@@ -21,7 +21,7 @@ FREQS = (5.0, 9.0, 13.0, 16.0)
 NOISE_M = 1.5e-5
 
 
-def _dataset(root: Path, effects=(), seed=0) -> Path:
+def _dataset(root: Path, effects=(), seed=0, height=2.0, amplitude=0.0015) -> Path:
     """Four short model-made runs (ideal sine ram slightly off the nominal frequency, white
     noise on every channel, the ram's included), written in the contract format."""
     model = pj.load_config("bs129.yaml").model
@@ -31,9 +31,9 @@ def _dataset(root: Path, effects=(), seed=0) -> Path:
     sim = pj.sweep(
         model,
         frequencies=f,
-        amplitudes=0.0015,
+        amplitudes=amplitude,
         phases=ph,
-        height=2.0,
+        height=height,
         duration=2.4,
         sample_rate=200.0,
         effects=effects,
@@ -53,7 +53,7 @@ def _dataset(root: Path, effects=(), seed=0) -> Path:
         description="model-made test data",
         synthetic=True,
         provenance="tests/test_diagnose.py",
-        operating_height_m=2.0,
+        operating_height_m=height,
     )
 
 
@@ -222,22 +222,64 @@ def test_statistics_helpers():
 
 
 def test_verdict_rule():
-    link = {"effect": "link_mode", "refitted": True, "valid": True,
+    link = {"effect": "link_mode", "refitted": True, "valid": True, "margin_ok": True,
             "penalised_improvement": 900.0, "explained_fraction": 0.95}
     weak = dict(link, effect="ram_delay", penalised_improvement=50.0, explained_fraction=0.5)
     invalid = dict(link, effect="head_mode", valid=False, penalised_improvement=5000.0)
     ranking = [weak, invalid, link]
+    # one step of the sequential selection: the valid refit with the largest penalised
+    # improvement, if it clears the noise margin
+    assert D.select_effect(ranking) is link
+    assert D.select_effect([weak, invalid]) is weak
+    assert D.select_effect([invalid, dict(link, margin_ok=False)]) is None
+    assert D.select_effect([dict(link, penalised_improvement=-1.0)]) is None
+    assert D.select_effect([dict(link, refitted=False)]) is None
     # nothing flagged: no refit needed
     assert D.decide(True, False, False, False, [], 0.9) == ("no_significant_gap", [])
     # flagged by the scores or by the noise tests, but the held-out runs do not confirm it
-    assert D.decide(True, True, True, False, ranking, 0.9) == ("no_significant_gap", [])
-    assert D.decide(False, False, True, False, ranking, 0.9) == ("no_significant_gap", [])
-    # confirmed: the valid refit with the largest penalised improvement decides
-    assert D.decide(False, True, True, True, ranking, 0.9) == ("explained", ["link_mode"])
-    assert D.decide(False, True, True, True, ranking, 0.96) == ("unexplained", [])
-    assert D.decide(False, True, True, True, [weak, invalid], 0.9) == ("unexplained", [])
+    assert D.decide(True, True, True, False, [link], 0.9) == ("no_significant_gap", [])
+    assert D.decide(False, False, True, False, [link], 0.9) == ("no_significant_gap", [])
+    # confirmed: the combination of the effects added one after another decides
+    assert D.decide(False, True, True, True, [link], 0.9) == ("explained", ["link_mode"])
+    assert D.decide(False, True, True, True, [link], 0.96) == ("unexplained", [])
+    first = dict(link, explained_fraction=0.88)
+    second = dict(weak, effect="stop_element", explained_fraction=0.97)
+    assert D.decide(False, True, True, True, [first], 0.9) == ("unexplained", [])
+    assert D.decide(False, True, True, True, [first, second], 0.9) == (
+        "explained", ["link_mode", "stop_element"])
+    assert D.decide(False, True, True, True, [], 0.9) == ("unexplained", [])
     # noise tests failed and nothing could be judged on held-out runs
     assert D.decide(False, False, False, False, [], 0.9) == ("unexplained", [])
+
+
+def test_step_entry_shares_and_margin():
+    """A step's entry: share of the baseline's excess it removes, the combination's
+    explained fraction, penalised improvement against the model before it, and the margin
+    against the noise floor."""
+    from types import SimpleNamespace as NS
+
+    cand = E.Candidate("ram_delay", "t", "p", E.Leaf("effects[{i}].x", "d", "s", 0.0, 1e-3,
+                                                          1.0, True))
+    col = {"score": 50.0, "p_value": 1e-9, "significant": True, "critical": 10.0,
+           "admissible": True, "grid_value": None, "one_step_value": 0.1}
+    W = NS(n_windows=2, run_ids=("a",), run=np.zeros(2, int), target=np.ones((2, 2, 5)))
+    key = "effects[0].x"
+    before = NS(rss=300.0, gap=0.3)
+    prev = NS(rss=150.0, gap=0.2)
+    o = NS(rss=110.0, gap=0.1, n=1000, params={key: 0.5}, keymap={
+        "ram_delay": (((cand.amplitude, key),), None)}, by_band={}, V=None)
+    spec = NS(parameters=())
+    opts = {"step_margin": 0.1}
+    e = D._entry([cand], cand, col, o, prev, before, 100.0, W, {"a": 5.0}, spec, opts)
+    assert e["explained_fraction"] == pytest.approx((200 - 10) / 200)
+    assert e["share_of_excess"] == pytest.approx((50 - 10) / 200)
+    assert e["penalised_improvement"] == pytest.approx(1000 * math.log(150 / 110)
+                                                       - math.log(1000))
+    assert e["margin_ok"] and e["valid"]
+    # a drop below a tenth of the noise power is no evidence
+    o2 = NS(**{**vars(o), "rss": 145.0})
+    assert not D._entry([cand], cand, col, o2, prev, before, 100.0, W, {"a": 5.0}, spec,
+                        opts)["margin_ok"]
 
 
 def test_unexplained_verdict_says_how_far_the_best_refit_got():
@@ -269,3 +311,24 @@ def test_planted_effect_is_explained_end_to_end(planted_case):
     assert top["effect"] == "link_mode" and top["explained_fraction"] >= 0.9
     assert top["fitted"]["m_l"]["value"] == pytest.approx(3.0, rel=0.3)
     assert top["fitted"]["f_l"]["value"] == pytest.approx(14.0, rel=0.1)
+
+
+@pytest.mark.parametrize("height, amplitude", [(1.2, 0.003), (2.6, 0.0008)])
+def test_any_height_and_amplitude(tmp_path, height, amplitude):
+    """Nothing assumes 2.0 m or a given amplitude: at 1.2 m with 3 mm and at 2.6 m with
+    0.8 mm, the baseline fits, the noise model recovers the sensors' noise and a planted link
+    mode scores first (the catalogue's mass bounds and the bar's static load follow the
+    dataset's height)."""
+    data = _dataset(tmp_path / "data", effects=(E.LinkMode(3.0, 14.0, 0.05),), seed=4,
+                    height=height, amplitude=amplitude)
+    doc = _run_diagnose(_config(tmp_path, data), refit=False)
+    top = doc["ranking"][0]
+    assert top["effect"] == "link_mode" and top["significant"]
+    assert 10.0 <= top["best_grid_hz"] <= 20.0
+    for e in doc["gap_map"]:
+        assert e["noise_m"]["sensor"] == pytest.approx(NOISE_M, rel=0.3)
+    model = pj.load_config("bs129.yaml").model
+    cands = E.catalogue(model, height=height, grid=(9.0, 14.0))
+    ref = E.catalogue(model, height=2.0, grid=(9.0, 14.0))
+    assert E.by_name(cands, "link_mode").amplitude.hi != E.by_name(ref, "link_mode").amplitude.hi
+    assert E.by_name(cands, "bar_flex").bank().height == height

@@ -13,6 +13,9 @@ import pytest
 import pantojax as pj
 from fit import _effects as E
 from fit._loss import _resolve
+from pantojax._config import model_leaf
+from pantojax._geometry import control_bar_height
+from pantojax._static import static_suspension_force
 
 HEIGHT = 2.0
 GRID = (9.0, 14.0)
@@ -132,6 +135,7 @@ def test_first_derivative_matches_finite_differences(cands, derivatives):
     jac, f, theta0, sizes = derivatives
     steps = {
         "link_mode": 1e-3,
+        "bar_flex": 1e-3,
         "head_mode": 1e-4,
         "stop_element": 1e-6,
         "impact_damping": 1.0,
@@ -141,6 +145,7 @@ def test_first_derivative_matches_finite_differences(cands, derivatives):
         "time_base": 1e-5,
         "sensor_lag_frame": 1e-4,
         "sensor_lag_head": 1e-4,
+        "sensor_lag_both": 1e-4,
     }
     j = 0
     for c, n in zip(cands, sizes):
@@ -158,6 +163,44 @@ def test_first_derivative_matches_finite_differences(cands, derivatives):
         scale = np.abs(col).max()
         assert np.abs(fd - col).max() < 0.05 * scale + 1e-7, c.name
         j += n
+
+
+def test_stop_element_frees_stiffness_and_width(model, cands):
+    stop = E.by_name(cands, "stop_element")
+    assert stop.amplitude.key == "head.w" and stop.amplitude.off == float(model.head.w)
+    (k,) = stop.extra
+    # both in log space (positive bounds), exactly off at the config's values
+    assert k.key == "head.K_hstf" and k.off == float(model_leaf(model, "head.K_hstf"))
+    assert 0 < k.lo < k.off and k.hi >= 10 * k.off and 0 < stop.amplitude.lo < stop.amplitude.off
+
+
+def test_bar_flex_grid_reaches_a_fifth_of_the_rate(model):
+    c = E.by_name(E.catalogue(model, height=HEIGHT, grid=GRID, rate_hz=250.0), "bar_flex")
+    assert c.grid[:2] == GRID and 50.0 / 1.2 < c.grid[-1] <= 50.0
+    assert c.extra[0].hi >= c.grid[-1] and c.amplitude.hi_is_physical
+
+
+def test_bar_flex_is_the_bar_on_its_link_spring(model):
+    """phi = 1: the bar obeys m (y_c'' + q'') = F_0 - F_b - k q - c q' with F_b the whole
+    suspension force, k = m (2 pi f)^2 and c = 2 zeta m (2 pi f) (checked by finite
+    differences of the simulated states), and the frame sensor reads the rigid point plus q."""
+    m_b, f_b = 4.0, 40.0
+    rate = 4000.0
+    ts = np.arange(0.0, 0.6, 1 / rate)
+    bar = E.BarFlex(1.0, f_b, m_b, height=HEIGHT)
+    sim = pj.simulate(model, LOAD, height=HEIGHT, ts=ts, effects=(bar,), options=TIGHT)
+    q, qd = (np.asarray(sim.ys["a"][:, i]) for i in (0, 1))
+    F_b = np.asarray(sim.channels["suspension_force_N"])
+    F0 = float(static_suspension_force(model, HEIGHT))
+    w = 2 * np.pi * f_b
+    y_c = np.asarray(control_bar_height(model.frame, np.asarray(sim.ys["x"][:, 0]))) - HEIGHT
+    acc = np.gradient(np.gradient(y_c + q, ts), ts)
+    lhs = m_b * acc
+    rhs = F0 - F_b - m_b * w**2 * q - 2 * E.MODE_ZETA * m_b * w * qd
+    inner = slice(10, -10)
+    assert np.abs(F_b - F0).max() > 100.0 and np.abs(q).max() > 1e-5
+    assert np.abs(lhs - rhs)[inner].max() < 0.02 * np.abs(rhs).max()
+    np.testing.assert_allclose(np.asarray(sim.channels["frame_m"]), y_c + q, atol=1e-12)
 
 
 def test_signed_and_physical_values(cands):
