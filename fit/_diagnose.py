@@ -45,7 +45,7 @@ from ._loss import (
     window_channels,
     window_residual,
 )
-from ._optimise import FitFailed, LMState, fit_nuisance
+from ._optimise import COND_MAX, FitFailed, LMState, fit_nuisance
 from ._run import (
     band_gaps,
     evaluate,
@@ -70,8 +70,9 @@ DEFAULTS = {
     "alpha_noise": 0.01,
     # Ljung-Box lags per window
     "ljung_box_lags": 10,
-    # candidates refitted, best scores first (only significant ones)
-    "top_k": 3,
+    # candidates refitted at each step, best scores first (only significant ones, and not
+    # one whose column is that of a better one)
+    "top_k": 4,
     # a candidate "accounts for the gap" when it removes at least this share of the excess
     # held-out residual power (residual power above the noise floor): effects that are
     # there remove nearly all of it (0.93-1.0 in the benchmark), surrogates for an effect
@@ -581,12 +582,13 @@ def baseline_fit(cfg, prep, W_fit, options, *, fitted=None, log=print) -> Baseli
     u0 = np.asarray(prob.from_params(jnp.asarray(start)))
     state = LMState(u=u0, V=W_fit.rate0.copy(), lam=1e-2, iteration=0, cost=math.nan, history=[])
     t0 = time.perf_counter()
-    note, ill = None, False
+    note = None
     try:
         res = run_lm(prob, start, W_fit, spec, state=state)
         u, iterations, reason = res.state.u, res.n_iterations, res.reason
-        cov = np.asarray(res.cov_u)
-        ill = not np.all(np.isfinite(cov)) or np.linalg.cond(cov) > 1e12
+        cv = res.covariance  # how far the normal matrix of the globals can be inverted
+        ill = not cv.ok or bool(cv.not_identified) or not cv.condition <= COND_MAX
+        note = cv.reason or None
     except FitFailed as e:
         if state.iteration == 0:
             raise InputError(f"{e}; check the starting values and bounds", where=cfg.path) from None
@@ -843,6 +845,7 @@ def column_stats(rt, Et, dof, col_meta, alpha):
         cols.append(
             {
                 "effect": c.name,
+                "column": j,
                 "grid_value": gval,
                 "score": S,
                 "p_value": p,
@@ -871,6 +874,28 @@ def rank_families(cols, cands):
         key=lambda c: (-(c["score"] if c["admissible"] else -1.0), order[c["effect"]]),
     )
     return ranked
+
+
+def refit_order(ranked, Et, top_k, cos_max=0.99):
+    """The significant candidates to refit, best score first, at most `top_k`, skipping one
+    whose projected column is within `cos_max` (|cosine|) of a candidate already taken: the
+    score test cannot tell them apart, the held-out runs would judge the same direction twice
+    (a ram delay and a time-base error over windows that start at the same time) and leave
+    no room for a distinct candidate."""
+    X = Et.reshape(-1, Et.shape[-1])
+    norm = np.sqrt(np.einsum("ij,ij->j", X, X)) + 1e-300
+    picked = []
+    for col in ranked:
+        if not col["significant"]:
+            continue
+        j = col["column"]
+        if any(abs(float(X[:, j] @ X[:, p["column"]])) >= cos_max * norm[j] * norm[p["column"]]
+               for p in picked):
+            continue
+        picked.append(col)
+        if len(picked) == top_k:
+            break
+    return picked
 
 
 # --------------------------------------------------------------------------------------------
@@ -1239,7 +1264,7 @@ def decide(noise_ok, any_sig, judged, gap_on_test, effects, explained_fraction):
 def rescore(o, cands, W_all, noise, freqs, opts, log):
     """The score test re-run at an augmented model `o` (fitted on the training runs) over
     every window, for the candidates not yet in it; whitened by the baseline's noise model.
-    Returns (ranked families, columns)."""
+    Returns (ranked families, projected columns)."""
     ev = _evaluate(o.prob, o.u, W_all, _nuisance0(W_all, o.n_state), freqs)
     W_score = _skip_start(W_all, opts["score_skip_fraction"])
     r, A, B, E, ok, col_meta = score_candidates(cands, o.prob, o.u, ev.V, W_score, log)
@@ -1252,10 +1277,10 @@ def rescore(o, cands, W_all, noise, freqs, opts, log):
     n = int(W_score.mask[~bad].sum())
     rt, Et, dof = project(rw, Aw, Bw, Ew, n)
     cols, _ = column_stats(rt, Et, dof, col_meta, opts["alpha"])
-    return rank_families(cols, cands), cols
+    return rank_families(cols, cands), Et
 
 
-def sequential(ctx, ranked, cands, before, noise_rss, log):
+def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
     """Add effects one after another while the held-out runs confirm each (docs/diagnose.md).
 
     `ctx` holds what every refit needs (model0, spec, prep, W_train, W_test, W_all, noise,
@@ -1271,10 +1296,10 @@ def sequential(ctx, ranked, cands, before, noise_rss, log):
             left = [c for c in cands if c.name not in {p.cand.name for p in parts}]
             names = ", ".join(e["effect"] for e in effects)
             log(f"step {step + 1}: score test at the model with {names} ...")
-            ranked, _ = rescore(prev, left, ctx["W_all"], ctx["noise"], ctx["freqs"], opts, log)
+            ranked, Et = rescore(prev, left, ctx["W_all"], ctx["noise"], ctx["freqs"], opts, log)
         outcomes = {}
         base_vals = {k: prev.params[k] for k in spec.parameters} if step else ctx["base_values"]
-        for col in [c for c in ranked if c["significant"]][: opts["top_k"]]:
+        for col in refit_order(ranked, Et, opts["top_k"]):
             cand = _effects.by_name(cands, col["effect"])
             try:
                 o = refit_joint(
@@ -1414,7 +1439,7 @@ def diagnose(
             noise=noise, ds=ds, opts=opts, options=options, freqs=freqs,
             base_values=base.values,
         )
-        steps, effects, final = sequential(ctx, ranked, cands, before, noise_rss_test, log)
+        steps, effects, final = sequential(ctx, ranked, Et, cands, before, noise_rss_test, log)
 
     # ---- judge
     excess_before = max(before.rss - noise_rss_test, 0.0) if before is not None else None

@@ -21,10 +21,11 @@ FREQS = (5.0, 9.0, 13.0, 16.0)
 NOISE_M = 1.5e-5
 
 
-def _dataset(root: Path, effects=(), seed=0, height=2.0, amplitude=0.0015) -> Path:
+def _dataset(root: Path, effects=(), seed=0, height=2.0, amplitude=0.0015, model=None,
+             ram_noise=NOISE_M) -> Path:
     """Four short model-made runs (ideal sine ram slightly off the nominal frequency, white
     noise on every channel, the ram's included), written in the contract format."""
-    model = pj.load_config("bs129.yaml").model
+    model = pj.load_config("bs129.yaml").model if model is None else model
     rng = np.random.default_rng(seed)
     f = np.asarray(FREQS) + rng.uniform(-0.1, 0.1, len(FREQS))
     ph = rng.uniform(0, 2 * np.pi, len(FREQS))
@@ -42,7 +43,8 @@ def _dataset(root: Path, effects=(), seed=0, height=2.0, amplitude=0.0015) -> Pa
     runs = []
     for i, fn in enumerate(FREQS):
         ch = {
-            c: np.asarray(sim.channels[c][i]) + rng.normal(0, NOISE_M, t.shape)
+            c: np.asarray(sim.channels[c][i])
+            + rng.normal(0, NOISE_M if c != "ram_m" else ram_noise, t.shape)
             for c in ("ram_m", "head_rel_m", "frame_m")
         }
         runs.append(dict(id=f"f{int(fn):02d}", frequency_hz=fn, t_s=t, channels=ch))
@@ -135,8 +137,15 @@ def test_command_json_end_to_end(null_case, tmp_path, capsys):
     assert rc == 0, captured.err
     doc = json.loads(captured.out)  # stdout holds the one document and nothing else
     for key in ("verdict", "where", "ranking", "chosen", "heldout_gap_before",
-                "heldout_gap_after"):
+                "heldout_gap_after", "effects", "steps"):
         assert key in doc
+    assert isinstance(doc["effects"], list) and isinstance(doc["steps"], list)
+    if doc["verdict"] == "explained":
+        assert doc["chosen"] == [e["effect"] for e in doc["effects"]]
+    for e in doc["effects"]:
+        assert {"effect", "share_of_excess", "heldout_gap_after"} <= set(e)
+    b = doc["baseline"]
+    assert {"at_bounds", "ill_conditioned", "gap_fit_runs"} <= set(b)
     assert doc["verdict"] in ("explained", "unexplained", "no_significant_gap")
     assert {e["effect"] for e in doc["ranking"]} == set(E.NAMES)
     for e in doc["ranking"]:
@@ -332,3 +341,46 @@ def test_any_height_and_amplitude(tmp_path, height, amplitude):
     ref = E.catalogue(model, height=2.0, grid=(9.0, 14.0))
     assert E.by_name(cands, "link_mode").amplitude.hi != E.by_name(ref, "link_mode").amplitude.hi
     assert E.by_name(cands, "bar_flex").bank().height == height
+
+
+def test_baseline_at_its_bounds_goes_on_and_says_so(tmp_path):
+    """A lumped model that cannot reach the data (here: K_f bounded away from the truth)
+    ends at a bound; the diagnosis goes on from there and its verdict says so first."""
+    import equinox as eqx
+
+    from fit._diagnose_cmd import verdict_text
+
+    model = eqx.tree_at(lambda m: m.rig.Kf, pj.load_config("bs129.yaml").model, 35000.0)
+    data = _dataset(tmp_path / "data", seed=5, model=model)
+    cfg = _config(tmp_path, data)
+    doc = yaml.safe_load(cfg.read_text())
+    doc["fit"]["parameters"]["rig.K_f"] = {"bounds": [55000.0, 70000.0]}
+    cfg.write_text(yaml.safe_dump(doc, sort_keys=False))
+    out = _run_diagnose(cfg, refit=False)
+    b = out["baseline"]
+    assert "K_f" in b["at_bounds"] and b["gap_fit_runs"] > 0
+    assert out["verdict"] == "unexplained"
+    assert verdict_text(out).startswith("the baseline fit ended at the bounds of K_f: the lumped"
+                                        " model misses the fit band by")
+
+
+@pytest.mark.slow
+def test_sequential_selection_finds_a_planted_pair(tmp_path):
+    """A link mode and a ram delay planted together: the first step takes one, the score
+    test at the augmented model finds the other, the joint refit confirms it on the held-out
+    runs, and the combination explains the gap; each step's share and gap are reported."""
+    effects = (E.LinkMode(3.0, 14.0, 0.05), E.RamDelay(E.DELAY_OFFSET_S + 0.002))
+    data = _dataset(tmp_path / "data", effects=effects, seed=6)
+    doc = _run_diagnose(_config(tmp_path, data))
+    names = [e["effect"] for e in doc["effects"]]
+    assert set(names[:2]) == {"link_mode", "ram_delay"}, names
+    assert doc["verdict"] == "explained" and doc["chosen"] == names
+    gaps = [doc["heldout_gap_before"]] + [e["heldout_gap_after"] for e in doc["effects"]]
+    assert all(b > a for b, a in zip(gaps, gaps[1:]))
+    assert doc["heldout_gap_after"] == gaps[-1]
+    shares = [e["share_of_excess"] for e in doc["effects"]]
+    assert sum(shares) == pytest.approx(doc["effects"][-1]["explained_fraction"])
+    assert doc["effects"][-1]["explained_fraction"] >= 0.9
+    fitted = doc["effects"][-1]["fitted"]
+    assert fitted["ram_delay"]["delay"]["value"] == pytest.approx(0.002, rel=0.25)
+    assert fitted["link_mode"]["f_l"]["value"] == pytest.approx(14.0, rel=0.1)
