@@ -34,7 +34,7 @@ import numpy as np
 from pantojax import InputError
 from pantojax._config import model_leaf
 
-from . import _effects
+from . import _effects, _noise
 from ._loss import (
     _chunked,
     _map,
@@ -46,6 +46,7 @@ from ._loss import (
     window_residual,
 )
 from ._optimise import FitFailed, LMState, fit_nuisance
+from ._ram import noise_sigma, peak_frequency
 from ._run import (
     band_gaps,
     evaluate,
@@ -167,17 +168,6 @@ def chi2_1_isf(p: float) -> float:
     return z * z
 
 
-def noise_sigma(x: np.ndarray, order: int = 3) -> float:
-    """Difference-based noise estimate of a sampled series (Hall et al. 1990 style): the
-    order-d difference of white noise has variance C(2d, d) sigma^2, while a smooth signal's
-    shrinks like (w dt)^(2d)."""
-    x = np.asarray(x, dtype=float)
-    if x.size <= order + 2:
-        return float("nan")
-    d = np.diff(x, n=order)
-    return float(np.sqrt(np.mean(d * d) / math.comb(2 * order, order)))
-
-
 def ljung_box(x: np.ndarray, lags: int) -> float:
     """Ljung-Box Q of one series for lags 1..lags."""
     x = np.asarray(x, dtype=float)
@@ -202,22 +192,7 @@ def estimate_frequency(run) -> float:
     ok = np.isfinite(r)
     rate = run.sample_rate_hz
     grid = t[0] + np.arange(int((t[-1] - t[0]) * rate)) / rate
-    x = np.interp(grid, t[ok], r[ok])
-    x = (x - x.mean()) * np.hanning(x.size)
-    n = 8 * x.size
-    X = np.abs(np.fft.rfft(x, n))
-    f = np.fft.rfftfreq(n, 1.0 / rate)
-    f0 = run.frequency_hz
-    sel = (f > 0.7 * f0) & (f < 1.3 * f0)
-    if not sel.any():
-        return float(f0)
-    i = int(np.flatnonzero(sel)[np.argmax(X[sel])])
-    if 0 < i < X.size - 1:
-        a, b, c = np.log(X[i - 1 : i + 2] + 1e-300)
-        den = a - 2 * b + c
-        shift = 0.5 * (a - c) / den if den != 0 else 0.0
-        return float(f[i] + shift * (f[1] - f[0]))
-    return float(f[i])
+    return peak_frequency(grid, np.interp(grid, t[ok], r[ok]), run.frequency_hz)
 
 
 # --------------------------------------------------------------------------------------------
@@ -241,6 +216,12 @@ def concat_windows(*sets) -> WindowSet:
         run=np.concatenate(runs),
         run_ids=tuple(run_ids),
         channels=sets[0].channels,
+        ram_fits=tuple(f for s in sets for f in s.ram_fits),
+        ram_rate=(
+            np.concatenate([s.ram_rate for s in sets])
+            if all(s.ram_rate is not None for s in sets)
+            else None
+        ),
     )
 
 
@@ -266,6 +247,7 @@ def _cut(spec: FitSpec, ds, ids, rate_hz, burn_in_s: float = 0.0) -> WindowSet |
         per_run=spec.windows_per_run,
         skip_s=spec.skip_s,
         rate_hz=rate_hz,
+        ram_smoothing=spec.ram_smoothing,
     )
     nb = int(round(burn_in_s * rate_hz))
     if nb == 0:
@@ -364,23 +346,40 @@ def project(r, A, B, E, n_samples):
 class NoiseModel:
     """Per run (index) and channel (index), in the residual's scaled units.
 
-    sigma_out: white sensor noise (difference-based estimate on the residual).
+    sigma_out: sensor noise sd (difference-based estimate on the residual).
     gamma_ram: autocovariance (lags 0 .. n-1) of the ram noise's response, by Monte Carlo.
     sigma_ram_m: the ram sensor's noise, m (per run).
+    acov_out: autocovariance (lags 0 .. n-1) of the sensor noise (`fit._noise.sensor_acov`:
+        coloured by a recorder's filter, or sigma_out^2 at lag 0 only when white); None:
+        white.
     """
 
     sigma_out: np.ndarray  # (R, C)
     gamma_ram: np.ndarray  # (R, C, n)
     sigma_ram_m: np.ndarray  # (R,)
+    acov_out: np.ndarray | None = None  # (R, C, n)
+
+    def sensor_acov(self, ri, ci, n) -> np.ndarray:
+        if self.acov_out is not None:
+            return self.acov_out[ri, ci, :n]
+        g = np.zeros(n)
+        g[0] = max(self.sigma_out[ri, ci], 1e-12) ** 2
+        return g
 
     def variance(self) -> np.ndarray:
+        if self.acov_out is not None:
+            return self.acov_out[..., 0] + self.gamma_ram[..., 0]
         return self.sigma_out**2 + self.gamma_ram[..., 0]
 
 
 def _ram_noise(W: WindowSet, freqs, rate, order):
-    """The ram sensor's noise, m (one value, repeated per run): difference-based estimate on
-    what is left after a least-squares fit of each window's harmonics of f / 2 (below
-    0.4 x rate), median over all windows."""
+    """The ram sensor's noise, m (one value, repeated per run; a sensor's noise is the same
+    in every run). With the ram smoothed (`W.ram_fits`), the median of each run's estimate
+    (`fit._ram`); else the difference-based estimate on what is left after a least-squares
+    fit of each window's harmonics of f / 2 (below 0.4 x rate), median over all windows."""
+    fits = [f for f in W.ram_fits if f.method != "none"]
+    if fits:
+        return np.full(len(W.run_ids), float(np.median([f.sigma_m for f in fits])))
     est = []
     for ri, rid in enumerate(W.run_ids):
         f = freqs[rid]
@@ -396,6 +395,23 @@ def _ram_noise(W: WindowSet, freqs, rate, order):
             coef, *_ = np.linalg.lstsq(X, W.ram[k], rcond=None)
             est.append(noise_sigma(W.ram[k] - X @ coef, order))
     return np.full(len(W.run_ids), float(np.median(est)) if est else 0.0)
+
+
+def _ram_noise_draw(W: WindowSet, s_ram, rng):
+    """One draw of the noise the model's ram carries, on the window grid (K, n): white
+    noise of the ram sensor's sigma, put through each run's ram smoother (`fit._ram`) on
+    the run's own samples when the ram is smoothed."""
+    out = np.zeros_like(W.ram)
+    for ri in range(len(W.run_ids)):
+        sel = np.flatnonzero(W.run == ri)
+        rf = W.ram_fits[ri] if W.ram_fits else None
+        if rf is None or rf.method == "none":
+            out[sel] = rng.normal(size=(sel.size, W.ram.shape[1])) * s_ram[ri]
+            continue
+        e = rf.apply(rng.normal(size=rf.t.size) * s_ram[ri])
+        for k in sel:
+            out[k] = np.interp(W.t[k], rf.t, e)
+    return out
 
 
 def noise_model(prob, u, V, W: WindowSet, freqs, rate, opts, model_ch=None) -> NoiseModel:
@@ -423,8 +439,10 @@ def noise_model(prob, u, V, W: WindowSet, freqs, rate, opts, model_ch=None) -> N
     rng = np.random.default_rng(opts.get("seed", 0))
     if np.any(s_ram > 0):
         for _ in range(int(opts["noise_realisations"])):
-            noise = rng.normal(size=W.ram.shape) * s_ram[W.run][:, None]
-            Wp = dict(Wa, ram=jnp.asarray(W.ram + noise))
+            e = _ram_noise_draw(W, s_ram, rng)
+            Wp = dict(Wa, ram=jnp.asarray(W.ram + e))
+            if "ram_rate" in Wa:
+                Wp["ram_rate"] = jnp.asarray(W.ram_rate + np.gradient(e, W.t[0], axis=1))
             ch, _ = window_channels(prob, jnp.asarray(u), jnp.asarray(V), Wp)
             for ci, c in enumerate(W.channels):
                 p = (np.asarray(ch[c]) - model_ch[c]) * scale[ci] * W.mask[:, ci]
@@ -441,12 +459,36 @@ def noise_model(prob, u, V, W: WindowSet, freqs, rate, opts, model_ch=None) -> N
     d_ram = d_ram / np.maximum(counts, 1)
     # the residual's difference-based variance counts the ram noise's response too
     sigma_out = np.sqrt(np.maximum(sigma_out**2 - d_ram, 0.1 * sigma_out**2))
-    return NoiseModel(sigma_out, gamma, s_ram)
+    acov = _sensor_spectra(W, model_ch, scale, sigma_out, gamma)
+    if acov is not None:
+        sigma_out = np.sqrt(acov[..., 0])
+    return NoiseModel(sigma_out, gamma, s_ram, acov)
+
+
+def _sensor_spectra(W: WindowSet, model_ch, scale, sigma_out, gamma):
+    """Per channel, the sensor noise's autocovariance from the residual's robust spectrum
+    (`fit._noise.sensor_acov`; the same sensor in every run), or None when every channel's
+    noise is white; the ram noise's response is taken off it."""
+    R, C, n = len(W.run_ids), len(W.channels), W.t.shape[1]
+    out = np.zeros((R, C, n))
+    out[..., 0] = sigma_out**2
+    coloured = False
+    for ci, c in enumerate(W.channels):
+        full = [k for k in range(W.n_windows) if np.all(W.mask[k, ci] > 0)]
+        series = [(model_ch[c][k] - W.target[k, ci]) * scale[ci] for k in full]
+        g = _noise.sensor_acov(series, n)
+        if g is None:
+            continue
+        coloured = True
+        # what the ram noise's response adds to the residual's spectrum is taken off
+        frac = max(1.0 - float(np.mean(gamma[:, ci, 0])) / g[0], 0.1)
+        out[:, ci] = g * frac
+    return out if coloured else None
 
 
 def _whiteners(W: WindowSet, noise: NoiseModel):
     """Per window and channel: the scored sample indices and the Cholesky factor of their
-    noise covariance (Toeplitz of the ram-noise response plus white sensor noise)."""
+    noise covariance (Toeplitz of the ram-noise response plus the sensor noise)."""
     out = {}
     n = W.t.shape[1]
     lags = np.abs(np.subtract.outer(np.arange(n), np.arange(n)))
@@ -457,10 +499,8 @@ def _whiteners(W: WindowSet, noise: NoiseModel):
             if idx.size == 0:
                 out[k, ci] = (idx, None)
                 continue
-            g = noise.gamma_ram[ri, ci]
-            S = g[lags[np.ix_(idx, idx)]] + max(noise.sigma_out[ri, ci], 1e-12) ** 2 * np.eye(
-                idx.size
-            )
+            g = noise.gamma_ram[ri, ci] + noise.sensor_acov(ri, ci, n)
+            S = g[lags[np.ix_(idx, idx)]]
             try:
                 L = np.linalg.cholesky(S)
             except np.linalg.LinAlgError:
@@ -570,6 +610,23 @@ def baseline_fit(cfg, prep, W_fit, options, *, fitted=None, log=print) -> Baseli
     vals = {k: float(v) for k, v in zip(keys, p)}
     log(f"  {res.reason} after {res.n_iterations} iterations ({res.seconds:.0f} s)")
     return Baseline(prob, res.state.u, vals, "fitted", res.n_iterations, res.seconds)
+
+
+def refit_baseline(base: Baseline, W_fit, spec: FitSpec, log=print) -> Baseline:
+    """The baseline refitted on (cleaned) windows, started from its fitted values (a baseline
+    read from a file stays as it was)."""
+    if base.source != "fitted":
+        return base
+    keys = spec.parameters
+    start = np.asarray([base.values[k] for k in keys])
+    try:
+        res = run_lm(base.prob, start, W_fit, spec)
+    except FitFailed as e:
+        raise InputError(f"{e}; check the starting values and bounds", where="fit") from None
+    p = np.asarray(base.prob.to_params(jnp.asarray(res.state.u)))
+    log(f"  {res.reason} after {res.n_iterations} iterations ({res.seconds:.0f} s)")
+    return Baseline(base.prob, res.state.u, {k: float(v) for k, v in zip(keys, p)}, "fitted",
+                    base.iterations + res.n_iterations, base.seconds + res.seconds)
 
 
 def fixed_model(prob, u):
@@ -1065,6 +1122,25 @@ def split_test(prep, ds, opts):
 # The whole diagnosis
 
 
+def remove_lines(ds, spec, freqs, opts):
+    """Mains lines (`fit._noise.find_lines`) in the fitted channels and the ram: the `where`
+    entries, and the dataset with them removed."""
+    channels = [c for c in (*spec.channels, "ram_m") if all(c in r.channels for r in ds.runs)]
+    entries, corr = _noise.find_lines(ds, freqs, channels=channels, alpha=opts["alpha_noise"])
+    return entries, _noise.clean_dataset(ds, corr)
+
+
+def remove_drift(ds, W, model_ch, noise: NoiseModel, scale, opts):
+    """Slow drift (`fit._noise.residual_drift`) at the baseline: the `where` entries, and the
+    dataset with it removed (unchanged when none)."""
+    spans = {r.id: (float(r.t_s[0]), float(r.t_s[-1])) for r in ds.runs}
+    sigma = {c: float(np.median(noise.sigma_out[:, ci])) / scale[ci]
+             for ci, c in enumerate(W.channels)}
+    entries, corr = _noise.residual_drift(W, model_ch, spans, sigma_m=sigma,
+                                          alpha=opts["alpha_noise"])
+    return entries, _noise.clean_dataset(ds, _noise.drift_series(ds, corr))
+
+
 def decide(noise_ok, any_sig, judged, gap_on_test, ranking, explained_fraction):
     """The verdict and the chosen effects.
 
@@ -1106,9 +1182,11 @@ def diagnose(
     opts = dict(DEFAULTS if opts is None else opts)
     burn = opts["burn_in_s"]
     options = window_solver_options(spec.window_s + burn)
+    freqs = {r.id: estimate_frequency(r) for r in ds.runs}
+    # mains lines found on the recorded traces and removed first (drift: after the baseline)
+    artefacts, ds = remove_lines(ds, spec, freqs, opts)
     prep = prepare(spec, ds)
     rate = spec.rate_hz or float(min(r.sample_rate_hz for r in ds.runs))
-    freqs = {r.id: estimate_frequency(r) for r in ds.runs}
     roles = {r: "fit" for r in prep.fit_ids} | {r: "heldout" for r in prep.heldout_ids}
     W_fit = _cut(spec, ds, prep.fit_ids, rate, burn)
     base = baseline_fit(cfg, prep, W_fit, options, fitted=fitted, log=log)
@@ -1117,6 +1195,18 @@ def diagnose(
     ev_all = _evaluate(base.prob, base.u, W_all, _nuisance0(W_all, 0), freqs)
     V_all = ev_all.V
     noise = noise_model(base.prob, base.u, V_all, W_all, freqs, rate, opts, ev_all.model)
+    drift, ds_clean = remove_drift(ds, W_all, ev_all.model, noise, prep.scale, opts)
+    if drift:
+        # the drift removed, the baseline refitted from where it was, and looked at again
+        log(f"drift in {len(drift)} run-channels removed; baseline refitted ...")
+        artefacts, ds = artefacts + drift, ds_clean
+        prep = dataclasses.replace(prepare(spec, ds), scale=prep.scale)  # the same units
+        W_fit = _cut(spec, ds, prep.fit_ids, rate, burn)
+        base = refit_baseline(base, W_fit, spec, log)
+        W_all = concat_windows(W_fit, _cut(spec, ds, prep.heldout_ids, rate, burn))
+        ev_all = _evaluate(base.prob, base.u, W_all, _nuisance0(W_all, 0), freqs)
+        V_all = ev_all.V
+        noise = noise_model(base.prob, base.u, V_all, W_all, freqs, rate, opts, ev_all.model)
 
     # ---- which (score pass); its projected residual also feeds the noise tests
     model0, _ = fixed_model(base.prob, base.u)
@@ -1248,11 +1338,16 @@ def diagnose(
     )
     after = outcomes.get(chosen[0]) if chosen else None
     where_sig = sorted((e for e in where_all if e["model_error"]), key=lambda e: -e["excess_gap"])
+    for e in artefacts:
+        log(f"  artefact: {e['what']} in {e['channel']}"
+            + (f" at {e['frequency_hz']:g} Hz" if e["frequency_hz"] else f" (run {e['run']})")
+            + f", {e['amplitude_m'] * 1e6:.1f} um")
     doc = {
         "format": "pantojax-diagnose/1",
         "verdict": verdict,
-        "where": [
+        "where": artefacts + [
             {
+                "kind": "model_error",
                 "run": e["run"],
                 "frequency_hz": e["frequency_hz"],
                 "channel": e["channel"],

@@ -173,10 +173,16 @@ def summary(doc) -> str:
     if doc["where"]:
         lines.append("")
         lines.append("largest gaps above noise (run, channel: gap / noise floor, dominant part):")
-        for w in doc["where"][:8]:
+        for w in [w for w in doc["where"] if w.get("kind") != "artefact"][:8]:
             lines.append(
                 f"  {w['run']} ({w['frequency_hz']:g} Hz) {w['channel']}: {w['gap']:.3f} /"
                 f" {w['noise_floor']:.3f}, {w['dominant']}"
+            )
+        for w in [w for w in doc["where"] if w.get("kind") == "artefact"]:
+            at = f"{w['frequency_hz']:g} Hz" if w.get("frequency_hz") else f"run {w['run']}"
+            lines.append(
+                f"  measurement artefact (removed): {w['what']} in {w['channel']}, {at},"
+                f" {w['amplitude_m'] * 1e6:.1f} um"
             )
     return "\n".join(lines)
 

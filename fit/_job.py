@@ -140,7 +140,11 @@ def run(args) -> int:
         params[n]["bounds"] = list(spec.bounds[k])
     u = res.state.u
     ev_fit = evaluate(prob, u, prep.W_fit, V=res.state.V, refine=False)
-    ev_held = evaluate(prob, u, prep.W_held) if prep.W_held is not None else None
+    ev_held = (
+        evaluate(prob, u, prep.W_held, offsets=spec.start_offsets)
+        if prep.W_held is not None
+        else None
+    )
     roles = {rid: "fit" for rid in prep.fit_ids} | {rid: "heldout" for rid in prep.heldout_ids}
     runs = []
     for r in ds.runs:

@@ -9,6 +9,7 @@ which the sensors do not measure.
 import dataclasses
 import os
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -16,6 +17,7 @@ import numpy as np
 
 from pantojax import RamLoad, SolverOptions, make_field, trace
 from pantojax._config import leaf_getter
+from pantojax._loads import Trace
 from pantojax._runtime import classic_cpu_runtime
 from pantojax._simulate import _solve_core, observe
 
@@ -108,20 +110,38 @@ def make_problem(model, effects, getters, bounds, *, height, channels, scale, op
 
 
 def window_arrays(w: WindowSet) -> dict:
-    return {
+    out = {
         "t": jnp.asarray(w.t),
         "ram": jnp.asarray(w.ram),
         "target": jnp.asarray(w.target),
         "mask": jnp.asarray(w.mask),
         "pos0": jnp.asarray(w.pos0),
     }
+    if w.ram_rate is not None:
+        out["ram_rate"] = jnp.asarray(w.ram_rate)
+    return out
+
+
+def hermite_trace(ts, values, rates) -> Trace:
+    """A `Trace` through samples with given slopes (cubic Hermite): the smoothed ram, whose
+    rate is known, without the half-sample lag of backward-difference slopes."""
+    h = ts[1:] - ts[:-1]
+    y0, y1, m0, m1 = values[:-1], values[1:], rates[:-1], rates[1:]
+    s = (y1 - y0) / h
+    c = (3 * s - 2 * m0 - m1) / h
+    d = (m0 + m1 - 2 * s) / h**2
+    coeffs = tuple(x[:, None] for x in (d, c, m0, y0))
+    return Trace(diffrax.CubicInterpolation(ts, coeffs))
 
 
 def simulate_window(prob: Problem, u, v, win, options=None):
     """Model channels over one window: dict name -> (n,), plus an ok flag."""
     model, effects = prob.build(u)
     t = win["t"]
-    field = make_field(model, RamLoad(trace(t, win["ram"])), prob.height, effects)
+    ram = (
+        hermite_trace(t, win["ram"], win["ram_rate"]) if "ram_rate" in win else trace(t, win["ram"])
+    )
+    field = make_field(model, RamLoad(ram), prob.height, effects)
     # v: frame and head rates [, offsets of the two measured start positions [, initial
     # values of the effects' first extra states]]
     pos = win["pos0"] if v.shape[0] <= 2 else win["pos0"] + v[2:4]

@@ -57,6 +57,7 @@ def prepare(spec: FitSpec, ds: Dataset) -> Prepared:
         per_run=spec.windows_per_run,
         skip_s=spec.skip_s,
         rate_hz=spec.rate_hz or float(min(r.sample_rate_hz for r in ds.runs)),
+        ram_smoothing=spec.ram_smoothing,
     )
     W_fit = cut_windows(ds, fit_ids, **kw)
     W_held = cut_windows(ds, held, **kw) if held else None
@@ -96,11 +97,22 @@ def build_problem(cfg: Config, prep: Prepared, *, effects=(), extra=(), options=
     return prob, np.asarray(start, dtype=float)
 
 
+def start_nuisance(W: WindowSet, offsets: bool) -> np.ndarray:
+    """Each window's starting nuisance: its two start-rate estimates and, with `offsets`,
+    zero offsets of its two measured start positions (fitted: the measured positions carry
+    the sensors' noise, which would otherwise start every window off the true state, an
+    errors-in-variables bias of the fit)."""
+    if not offsets:
+        return W.rate0.copy()
+    return np.concatenate([W.rate0, np.zeros((W.n_windows, 2))], axis=1)
+
+
 def run_lm(prob, start, W: WindowSet, spec: FitSpec, *, state=None, progress=None, checkpoint=None):
     Wa = window_arrays(W)
     if state is None:
         u0 = np.asarray(prob.from_params(jnp.asarray(start)))
-        state = LMState(u=u0, V=W.rate0.copy(), lam=1e-2, iteration=0, cost=math.nan, history=[])
+        V0 = start_nuisance(W, spec.start_offsets)
+        state = LMState(u=u0, V=V0, lam=1e-2, iteration=0, cost=math.nan, history=[])
     return levenberg_marquardt(
         prob,
         Wa,
@@ -149,10 +161,11 @@ class Evaluation:
     ok: np.ndarray
 
 
-def evaluate(prob, u, W: WindowSet, *, V=None, refine=True) -> Evaluation:
-    """Residual statistics on windows, refining only the nuisance rates when `refine`."""
+def evaluate(prob, u, W: WindowSet, *, V=None, refine=True, offsets=False) -> Evaluation:
+    """Residual statistics on windows, refining only the nuisance (start rates, and with
+    `offsets` start-position offsets) when `refine`."""
     Wa = window_arrays(W)
-    V = W.rate0.copy() if V is None else V
+    V = start_nuisance(W, offsets) if V is None else V
     if refine:
         V = fit_nuisance(prob, u, V, Wa)
     ch, ok = window_channels(prob, jnp.asarray(u), jnp.asarray(V), Wa)

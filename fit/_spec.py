@@ -13,6 +13,8 @@ from typing import Any
 from pantojax import InputError
 from pantojax._config import Config, config_value_names, model_leaf
 
+from ._ram import MODES as RAM_MODES
+
 DEFAULT_PARAMETERS = {
     "head.K_h": (1000.0, 100000.0),
     "head.B_h": (5.0, 5000.0),
@@ -30,6 +32,9 @@ _KEYS = {
     "bands_hz": "band edges for the held-out gap",
     "optimiser": "{max_iterations, tolerance}",
     "output": "results folder parent",
+    "ram_smoothing": "auto | periodic | local | none: how the recorded ram is smoothed before it"
+    " drives the model (fit/_ram.py)",
+    "start_offsets": "true | false: fit each window's start-position offsets as nuisance",
 }
 _SPLIT_KEYS = ("heldout_hz", "fit_max_hz", "fit_min_hz")
 _WINDOW_KEYS = ("length_s", "per_run", "skip_s", "rate_hz")
@@ -54,6 +59,10 @@ class FitSpec:
         bands_hz: band edges of the gap report.
         max_iterations, tolerance: optimiser stopping rules.
         output: parent folder of results folders.
+        ram_smoothing: how each run's recorded ram is smoothed before it drives the model
+            ("auto": periodic or local, whichever has the lower estimated risk; fit/_ram.py).
+        start_offsets: fit offsets of each window's two measured start positions as
+            nuisance (they carry the sensors' noise).
     """
 
     dataset: Path
@@ -73,6 +82,8 @@ class FitSpec:
     max_iterations: int = 40
     tolerance: float = 1e-6
     output: Path = Path("results")
+    ram_smoothing: str = "auto"
+    start_offsets: bool = True
 
     def role(self, frequency_hz: float) -> str:
         f = frequency_hz
@@ -220,6 +231,18 @@ def parse_fit_spec(cfg: Config, *, dataset_override: str | None = None) -> FitSp
         if not isinstance(raw["output"], str):
             raise InputError(f"fit.output must be a path, got {raw['output']!r}", where=where)
         kw["output"] = Path(raw["output"])
+    if "ram_smoothing" in raw:
+        v = raw["ram_smoothing"]
+        if v not in RAM_MODES:
+            raise InputError(
+                f"fit.ram_smoothing must be one of {', '.join(RAM_MODES)}, got {v!r}", where=where
+            )
+        kw["ram_smoothing"] = v
+    if "start_offsets" in raw:
+        v = raw["start_offsets"]
+        if not isinstance(v, bool):
+            raise InputError(f"fit.start_offsets must be true or false, got {v!r}", where=where)
+        kw["start_offsets"] = v
     return FitSpec(
         dataset=dataset,
         parameters=tuple(params),

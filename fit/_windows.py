@@ -13,6 +13,25 @@ import numpy as np
 
 from pantojax import Dataset, InputError
 
+from ._ram import fit_ram
+
+_RAM_CACHE: dict = {}
+
+
+def run_ram(run, mode: str):
+    """The run's smoothed ram (`fit._ram.fit_ram`), cached per run object and mode: the fit
+    and the diagnosis cut the same runs several times."""
+    key = (id(run), mode)
+    hit = _RAM_CACHE.get(key)
+    if hit is not None and hit[0] is run:
+        return hit[1]
+    hint = run.actual_frequency_hz or run.frequency_hz
+    out = fit_ram(run.t_s, run.channel("ram_m"), hint, mode=mode)
+    if len(_RAM_CACHE) > 256:
+        _RAM_CACHE.clear()
+    _RAM_CACHE[key] = (run, out)
+    return out
+
 
 @dataclasses.dataclass(frozen=True)
 class WindowSet:
@@ -27,6 +46,11 @@ class WindowSet:
     run: np.ndarray  # (K,) index into run_ids
     run_ids: tuple[str, ...]
     channels: tuple[str, ...]
+    # per run (run_ids order): the ram smoother that made `ram` (fit._ram.RamFit), or ()
+    ram_fits: tuple = ()
+    # (K, n) the smoothed ram's rate, m/s, for a cubic Hermite drive through exact slopes;
+    # None: the recorded ram as it is (backward-difference Hermite, `pantojax.trace`)
+    ram_rate: np.ndarray | None = None
 
     @property
     def n_windows(self) -> int:
@@ -74,8 +98,10 @@ def cut_windows(
     per_run: int,
     skip_s: float,
     rate_hz: float | None = None,
+    ram_smoothing: str = "none",
 ) -> WindowSet:
-    """Cut `per_run` evenly spaced windows of `length_s` from each run after `skip_s`.
+    """Cut `per_run` evenly spaced windows of `length_s` from each run after `skip_s`; the
+    model is driven by each run's ram smoothed as `ram_smoothing` says (`fit._ram`).
 
     Raises:
         InputError: a run too short for its windows, or with no usable start sample.
@@ -85,9 +111,12 @@ def cut_windows(
         rate_hz = float(min(r.sample_rate_hz for r in runs))
     n = int(round(length_s * rate_hz)) + 1
     grid = np.arange(n) / rate_hz
-    out = {k: [] for k in ("t", "ram", "target", "mask", "pos0", "rate0", "run")}
+    out = {k: [] for k in ("t", "ram", "ram_rate", "target", "mask", "pos0", "rate0", "run")}
+    ram_fits = []
     for ri, run in enumerate(runs):
         t = run.t_s
+        rf = run_ram(run, ram_smoothing)
+        ram_fits.append(rf)
         t_end = t[-1] - length_s
         if t_end < t[0] + skip_s:
             raise InputError(
@@ -109,7 +138,12 @@ def cut_windows(
                 )
             tw = t[i] + grid
             out["t"].append(tw)
-            out["ram"].append(np.interp(tw, t, run.channel("ram_m")))
+            if rf.method == "none":
+                out["ram"].append(np.interp(tw, t, rf.smoothed))
+            else:
+                v, vd = rf.at(tw)
+                out["ram"].append(v)
+                out["ram_rate"].append(vd)
             tg, mk = [], []
             for c in channels:
                 v, m = _on_grid(t, run.channel(c), tw)
@@ -130,4 +164,6 @@ def cut_windows(
         run=np.asarray(out["run"]),
         run_ids=tuple(run_ids),
         channels=tuple(channels),
+        ram_fits=tuple(ram_fits),
+        ram_rate=np.asarray(out["ram_rate"]) if out["ram_rate"] else None,
     )

@@ -1,0 +1,149 @@
+"""fit._noise: the sensor noise's spectrum, mains lines and drift (recorder artefacts)."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy import signal
+
+import pantojax as pj
+from fit import _noise as N
+from fit._windows import WindowSet
+
+RATE = 250.0
+
+
+def _filtered(rng, size, fc_fraction):
+    x = rng.normal(size=size)
+    if fc_fraction is not None:
+        b, a = signal.butter(4, 2 * fc_fraction)
+        x = signal.lfilter(b, a, x)
+    return x / x.std()
+
+
+def test_white_noise_is_left_white():
+    rng = np.random.default_rng(0)
+    x = _filtered(rng, 40 * 200, None)
+    assert N.sensor_acov([x[i * 200 : i * 200 + 126] for i in range(40)], 126) is None
+
+
+@pytest.mark.parametrize("fc", [0.2, 0.33])
+def test_spectrum_of_filtered_noise(fc):
+    """Anti-alias-filtered noise (Butterworth, 4th order, at a fifth and a third of the rate):
+    its variance and lag-1 correlation recovered from 60 windows of 126 samples."""
+    rng = np.random.default_rng(1)
+    x = _filtered(rng, 60 * 400, fc)
+    series = [x[i * 400 : i * 400 + 126] for i in range(60)]
+    g = N.sensor_acov(series, 126)
+    assert g is not None
+    true = [float(np.mean(x[: x.size - k] * x[k:])) for k in range(4)]
+    assert g[0] == pytest.approx(true[0], rel=0.12)
+    assert g[1] / g[0] == pytest.approx(true[1] / true[0], abs=0.05)
+
+
+def test_median_of_exponentials():
+    rng = np.random.default_rng(2)
+    for k in (5, 14, 15):
+        m = np.median(rng.exponential(size=(40000, k)), axis=1).mean()
+        assert N._median_exp(k) == pytest.approx(m, rel=0.01)
+
+
+def _runs(rng, *, line=None, drift=None, n_runs=4, duration=4.5):
+    """Periodic 'recorded' channels (harmonics of each run's f), white noise, and optionally
+    a mains line (Hz, m, channels) and a drift (m, channel, run index)."""
+    t = np.arange(int(duration * RATE) + 1) / RATE
+    runs, freqs = [], {}
+    for i in range(n_runs):
+        f = 3.0 + 4.7 * i + rng.uniform(-0.1, 0.1)
+        ch = {}
+        for c, a in (("frame_m", 1e-3), ("head_rel_m", 5e-4)):
+            w = 2 * np.pi * f * t
+            x = a * (np.sin(w + i) + 0.1 * np.sin(2 * w) + 0.05 * np.cos(3 * w))
+            ch[c] = x + rng.normal(0, 1.5e-5, t.size)
+        if line is not None:
+            fl, amp, chans = line
+            for c in chans:
+                ch[c] = ch[c] + amp * np.sin(2 * np.pi * fl * t + rng.uniform(0, 6))
+        if drift is not None and drift[2] == i:
+            ch[drift[1]] = ch[drift[1]] + drift[0] * (t / t[-1]) ** 2
+        ch["ram_m"] = 1.5e-3 * np.sin(2 * np.pi * f * t)
+        rid = f"r{i}"
+        freqs[rid] = f
+        runs.append(pj.Run(id=rid, file=None, frequency_hz=round(f), amplitude_m=1.5e-3, t_s=t,
+                           channels=ch, actual_frequency_hz=f))
+    ds = pj.Dataset(name="t", description="test", synthetic=True, provenance="tests",
+                    operating_height_m=2.0, runs=tuple(runs))
+    return ds, freqs
+
+
+CHANNELS = ("frame_m", "head_rel_m")
+
+
+def test_no_line_in_clean_data():
+    for seed in (3, 6, 7):
+        ds, freqs = _runs(np.random.default_rng(seed))
+        entries, corr = N.find_lines(ds, freqs, channels=CHANNELS)
+        assert entries == [] and corr == {}
+
+
+def test_mains_line_found_measured_and_removed():
+    rng = np.random.default_rng(4)
+    ds, freqs = _runs(rng, line=(50.04, 2e-5, ("frame_m",)))
+    entries, corr = N.find_lines(ds, freqs, channels=CHANNELS)
+    assert len(entries) == 1
+    e = entries[0]
+    assert e["kind"] == "artefact" and e["channel"] == "frame_m"
+    assert e["frequency_hz"] == pytest.approx(50.04, abs=0.01)
+    assert e["amplitude_m"] == pytest.approx(2e-5, rel=0.1)
+    clean = N.clean_dataset(ds, corr)
+    r = clean.runs[0]
+    amp, *_ = N.line_amplitude(r.t_s, r.channel("frame_m"), freqs[r.id], 50.04, RATE)
+    assert amp < 2e-6
+
+
+def _windows(rng, drift_rate, n_runs=3, per_run=3, n=126):
+    """A residual-like WindowSet: model 0, data = white noise (+ a drift in run 1's head
+    channel, m/s, through the run's mid-time 2.25 s)."""
+    t, target, run = [], [], []
+    for ri in range(n_runs):
+        for k in range(per_run):
+            tw = 1.0 + 1.2 * k + np.arange(n) / RATE
+            x = rng.normal(0, 1.5e-5, (2, n))
+            if ri == 1:
+                x[1] += drift_rate * (tw - 2.25)
+            t.append(tw)
+            target.append(x)
+            run.append(ri)
+    K = len(t)
+    W = WindowSet(t=np.asarray(t), ram=np.zeros((K, n)), target=np.asarray(target),
+                  mask=np.ones((K, 2, n)), pos0=np.zeros((K, 2)), rate0=np.zeros((K, 2)),
+                  run=np.asarray(run), run_ids=tuple(f"r{i}" for i in range(n_runs)),
+                  channels=CHANNELS)
+    model = {c: np.zeros((K, n)) for c in CHANNELS}
+    spans = {f"r{i}": (0.0, 4.5) for i in range(n_runs)}
+    return W, model, spans
+
+
+def test_drift_found_in_its_run_only():
+    rng = np.random.default_rng(5)
+    W, model, spans = _windows(rng, 2e-5)  # 90 um over the run's 4.5 s
+    sigma = {c: 1.5e-5 for c in CHANNELS}
+    entries, corr = N.residual_drift(W, model, spans, sigma_m=sigma)
+    assert [(e["what"], e["channel"], e["run"]) for e in entries] == [
+        ("drift", "head_rel_m", "r1")
+    ]
+    assert entries[0]["rate_m_s"] == pytest.approx(2e-5, rel=0.1)
+    assert entries[0]["amplitude_m"] == pytest.approx(9e-5, rel=0.1)
+    slope, tm = corr["r1", "head_rel_m"]
+    assert tm == pytest.approx(2.25)
+    # none in white noise alone
+    W0, model0, _ = _windows(np.random.default_rng(6), 0.0)
+    assert N.residual_drift(W0, model0, spans, sigma_m=sigma) == ([], {})
+
+
+def test_line_on_a_harmonic_is_not_separable():
+    """A line within 2 / T of a harmonic of f / 2 cannot be told from the response."""
+    assert not N._separable(12.5, 50.0, 4.5)
+    assert N._separable(13.1, 50.0, 4.5)
+    assert math.isclose(N.line_frequencies(250.0)[0], 50.0)
+    assert N.line_frequencies(250.0) == [50.0, 100.0, 60.0]
