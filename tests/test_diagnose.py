@@ -360,8 +360,9 @@ def test_baseline_at_its_bounds_goes_on_and_says_so(tmp_path):
     b = out["baseline"]
     assert "K_f" in b["at_bounds"] and b["gap_fit_runs"] > 0
     assert out["verdict"] == "unexplained"
-    assert verdict_text(out).startswith("the baseline fit ended at the bounds of K_f: the lumped"
-                                        " model misses the fit band by")
+    text = verdict_text(out)
+    assert text.startswith("the baseline fit ended at the bounds of") and "K_f" in text
+    assert f"the lumped model misses the fit band by {b['gap_fit_runs']:.3f}" in text
 
 
 @pytest.mark.slow
