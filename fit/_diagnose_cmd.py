@@ -11,8 +11,10 @@ from pathlib import Path
 import numpy as np
 
 from pantojax import InputError, load_config, load_dataset
+from pantojax._output import atomic_write, check_output_dir, made_dirs, remove_empty
 
 from . import _diagnose as D
+from ._checks import check_dataset
 from ._effects import NAMES
 from ._job import add_common_options
 from ._spec import parse_fit_spec
@@ -40,18 +42,11 @@ def build(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
-def _check_out(args, spec) -> Path:
+def _check_out(args, spec, cfg_path) -> Path:
     if args.out is not None:
-        d = Path(args.out)
-        if d.exists() and not d.is_dir():
-            raise InputError(f"{args.out} exists and is not a folder", where="--out")
-        if d.is_dir() and any(d.iterdir()) and not args.overwrite:
-            raise InputError(
-                f"report folder {args.out} exists and is not empty; choose another --out or"
-                " pass --overwrite",
-                where="--out",
-            )
-        return d
+        check_output_dir(args.out, what="--out", overwrite=args.overwrite)
+        return Path(args.out)
+    check_output_dir(spec.output, what=f"{cfg_path}: fit.output", overwrite=True)
     stem = Path(spec.output) / "diagnose"
     d, i = stem, 2
     while d.exists():
@@ -82,7 +77,9 @@ def run(args) -> int:
     spec = parse_fit_spec(cfg, dataset_override=args.data)
     if args.fitted is not None and not Path(args.fitted).is_file():
         raise InputError("no such file (expected a fitted.json)", where=args.fitted)
-    outdir = _check_out(args, spec)
+    if args.fitted is not None:
+        D.fitted_values(args.fitted, spec)  # checked before any work
+    outdir = _check_out(args, spec, cfg.path)
     only = None
     if args.only:
         names = [n.strip() for n in args.only.split(",") if n.strip()]
@@ -95,16 +92,20 @@ def run(args) -> int:
             )
         only = names
     ds = load_dataset(spec.dataset)
+    check_dataset(cfg, spec, ds, lambda m: print(m, file=sys.stderr, flush=True))
     kind = "SYNTHETIC" if ds.synthetic else "measured/digitised"
     log(f"dataset {ds.name} ({kind}, {len(ds.runs)} runs) -> report in {outdir}")
     doc = D.diagnose(cfg, spec, ds, fitted=args.fitted, log=log, opts=opts, only=only)
     arrays = doc.pop("_arrays")
-    outdir.mkdir(parents=True, exist_ok=True)
-    if not args.no_figures:
-        doc["figures"] = figures(outdir, doc, arrays)
-    doc = clean(doc)
-    (outdir / "diagnosis.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
-    (outdir / "report.md").write_text(report_md(doc), encoding="utf-8")
+    made = made_dirs(outdir)
+    try:
+        if not args.no_figures:
+            doc["figures"] = figures(outdir, doc, arrays)
+        doc = clean(doc)
+        atomic_write(outdir / "diagnosis.json", json.dumps(doc, indent=2, allow_nan=False) + "\n")
+        atomic_write(outdir / "report.md", report_md(doc))
+    finally:
+        remove_empty(made)
     if args.json:
         json.dump(doc, sys.stdout, indent=2, allow_nan=False)
         sys.stdout.write("\n")
@@ -136,21 +137,39 @@ VERDICT_TEXT = {
 
 
 def verdict_text(doc) -> str:
-    """The verdict in words; for `unexplained`, how far the best valid refit got."""
+    """The verdict in words; for `unexplained`, how far the effects added one after another
+    (or, with none, the best valid refit) got; a baseline that ended at its bounds or
+    ill-conditioned is said first."""
     v = doc["verdict"]
-    text = VERDICT_TEXT[v].format(chosen=", ".join(doc["chosen"]))
+    text = VERDICT_TEXT[v].format(chosen=" + ".join(doc["chosen"]))
     if v == "unexplained":
+        need = doc["thresholds"]["explained_fraction"]
+        effects = doc.get("effects") or []
         part = [e for e in doc["ranking"] if e.get("refitted") and e.get("valid")
                 and (e.get("explained_fraction") or 0.0) > 0.0]
-        if part:
+        if effects:
+            names = " + ".join(e["effect"] for e in effects)
+            text += (
+                f" in full: {names}, added one after another, remove"
+                f" {100 * effects[-1]['explained_fraction']:.0f} % of the excess held-out power"
+                f" ({100 * need:.0f} % needed); the rest may be an effect outside the catalogue"
+            )
+        elif part:
             best = max(part, key=lambda e: e["explained_fraction"])
-            need = doc["thresholds"]["explained_fraction"]
             text += (
                 f" in full: the best, {best['effect']}, removes"
                 f" {100 * best['explained_fraction']:.0f} % of the excess held-out power"
                 f" ({100 * need:.0f} % needed); the rest may be a second effect or one outside"
                 " the catalogue"
             )
+    b = doc.get("baseline") or {}
+    if b.get("at_bounds") or b.get("ill_conditioned"):
+        how = (f"ended at the bounds of {', '.join(b['at_bounds'])}" if b.get("at_bounds")
+               else "is ill-conditioned")
+        text = (
+            f"the baseline fit {how}: the lumped model misses the fit band by"
+            f" {b['gap_fit_runs']:.3f} (relative gap on the fitted runs); " + text
+        )
     return text
 
 
@@ -298,6 +317,28 @@ def report_md(doc) -> str:
             f" | {_f(e.get('explained_fraction'), '.2f')}"
             f" | {_f(e.get('penalised_improvement'), '.0f')} | {fitted or '-'} |"
         )
+    if doc.get("effects"):
+        L += [
+            "",
+            "### Effects added one after another",
+            "",
+            "Each step re-runs the score test at the model with the effects before it and"
+            " refits the leading candidates jointly with them; an effect is added while the"
+            " held-out runs confirm it (docs/diagnose.md).",
+            "",
+            "| step | effect | share of the excess | explained (all so far) | held-out gap after"
+            " | fitted |",
+            "| --- | --- | --- | --- | --- | --- |",
+        ]
+        for e in doc["effects"]:
+            fitted = "; ".join(
+                f"{k} = {val['value']:.4g} {val['unit']}"
+                for leaves in e["fitted"].values() for k, val in leaves.items()
+            )
+            L.append(
+                f"| {e['step']} | {e['effect']} | {e['share_of_excess']:.2f}"
+                f" | {e['explained_fraction']:.2f} | {e['heldout_gap_after']:.4f} | {fitted} |"
+            )
     L += ["", "## How far: the held-out gap before and after", ""]
     h = doc["heldout"]
     if h["by_band_before"] is None:
@@ -306,7 +347,8 @@ def report_md(doc) -> str:
         L += ["Before (baseline refitted on the training runs):", ""]
         L += _band_table(h["by_band_before"])
         if h["by_band_after"] is not None:
-            L += ["", f"After (with {', '.join(doc['chosen'])}):", ""]
+            names = ", ".join(e["effect"] for e in doc.get("effects") or [])
+            L += ["", f"After (with {names}):", ""]
             L += _band_table(h["by_band_after"])
         L += ["", "| run | channel | gap before | gap after |", "| --- | --- | --- | --- |"]
         for rid, d in h["per_run_before"].items():

@@ -13,8 +13,8 @@ drift. None of these is physics, and none may be read as model error:
   channel), estimated per run and channel on the recorded traces by least squares together
   with the run's harmonics of f / 2 near the line and up to 4 f and a cubic trend, kept when
   significant against the local noise level, and removed from the data before anything else.
-- `residual_drift`: slow drift, a line in time per run and channel through the baseline's
-  residual on the run's windows (a slow physical motion is in the model, so not there),
+- `residual_drift`: slow drift, a quadratic in time per run and channel through the
+  baseline's residual on the run's windows (a slow physical motion is in the model, so not there),
   removed and the baseline refitted.
 """
 
@@ -213,9 +213,11 @@ def refine_line(runs_t, runs_x, runs_f, fl, rate):
 
 
 def _chi2_sf(x, k):
-    """P(chi2_k > x), Wilson-Hilferty (exact enough for the thresholds used here)."""
+    """P(chi2_k > x): exact for k = 1, 2; Wilson-Hilferty otherwise."""
     if x <= 0:
         return 1.0
+    if k == 1:
+        return math.erfc(math.sqrt(x / 2.0))
     if k == 2:
         return math.exp(-x / 2.0)
     z = ((x / k) ** (1.0 / 3.0) - (1.0 - 2.0 / (9.0 * k))) / math.sqrt(2.0 / (9.0 * k))
@@ -307,12 +309,13 @@ def _long_run_factor(series, lags=20):
 
 
 def residual_drift(W, model_ch, run_spans, *, sigma_m, alpha=0.01):
-    """Slow drift: per run and channel, a line in absolute time through the baseline's
+    """Slow drift: per run and channel, a quadratic in absolute time through the baseline's
     residual on all the run's windows (a drift in the data is the negative of one in the
-    residual; what the model reproduces, a slow physical motion, is not in the residual),
-    tested against its standard error (long-run variance of the residual: correlated
-    residuals count for less) at `alpha` / (runs x channels), and kept only when it moves
-    the channel by more than its sensor noise over the run.
+    residual; what the model reproduces, a slow physical motion, is not in the residual;
+    each window's mean and slope both inform it), its slope and curvature tested together
+    against their covariance (from the residual's long-run variance: correlated residuals
+    count for less) at `alpha` / (runs x channels), and kept only when it moves the channel
+    by more than its sensor noise over the run. A linear drift only, with a single window.
 
     Arguments:
         W: the WindowSet; model_ch: channel -> (K, n) model traces.
@@ -320,47 +323,49 @@ def residual_drift(W, model_ch, run_spans, *, sigma_m, alpha=0.01):
         sigma_m: channel -> the sensor noise sd, m.
 
     Returns:
-        (entries, corrections): as `find_lines` (the corrections are lines in absolute time
-        through the run's mid-time, so each run's mean is kept).
+        (entries, corrections): as `find_lines`; a correction is (coefficients of s, s^2 - 1/3
+        with s = (t - mid) / half-span, the mid-time, the half-span), zero-mean over the run.
     """
     entries, corr = [], {}
     n_tests = max(len(W.run_ids) * len(W.channels), 1)
     for ri, rid in enumerate(W.run_ids):
         t0, t1 = run_spans[rid]
-        tm = 0.5 * (t0 + t1)
+        tm, half = 0.5 * (t0 + t1), max(0.5 * (t1 - t0), 1e-9)
         sel = np.flatnonzero(W.run == ri)
+        deg = 2 if sel.size >= 2 else 1
         for ci, c in enumerate(W.channels):
-            tt, rr, pieces = [], [], []
+            tt, pieces = [], []
             for k in sel:
                 m = W.mask[k, ci] > 0
-                if m.sum() < 8:
-                    continue
-                tt.append(W.t[k][m])
-                rr.append(model_ch[c][k][m] - W.target[k, ci][m])
-                pieces.append(rr[-1])
+                if m.sum() >= 8:
+                    tt.append(W.t[k][m])
+                    pieces.append(model_ch[c][k][m] - W.target[k, ci][m])
             if not tt:
                 continue
-            t, r = np.concatenate(tt), np.concatenate(rr)
-            s = t - tm
-            X = np.stack([np.ones_like(s), s], axis=1)
+            s = (np.concatenate(tt) - tm) / half
+            r = np.concatenate(pieces)
+            X = np.stack([np.ones_like(s), s, s * s - 1.0 / 3.0][: deg + 1], axis=1)
             coef = lsq(X, r)
             res = r - X @ coef
-            var = float(res @ res) / max(r.size - 2, 1) * _long_run_factor(pieces)
-            se = math.sqrt(var * np.linalg.inv(X.T @ X)[1, 1])
-            z = coef[1] / max(se, 1e-300)
-            p = math.erfc(abs(z) / math.sqrt(2.0))
-            drift = -coef[1]  # in the data
-            if p > alpha / n_tests or abs(drift) * (t1 - t0) <= sigma_m.get(c, 0.0):
+            var = float(res @ res) / max(r.size - deg - 1, 1) * _long_run_factor(pieces)
+            C = np.linalg.inv(X.T @ X)[1:, 1:] * var
+            b = coef[1:]
+            stat = float(b @ np.linalg.solve(C, b))
+            p = _chi2_sf(stat, deg)
+            grid = np.linspace(-1.0, 1.0, 101)
+            shape = np.stack([grid, grid * grid - 1.0 / 3.0][:deg], axis=1) @ -b
+            size = float(np.ptp(shape))  # in the data over the run
+            if p > alpha / n_tests or size <= sigma_m.get(c, 0.0):
                 continue
-            corr[rid, c] = (drift, tm)
+            corr[rid, c] = (-b, tm, half)
             entries.append({
                 "kind": "artefact",
                 "what": "drift",
                 "frequency_hz": None,
                 "channel": c,
                 "run": rid,
-                "amplitude_m": float(abs(drift) * (t1 - t0)),
-                "rate_m_s": float(drift),
+                "amplitude_m": size,
+                "rate_m_s": float(-b[0] / half),
                 "p_value": p,
             })
     return entries, corr
@@ -369,8 +374,9 @@ def residual_drift(W, model_ch, run_spans, *, sigma_m, alpha=0.01):
 def drift_series(ds, corr):
     """The drift corrections of `residual_drift` as series on each run's samples."""
     out = {}
-    for (rid, c), (slope, tm) in corr.items():
-        out[rid, c] = slope * (ds.run(rid).t_s - tm)
+    for (rid, c), (b, tm, half) in corr.items():
+        s = (ds.run(rid).t_s - tm) / half
+        out[rid, c] = np.stack([s, s * s - 1.0 / 3.0][: b.size], axis=1) @ b
     return out
 
 

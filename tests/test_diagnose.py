@@ -21,19 +21,20 @@ FREQS = (5.0, 9.0, 13.0, 16.0)
 NOISE_M = 1.5e-5
 
 
-def _dataset(root: Path, effects=(), seed=0) -> Path:
+def _dataset(root: Path, effects=(), seed=0, height=2.0, amplitude=0.0015, model=None,
+             ram_noise=NOISE_M) -> Path:
     """Four short model-made runs (ideal sine ram slightly off the nominal frequency, white
     noise on every channel, the ram's included), written in the contract format."""
-    model = pj.load_config("bs129.yaml").model
+    model = pj.load_config("bs129.yaml").model if model is None else model
     rng = np.random.default_rng(seed)
     f = np.asarray(FREQS) + rng.uniform(-0.1, 0.1, len(FREQS))
     ph = rng.uniform(0, 2 * np.pi, len(FREQS))
     sim = pj.sweep(
         model,
         frequencies=f,
-        amplitudes=0.0015,
+        amplitudes=amplitude,
         phases=ph,
-        height=2.0,
+        height=height,
         duration=2.4,
         sample_rate=200.0,
         effects=effects,
@@ -42,7 +43,8 @@ def _dataset(root: Path, effects=(), seed=0) -> Path:
     runs = []
     for i, fn in enumerate(FREQS):
         ch = {
-            c: np.asarray(sim.channels[c][i]) + rng.normal(0, NOISE_M, t.shape)
+            c: np.asarray(sim.channels[c][i])
+            + rng.normal(0, NOISE_M if c != "ram_m" else ram_noise, t.shape)
             for c in ("ram_m", "head_rel_m", "frame_m")
         }
         runs.append(dict(id=f"f{int(fn):02d}", frequency_hz=fn, t_s=t, channels=ch))
@@ -53,7 +55,7 @@ def _dataset(root: Path, effects=(), seed=0) -> Path:
         description="model-made test data",
         synthetic=True,
         provenance="tests/test_diagnose.py",
-        operating_height_m=2.0,
+        operating_height_m=height,
     )
 
 
@@ -135,8 +137,15 @@ def test_command_json_end_to_end(null_case, tmp_path, capsys):
     assert rc == 0, captured.err
     doc = json.loads(captured.out)  # stdout holds the one document and nothing else
     for key in ("verdict", "where", "ranking", "chosen", "heldout_gap_before",
-                "heldout_gap_after"):
+                "heldout_gap_after", "effects", "steps"):
         assert key in doc
+    assert isinstance(doc["effects"], list) and isinstance(doc["steps"], list)
+    if doc["verdict"] == "explained":
+        assert doc["chosen"] == [e["effect"] for e in doc["effects"]]
+    for e in doc["effects"]:
+        assert {"effect", "share_of_excess", "heldout_gap_after"} <= set(e)
+    b = doc["baseline"]
+    assert {"at_bounds", "ill_conditioned", "gap_fit_runs"} <= set(b)
     assert doc["verdict"] in ("explained", "unexplained", "no_significant_gap")
     assert {e["effect"] for e in doc["ranking"]} == set(E.NAMES)
     for e in doc["ranking"]:
@@ -222,22 +231,64 @@ def test_statistics_helpers():
 
 
 def test_verdict_rule():
-    link = {"effect": "link_mode", "refitted": True, "valid": True,
+    link = {"effect": "link_mode", "refitted": True, "valid": True, "margin_ok": True,
             "penalised_improvement": 900.0, "explained_fraction": 0.95}
     weak = dict(link, effect="ram_delay", penalised_improvement=50.0, explained_fraction=0.5)
     invalid = dict(link, effect="head_mode", valid=False, penalised_improvement=5000.0)
     ranking = [weak, invalid, link]
+    # one step of the sequential selection: the valid refit with the largest penalised
+    # improvement, if it clears the noise margin
+    assert D.select_effect(ranking) is link
+    assert D.select_effect([weak, invalid]) is weak
+    assert D.select_effect([invalid, dict(link, margin_ok=False)]) is None
+    assert D.select_effect([dict(link, penalised_improvement=-1.0)]) is None
+    assert D.select_effect([dict(link, refitted=False)]) is None
     # nothing flagged: no refit needed
     assert D.decide(True, False, False, False, [], 0.9) == ("no_significant_gap", [])
     # flagged by the scores or by the noise tests, but the held-out runs do not confirm it
-    assert D.decide(True, True, True, False, ranking, 0.9) == ("no_significant_gap", [])
-    assert D.decide(False, False, True, False, ranking, 0.9) == ("no_significant_gap", [])
-    # confirmed: the valid refit with the largest penalised improvement decides
-    assert D.decide(False, True, True, True, ranking, 0.9) == ("explained", ["link_mode"])
-    assert D.decide(False, True, True, True, ranking, 0.96) == ("unexplained", [])
-    assert D.decide(False, True, True, True, [weak, invalid], 0.9) == ("unexplained", [])
+    assert D.decide(True, True, True, False, [link], 0.9) == ("no_significant_gap", [])
+    assert D.decide(False, False, True, False, [link], 0.9) == ("no_significant_gap", [])
+    # confirmed: the combination of the effects added one after another decides
+    assert D.decide(False, True, True, True, [link], 0.9) == ("explained", ["link_mode"])
+    assert D.decide(False, True, True, True, [link], 0.96) == ("unexplained", [])
+    first = dict(link, explained_fraction=0.88)
+    second = dict(weak, effect="stop_element", explained_fraction=0.97)
+    assert D.decide(False, True, True, True, [first], 0.9) == ("unexplained", [])
+    assert D.decide(False, True, True, True, [first, second], 0.9) == (
+        "explained", ["link_mode", "stop_element"])
+    assert D.decide(False, True, True, True, [], 0.9) == ("unexplained", [])
     # noise tests failed and nothing could be judged on held-out runs
     assert D.decide(False, False, False, False, [], 0.9) == ("unexplained", [])
+
+
+def test_step_entry_shares_and_margin():
+    """A step's entry: share of the baseline's excess it removes, the combination's
+    explained fraction, penalised improvement against the model before it, and the margin
+    against the noise floor."""
+    from types import SimpleNamespace as NS
+
+    cand = E.Candidate("ram_delay", "t", "p", E.Leaf("effects[{i}].x", "d", "s", 0.0, 1e-3,
+                                                          1.0, True))
+    col = {"score": 50.0, "p_value": 1e-9, "significant": True, "critical": 10.0,
+           "admissible": True, "grid_value": None, "one_step_value": 0.1}
+    W = NS(n_windows=2, run_ids=("a",), run=np.zeros(2, int), target=np.ones((2, 2, 5)))
+    key = "effects[0].x"
+    before = NS(rss=300.0, gap=0.3)
+    prev = NS(rss=150.0, gap=0.2)
+    o = NS(rss=110.0, gap=0.1, n=1000, params={key: 0.5}, keymap={
+        "ram_delay": (((cand.amplitude, key),), None)}, by_band={}, V=None)
+    spec = NS(parameters=())
+    opts = {"step_margin": 0.1}
+    e = D._entry([cand], cand, col, o, prev, before, 100.0, W, {"a": 5.0}, spec, opts)
+    assert e["explained_fraction"] == pytest.approx((200 - 10) / 200)
+    assert e["share_of_excess"] == pytest.approx((50 - 10) / 200)
+    assert e["penalised_improvement"] == pytest.approx(1000 * math.log(150 / 110)
+                                                       - math.log(1000))
+    assert e["margin_ok"] and e["valid"]
+    # a drop below a tenth of the noise power is no evidence
+    o2 = NS(**{**vars(o), "rss": 145.0})
+    assert not D._entry([cand], cand, col, o2, prev, before, 100.0, W, {"a": 5.0}, spec,
+                        opts)["margin_ok"]
 
 
 def test_unexplained_verdict_says_how_far_the_best_refit_got():
@@ -269,3 +320,69 @@ def test_planted_effect_is_explained_end_to_end(planted_case):
     assert top["effect"] == "link_mode" and top["explained_fraction"] >= 0.9
     assert top["fitted"]["m_l"]["value"] == pytest.approx(3.0, rel=0.3)
     assert top["fitted"]["f_l"]["value"] == pytest.approx(14.0, rel=0.1)
+
+
+@pytest.mark.parametrize("height, amplitude", [(1.2, 0.003), (2.6, 0.0008)])
+def test_any_height_and_amplitude(tmp_path, height, amplitude):
+    """Nothing assumes 2.0 m or a given amplitude: at 1.2 m with 3 mm and at 2.6 m with
+    0.8 mm, the baseline fits, the noise model recovers the sensors' noise and a planted link
+    mode scores first (the catalogue's mass bounds and the bar's static load follow the
+    dataset's height)."""
+    data = _dataset(tmp_path / "data", effects=(E.LinkMode(3.0, 14.0, 0.05),), seed=4,
+                    height=height, amplitude=amplitude)
+    doc = _run_diagnose(_config(tmp_path, data), refit=False)
+    top = doc["ranking"][0]
+    assert top["effect"] == "link_mode" and top["significant"]
+    assert 10.0 <= top["best_grid_hz"] <= 20.0
+    for e in doc["gap_map"]:
+        assert e["noise_m"]["sensor"] == pytest.approx(NOISE_M, rel=0.3)
+    model = pj.load_config("bs129.yaml").model
+    cands = E.catalogue(model, height=height, grid=(9.0, 14.0))
+    ref = E.catalogue(model, height=2.0, grid=(9.0, 14.0))
+    assert E.by_name(cands, "link_mode").amplitude.hi != E.by_name(ref, "link_mode").amplitude.hi
+    assert E.by_name(cands, "bar_flex").bank().height == height
+
+
+def test_baseline_at_its_bounds_goes_on_and_says_so(tmp_path):
+    """A lumped model that cannot reach the data (here: K_f bounded away from the truth)
+    ends at a bound; the diagnosis goes on from there and its verdict says so first."""
+    import equinox as eqx
+
+    from fit._diagnose_cmd import verdict_text
+
+    model = eqx.tree_at(lambda m: m.rig.Kf, pj.load_config("bs129.yaml").model, 35000.0)
+    data = _dataset(tmp_path / "data", seed=5, model=model)
+    cfg = _config(tmp_path, data)
+    doc = yaml.safe_load(cfg.read_text())
+    doc["fit"]["parameters"]["rig.K_f"] = {"bounds": [55000.0, 70000.0]}
+    cfg.write_text(yaml.safe_dump(doc, sort_keys=False))
+    out = _run_diagnose(cfg, refit=False)
+    b = out["baseline"]
+    assert "K_f" in b["at_bounds"] and b["gap_fit_runs"] > 0
+    assert out["verdict"] == "unexplained"
+    # the parameters at their bounds are named (others than K_f may join it there)
+    text = verdict_text(out)
+    assert text.startswith("the baseline fit ended at the bounds of ")
+    assert "K_f" in text.split(":")[0] and "the lumped model misses the fit band by" in text
+
+
+@pytest.mark.slow
+def test_sequential_selection_finds_a_planted_pair(tmp_path):
+    """A link mode and a ram delay planted together: the first step takes one, the score
+    test at the augmented model finds the other, the joint refit confirms it on the held-out
+    runs, and the combination explains the gap; each step's share and gap are reported."""
+    effects = (E.LinkMode(3.0, 14.0, 0.05), E.RamDelay(E.DELAY_OFFSET_S + 0.002))
+    data = _dataset(tmp_path / "data", effects=effects, seed=6)
+    doc = _run_diagnose(_config(tmp_path, data))
+    names = [e["effect"] for e in doc["effects"]]
+    assert set(names[:2]) == {"link_mode", "ram_delay"}, names
+    assert doc["verdict"] == "explained" and doc["chosen"] == names
+    gaps = [doc["heldout_gap_before"]] + [e["heldout_gap_after"] for e in doc["effects"]]
+    assert all(b > a for b, a in zip(gaps, gaps[1:]))
+    assert doc["heldout_gap_after"] == gaps[-1]
+    shares = [e["share_of_excess"] for e in doc["effects"]]
+    assert sum(shares) == pytest.approx(doc["effects"][-1]["explained_fraction"])
+    assert doc["effects"][-1]["explained_fraction"] >= 0.9
+    fitted = doc["effects"][-1]["fitted"]
+    assert fitted["ram_delay"]["delay"]["value"] == pytest.approx(0.002, rel=0.25)
+    assert fitted["link_mode"]["f_l"]["value"] == pytest.approx(14.0, rel=0.1)

@@ -124,6 +124,17 @@ def _windows(rng, drift_rate, n_runs=3, per_run=3, n=126):
     return W, model, spans
 
 
+class _FakeRuns:
+    """What `drift_series` reads of a dataset: each run's sample times."""
+
+    def __init__(self, t):
+        self.t = t
+
+    def run(self, rid):
+        return pj.Run(id=rid, file=None, frequency_hz=1.0, amplitude_m=None, t_s=self.t,
+                      channels={})
+
+
 def test_drift_found_in_its_run_only():
     rng = np.random.default_rng(5)
     W, model, spans = _windows(rng, 2e-5)  # 90 um over the run's 4.5 s
@@ -133,9 +144,12 @@ def test_drift_found_in_its_run_only():
         ("drift", "head_rel_m", "r1")
     ]
     assert entries[0]["rate_m_s"] == pytest.approx(2e-5, rel=0.1)
-    assert entries[0]["amplitude_m"] == pytest.approx(9e-5, rel=0.1)
-    slope, tm = corr["r1", "head_rel_m"]
-    assert tm == pytest.approx(2.25)
+    assert entries[0]["amplitude_m"] == pytest.approx(9e-5, rel=0.15)
+    b, tm, half = corr["r1", "head_rel_m"]
+    assert tm == pytest.approx(2.25) and half == pytest.approx(2.25)
+    ds_t = np.linspace(0.0, 4.5, 46)
+    got = N.drift_series(_FakeRuns(ds_t), corr)["r1", "head_rel_m"]
+    assert np.max(np.abs(got - 2e-5 * (ds_t - 2.25))) < 1e-5
     # none in white noise alone
     W0, model0, _ = _windows(np.random.default_rng(6), 0.0)
     assert N.residual_drift(W0, model0, spans, sigma_m=sigma) == ([], {})
