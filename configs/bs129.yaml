@@ -74,6 +74,9 @@ fit:
     per_run: 6
     skip_s: 1.0
   channels: [frame_m, head_rel_m]
+  ram_smoothing: auto                  # the recorded ram smoothed before it drives the model:
+                                       # auto | periodic | local | none (docs/diagnose.md)
+  start_offsets: true                  # fit offsets of each window's measured start positions
   bands_hz: [5.5, 13.5]                # gap reported for < 5.5 Hz, 5.5-13.5 Hz, > 13.5 Hz
   optimiser:
     max_iterations: 40

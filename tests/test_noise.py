@@ -161,3 +161,28 @@ def test_line_on_a_harmonic_is_not_separable():
     assert N._separable(13.1, 50.0, 4.5)
     assert math.isclose(N.line_frequencies(250.0)[0], 50.0)
     assert N.line_frequencies(250.0) == [50.0, 100.0, 60.0]
+
+
+@pytest.mark.slow
+def test_artefact_only_dataset_has_no_physical_attribution(tmp_path):
+    """Nothing withheld, recorded through an anti-alias filter at a quarter of the rate, a
+    14-bit A/D and 20 um of 50 Hz pickup on every channel (`benchmarks/recorder.py`): the
+    pickup is reported as an artefact, the coloured noise passes the noise tests, and no
+    physical effect is named."""
+    from benchmarks import diagnose as bd
+    from benchmarks.recorder import CASES, make_recorded
+    from fit import _diagnose as D
+    from fit._spec import parse_fit_spec
+
+    data = make_recorded(CASES["aaf0.25-14bit-mains50"], tmp_path / "data", 1)
+    cfg = pj.load_config(bd.config_for(data, tmp_path))
+    spec = parse_fit_spec(cfg)
+    doc = D.diagnose(cfg, spec, pj.load_dataset(spec.dataset), opts=D.parse_options(cfg),
+                     log=lambda m: None)
+    assert doc["verdict"] == "no_significant_gap" and doc["chosen"] == []
+    assert doc["noise"]["run_channels_with_model_error"] == 0
+    lines = [e for e in doc["where"] if e["kind"] == "artefact"]
+    assert {e["channel"] for e in lines} == {"frame_m", "head_rel_m", "ram_m"}
+    assert all(e["frequency_hz"] == pytest.approx(50.0, abs=0.1) for e in lines)
+    assert all(e["amplitude_m"] == pytest.approx(2e-5, rel=0.15) for e in lines)
+    assert not [e for e in doc["where"] if e["kind"] == "model_error"]
