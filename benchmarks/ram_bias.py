@@ -3,7 +3,8 @@
     python -m benchmarks.ram_bias [--ram-noise 5e-6 1e-5] [--seeds 77 101 ... 107]
                                   [--variants before after] [--jobs 2] [--json FILE]
 
-Null datasets (no withheld effect) of `benchmarks/diagnose.py`'s maker, with the ram
+Null datasets (no withheld effect) of the benchmark's null-case maker
+(`benchmarks/nullcase.py`), with the ram
 sensor's noise set to each `--ram-noise` (head 15 um, frame 20 um as there), are fitted with
 the benchmark's fit configuration (4 runs, 2 windows of 0.5 s each) once per variant:
 `before` (`fit.ram_smoothing: none`, `fit.start_offsets: false`: the fit as it was) and
@@ -38,15 +39,14 @@ VARIANTS = {
 
 
 def run_one(job) -> dict:
-    from benchmarks import diagnose as bd
+    from benchmarks import nullcase as nc
     from fit._run import build_problem, parameter_table, prepare, run_lm, short_name
     from fit._spec import parse_fit_spec
 
-    bd.NOISE_M = dict(bd.NOISE_M, ram_m=job["ram_noise"])
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        bd.make_dataset(dict(kind="null", value=0.0, level=0, seed=job["seed"]), tmp / "data")
-        p = bd.config_for(tmp / "data", tmp)
+        nc.make_null(tmp / "data", job["seed"], {"ram_m": job["ram_noise"]})
+        p = nc.config_for(tmp / "data", tmp)
         doc = yaml.safe_load(p.read_text())
         doc["fit"]["ram_smoothing"], doc["fit"]["start_offsets"] = VARIANTS[job["variant"]]
         p.write_text(yaml.safe_dump(doc, sort_keys=False))

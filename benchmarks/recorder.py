@@ -2,15 +2,16 @@
 
     python -m benchmarks.recorder [--cases NAME ...] [--seed N] [--jobs 2] [--json FILE]
 
-Each case is `benchmarks/diagnose.py`'s null case (the rig of `configs/bs129.yaml`, 7 runs of
-4.5 s at 250 Hz, distorted ram off nominal frequency) recorded through this file's own
-recorder instead of white noise: sensor noise added before an anti-alias filter (Butterworth,
-causal, so a phase lag common to all channels), decimation, optional 50 or 60 Hz pickup and
-slow drift, then an A/D converter's quantisation. No physical effect is withheld, so
-`python -m fit diagnose` must find no physical effect (`chosen` empty; the verdict
-`no_significant_gap`), whatever the artefacts. Prints each case's verdict, what the score
-test flagged, the residual variance ratio, the run-channels failing the noise tests and the
-artefacts reported in `where`. Results are in benchmarks/README_diagnose.md.
+Each case is the withheld-effect benchmark's null case (`benchmarks/nullcase.py`: the rig of
+`configs/bs129.yaml`, 7 runs of 4.5 s at 250 Hz, distorted ram off nominal frequency) recorded
+through this file's own recorder instead of white noise: sensor noise added before an
+anti-alias filter (Butterworth, causal, so a phase lag common to all channels), decimation,
+optional 50 or 60 Hz pickup and slow drift, then an A/D converter's quantisation. No
+physical effect is withheld, so `python -m fit diagnose` must find no physical effect
+(`chosen` empty; the verdict `no_significant_gap`), whatever the artefacts. Prints each
+case's verdict, what the score test flagged, the residual variance ratio, the run-channels
+failing the noise tests and the artefacts reported in `where`. Results are in
+benchmarks/README_diagnose.md.
 """
 
 from __future__ import annotations
@@ -24,13 +25,11 @@ import tempfile
 import time
 from pathlib import Path
 
-import equinox as eqx
-import jax.numpy as jnp
 import numpy as np
 
 import pantojax as pj
+from benchmarks import nullcase as nc
 
-ROOT = Path(__file__).resolve().parent.parent
 RANGE_M = {"ram_m": 0.05, "head_rel_m": 0.05, "frame_m": 0.10}  # A/D full scale
 
 # name -> recorder settings: anti-alias cutoff as a fraction of the recording rate (None: no
@@ -74,33 +73,15 @@ def lfilter(b, a, x):
 
 def make_recorded(case: dict, folder: Path, seed: int) -> Path:
     """Write one artefact-only dataset (the settings of a `CASES` entry) to `folder`."""
-    from benchmarks import diagnose as bd
-
     rng = np.random.default_rng(seed)
-    model = pj.load_config(ROOT / "configs" / "bs129.yaml").model
-    n = len(bd.FREQS)
-    f = np.asarray(bd.FREQS) + rng.uniform(-0.15, 0.15, n)
-    h2 = rng.uniform(0.02, 0.08, n)
-    cols = [np.full(n, bd.AMPLITUDE_M), f, h2, rng.uniform(-np.pi, np.pi, n), 0.6 * h2,
-            rng.uniform(-np.pi, np.pi, n), rng.uniform(-np.pi, np.pi, n)]
-
-    def build(*c):
-        return pj.make_field(model, pj.RamLoad(bd.Command(*c)), bd.HEIGHT, ())
-
-    fields = eqx.filter_vmap(build)(*[jnp.asarray(c) for c in cols])
-    ts = np.arange(int(round((bd.LEAD_S + bd.DURATION_S) * bd.SIM_RATE_HZ)) + 1) / bd.SIM_RATE_HZ
-    sim = pj.simulate_batch(fields, ts=ts, options=pj.SolverOptions(max_steps=2_000_000),
-                            names=[f"{x:g} Hz" for x in bd.FREQS])
-    step = int(round(bd.SIM_RATE_HZ / bd.RATE_HZ))
-    idx = int(round(bd.LEAD_S * bd.SIM_RATE_HZ)) + step * np.arange(
-        int(bd.DURATION_S * bd.RATE_HZ) + 1)
-    t = np.round(np.arange(idx.size) / bd.RATE_HZ, 6)
+    ch, idx, t, _f = nc.simulate(rng)
+    n = len(nc.FREQS)
     rec = {}
-    for c, sd in bd.NOISE_M.items():
-        x = np.asarray(sim.channels[c])
+    for c, sd in nc.NOISE_M.items():
+        x = ch[c]
         noise = rng.normal(size=x.shape)
         if case.get("aaf"):
-            b, a = butter_lowpass(case["aaf"] * bd.RATE_HZ, bd.SIM_RATE_HZ)
+            b, a = butter_lowpass(case["aaf"] * nc.RATE_HZ, nc.SIM_RATE_HZ)
             x = lfilter(b, a, x)
             noise = lfilter(b, a, noise)
         noise = noise[:, idx]
@@ -121,16 +102,10 @@ def make_recorded(case: dict, folder: Path, seed: int) -> Path:
     for c, full in RANGE_M.items():
         lsb = full / 2 ** case.get("bits", 16)
         rec[c] = np.round(rec[c] / lsb) * lsb
-    runs = [dict(id=f"r{i}", frequency_hz=fn, actual_frequency_hz=round(float(f[i]), 4),
-                 amplitude_m=bd.AMPLITUDE_M, t_s=t, channels={c: rec[c][i] for c in rec})
-            for i, fn in enumerate(bd.FREQS)]
-    return pj.write_dataset(folder, "recorder-artefacts", runs,
-                            description="artefact-only case (nothing withheld)", synthetic=True,
-                            provenance="benchmarks/recorder.py", operating_height_m=bd.HEIGHT)
+    return nc.write(folder, "recorder-artefacts", rec, t, _f, "benchmarks/recorder.py")
 
 
 def run_case(job) -> dict:
-    from benchmarks import diagnose as bd
     from fit import _diagnose as D
     from fit._spec import parse_fit_spec
 
@@ -138,7 +113,7 @@ def run_case(job) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         data = make_recorded(CASES[job["case"]], tmp / "data", job["seed"])
-        cfg = pj.load_config(bd.config_for(data, tmp))
+        cfg = pj.load_config(nc.config_for(data, tmp))
         spec = parse_fit_spec(cfg)
         doc = D.diagnose(cfg, spec, pj.load_dataset(spec.dataset), opts=D.parse_options(cfg),
                          log=lambda m: None)

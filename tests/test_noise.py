@@ -169,13 +169,13 @@ def test_artefact_only_dataset_has_no_physical_attribution(tmp_path):
     14-bit A/D and 20 um of 50 Hz pickup on every channel (`benchmarks/recorder.py`): the
     pickup is reported as an artefact, the coloured noise passes the noise tests, and no
     physical effect is named."""
-    from benchmarks import diagnose as bd
+    from benchmarks.nullcase import config_for
     from benchmarks.recorder import CASES, make_recorded
     from fit import _diagnose as D
     from fit._spec import parse_fit_spec
 
     data = make_recorded(CASES["aaf0.25-14bit-mains50"], tmp_path / "data", 1)
-    cfg = pj.load_config(bd.config_for(data, tmp_path))
+    cfg = pj.load_config(config_for(data, tmp_path))
     spec = parse_fit_spec(cfg)
     doc = D.diagnose(cfg, spec, pj.load_dataset(spec.dataset), opts=D.parse_options(cfg),
                      log=lambda m: None)
