@@ -53,6 +53,7 @@ from ._run import (
     prepare,
     run_lm,
     short_name,
+    start_nuisance,
     total_gap,
     window_solver_options,
 )
@@ -620,7 +621,8 @@ def baseline_fit(cfg, prep, W_fit, options, *, fitted=None, log=print) -> Baseli
     log(f"baseline fit: {', '.join(short_name(k) for k in keys)} on {len(prep.fit_ids)} runs ...")
     start = np.asarray([spec.start[k] for k in keys])
     u0 = np.asarray(prob.from_params(jnp.asarray(start)))
-    state = LMState(u=u0, V=W_fit.rate0.copy(), lam=1e-2, iteration=0, cost=math.nan, history=[])
+    V0 = start_nuisance(W_fit, spec.start_offsets)
+    state = LMState(u=u0, V=V0, lam=1e-2, iteration=0, cost=math.nan, history=[])
     t0 = time.perf_counter()
     note = None
     try:
@@ -656,22 +658,25 @@ def baseline_fit(cfg, prep, W_fit, options, *, fitted=None, log=print) -> Baseli
 
 def refit_baseline(base: Baseline, W_fit, spec: FitSpec, log=print) -> Baseline:
     """The baseline refitted on (cleaned) windows, started from its fitted values (a baseline
-    read from a file stays as it was)."""
+    read from a file, or one whose refit fails, stays as it was)."""
     if base.source != "fitted":
         return base
     keys = spec.parameters
     start = np.asarray([base.values[k] for k in keys])
     try:
         res = run_lm(base.prob, start, W_fit, spec)
-    except FitFailed as e:
-        raise InputError(f"{e}; check the starting values and bounds", where="fit") from None
+    except (FitFailed, np.linalg.LinAlgError) as e:
+        log(f"  refit stopped ({e}); the baseline stays as it was")
+        return base
     p = np.asarray(base.prob.to_params(jnp.asarray(res.state.u)))
     log(f"  {res.reason} after {res.n_iterations} iterations ({res.seconds:.0f} s)")
-    # (what the first fit found about its bounds and conditioning is kept)
     return dataclasses.replace(
-        base, u=res.state.u, values={k: float(v) for k, v in zip(keys, p)},
-        iterations=base.iterations + res.n_iterations, seconds=base.seconds + res.seconds,
-    )  # fmt: skip
+        base,
+        u=res.state.u,
+        values={k: float(v) for k, v in zip(keys, p)},
+        iterations=base.iterations + res.n_iterations,
+        seconds=base.seconds + res.seconds,
+    )
 
 
 def fixed_model(prob, u):
@@ -1231,6 +1236,25 @@ def split_test(prep, ds, opts):
 # The whole diagnosis
 
 
+def remove_lines(ds, spec, freqs, opts):
+    """Mains lines (`fit._noise.find_lines`) in the fitted channels and the ram: the `where`
+    entries, and the dataset with them removed."""
+    channels = [c for c in (*spec.channels, "ram_m") if all(c in r.channels for r in ds.runs)]
+    entries, corr = _noise.find_lines(ds, freqs, channels=channels, alpha=opts["alpha_noise"])
+    return entries, _noise.clean_dataset(ds, corr)
+
+
+def remove_drift(ds, W, model_ch, noise: NoiseModel, scale, opts):
+    """Slow drift (`fit._noise.residual_drift`) at the baseline: the `where` entries, and the
+    dataset with it removed (unchanged when none)."""
+    spans = {r.id: (float(r.t_s[0]), float(r.t_s[-1])) for r in ds.runs}
+    sigma = {c: float(np.median(noise.sigma_out[:, ci])) / scale[ci]
+             for ci, c in enumerate(W.channels)}
+    entries, corr = _noise.residual_drift(W, model_ch, spans, sigma_m=sigma,
+                                          alpha=opts["alpha_noise"])
+    return entries, _noise.clean_dataset(ds, _noise.drift_series(ds, corr))
+
+
 def _entry(cands, cand, col, o, prev, before, noise_rss, W_test, freqs, spec, opts):
     """One ranking entry: the candidate's score and, when refitted (outcome `o`, with the
     effects chosen before it), how far it got against the model before it (`prev`) and
@@ -1297,25 +1321,6 @@ def select_effect(ranking):
         if e["refitted"] and e["valid"] and e["penalised_improvement"] > 0 and e["margin_ok"]
     ]
     return max(good, key=lambda e: e["penalised_improvement"]) if good else None
-
-
-def remove_lines(ds, spec, freqs, opts):
-    """Mains lines (`fit._noise.find_lines`) in the fitted channels and the ram: the `where`
-    entries, and the dataset with them removed."""
-    channels = [c for c in (*spec.channels, "ram_m") if all(c in r.channels for r in ds.runs)]
-    entries, corr = _noise.find_lines(ds, freqs, channels=channels, alpha=opts["alpha_noise"])
-    return entries, _noise.clean_dataset(ds, corr)
-
-
-def remove_drift(ds, W, model_ch, noise: NoiseModel, scale, opts):
-    """Slow drift (`fit._noise.residual_drift`) at the baseline: the `where` entries, and the
-    dataset with it removed (unchanged when none)."""
-    spans = {r.id: (float(r.t_s[0]), float(r.t_s[-1])) for r in ds.runs}
-    sigma = {c: float(np.median(noise.sigma_out[:, ci])) / scale[ci]
-             for ci, c in enumerate(W.channels)}
-    entries, corr = _noise.residual_drift(W, model_ch, spans, sigma_m=sigma,
-                                          alpha=opts["alpha_noise"])
-    return entries, _noise.clean_dataset(ds, _noise.drift_series(ds, corr))
 
 
 def decide(noise_ok, any_sig, judged, gap_on_test, effects, explained_fraction):

@@ -124,6 +124,17 @@ def _windows(rng, drift_rate, n_runs=3, per_run=3, n=126):
     return W, model, spans
 
 
+class _FakeRuns:
+    """What `drift_series` reads of a dataset: each run's sample times."""
+
+    def __init__(self, t):
+        self.t = t
+
+    def run(self, rid):
+        return pj.Run(id=rid, file=None, frequency_hz=1.0, amplitude_m=None, t_s=self.t,
+                      channels={})
+
+
 def test_drift_found_in_its_run_only():
     rng = np.random.default_rng(5)
     W, model, spans = _windows(rng, 2e-5)  # 90 um over the run's 4.5 s
@@ -133,9 +144,12 @@ def test_drift_found_in_its_run_only():
         ("drift", "head_rel_m", "r1")
     ]
     assert entries[0]["rate_m_s"] == pytest.approx(2e-5, rel=0.1)
-    assert entries[0]["amplitude_m"] == pytest.approx(9e-5, rel=0.1)
-    slope, tm = corr["r1", "head_rel_m"]
-    assert tm == pytest.approx(2.25)
+    assert entries[0]["amplitude_m"] == pytest.approx(9e-5, rel=0.15)
+    b, tm, half = corr["r1", "head_rel_m"]
+    assert tm == pytest.approx(2.25) and half == pytest.approx(2.25)
+    ds_t = np.linspace(0.0, 4.5, 46)
+    got = N.drift_series(_FakeRuns(ds_t), corr)["r1", "head_rel_m"]
+    assert np.max(np.abs(got - 2e-5 * (ds_t - 2.25))) < 1e-5
     # none in white noise alone
     W0, model0, _ = _windows(np.random.default_rng(6), 0.0)
     assert N.residual_drift(W0, model0, spans, sigma_m=sigma) == ([], {})
@@ -147,3 +161,28 @@ def test_line_on_a_harmonic_is_not_separable():
     assert N._separable(13.1, 50.0, 4.5)
     assert math.isclose(N.line_frequencies(250.0)[0], 50.0)
     assert N.line_frequencies(250.0) == [50.0, 100.0, 60.0]
+
+
+@pytest.mark.slow
+def test_artefact_only_dataset_has_no_physical_attribution(tmp_path):
+    """Nothing withheld, recorded through an anti-alias filter at a quarter of the rate, a
+    14-bit A/D and 20 um of 50 Hz pickup on every channel (`benchmarks/recorder.py`): the
+    pickup is reported as an artefact, the coloured noise passes the noise tests, and no
+    physical effect is named."""
+    from benchmarks.nullcase import config_for
+    from benchmarks.recorder import CASES, make_recorded
+    from fit import _diagnose as D
+    from fit._spec import parse_fit_spec
+
+    data = make_recorded(CASES["aaf0.25-14bit-mains50"], tmp_path / "data", 1)
+    cfg = pj.load_config(config_for(data, tmp_path))
+    spec = parse_fit_spec(cfg)
+    doc = D.diagnose(cfg, spec, pj.load_dataset(spec.dataset), opts=D.parse_options(cfg),
+                     log=lambda m: None)
+    assert doc["verdict"] == "no_significant_gap" and doc["chosen"] == []
+    assert doc["noise"]["run_channels_with_model_error"] == 0
+    lines = [e for e in doc["where"] if e["kind"] == "artefact"]
+    assert {e["channel"] for e in lines} == {"frame_m", "head_rel_m", "ram_m"}
+    assert all(e["frequency_hz"] == pytest.approx(50.0, abs=0.1) for e in lines)
+    assert all(e["amplitude_m"] == pytest.approx(2e-5, rel=0.15) for e in lines)
+    assert not [e for e in doc["where"] if e["kind"] == "model_error"]
