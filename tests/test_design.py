@@ -189,7 +189,9 @@ def test_in_hand_prediction_is_the_fits_gauss_newton_stderr():
     sigma = {c: np.sqrt(res.sigma2) / s for c, s in zip(spec.channels, prep.scale)}
     point = Point(dict(zip(spec.parameters, p)), sigma, {})
     dprob, du = design_problem(cfg, spec, point, height=prep.height)
-    info = run_information(dprob, du, res.state.V, prep.W_fit, (1e-5, 1e-5)).S.sum(0)
+    info = run_information(
+        dprob, du, res.state.V, prep.W_fit, (1e-5, 1e-5), offsets=spec.start_offsets
+    ).S.sum(0)
     se = np.sqrt(np.diag(np.linalg.inv(info))) * p
     np.testing.assert_allclose(se, [table[n]["stderr"] for n in names], rtol=1e-4)
 

@@ -140,6 +140,11 @@ class _Run:
     prep: object = None
     info_h: object = None  # Information of the data in hand's runs
 
+    @property
+    def nuisance(self) -> dict:
+        """The fit's nuisance, as the information must profile it."""
+        return {"offsets": bool(self.spec.start_offsets)}
+
 
 def _setup(args):
     """Every check before any simulation; then the design point and problem."""
@@ -178,7 +183,9 @@ def _informations(st: _Run, args, log) -> None:
             where="--amplitudes",
         )
     log(f"information of {len(st.sim.kept)} candidates ({st.sim.W.n_windows} windows) ...")
-    st.info_c = _checked(run_information, st.prob, st.u, st.sim.V, st.sim.W, st.start_sigma)
+    st.info_c = _checked(
+        run_information, st.prob, st.u, st.sim.V, st.sim.W, st.start_sigma, **st.nuisance
+    )
     st.cost = np.asarray([st.cands[i].duration_s for i in st.sim.kept])
     if st.cost.min() > args.budget_s:
         raise InputError(
@@ -186,7 +193,9 @@ def _informations(st: _Run, args, log) -> None:
         )
     log(f"data in hand: {st.ds.name} ...")
     st.prep = prepare(st.spec, st.ds)
-    st.info_h = _checked(in_hand_information, st.prob, st.u, st.prep.W_fit, st.start_sigma)
+    st.info_h = _checked(
+        in_hand_information, st.prob, st.u, st.prep.W_fit, st.start_sigma, **st.nuisance
+    )
 
 
 def run(args) -> int:
@@ -250,9 +259,9 @@ def run(args) -> int:
     return 0
 
 
-def _checked(fn, *a):
+def _checked(fn, *a, **kw):
     try:
-        return fn(*a)
+        return fn(*a, **kw)
     except RuntimeError as e:
         raise InputError(f"{e} at the design point; check the parameters", where="--fitted")
 

@@ -17,7 +17,9 @@ ignores and which, at the shipped noise, dominates the scatter of the fitted val
 (benchmarks/README_design.md). Each window's share of it is additive too,
 Q = sum_k (A~_k^T G_k) D (G_k^T A~_k) with A~_k = A_k profiled against that window's rates,
 and the fit's estimate then scatters with the sandwich covariance S^-1 (S + Q) S^-1.
-`Information` carries both S and Q.
+`Information` carries both S and Q. When the fit estimates those start offsets as nuisance
+too (`fit.start_offsets`, the default), they are profiled out with the rates instead: S is
+then the Schur complement against all four nuisance columns and Q is zero.
 
 The information is reported for log-parameters (relative errors), d log p / du being the
 fit's own bounded-log transform; log det is then the D-criterion up to a constant.
@@ -34,7 +36,7 @@ from pantojax import RamLoad, delta3, make_field, simulate_batch, trace
 
 from .._loss import linearize, make_problem, window_arrays
 from .._optimise import _blocks, _schur, fit_nuisance
-from .._run import window_solver_options
+from .._run import start_nuisance, window_solver_options
 from .._windows import WindowSet
 from ._candidates import SENSOR_RANGE_M
 
@@ -113,11 +115,14 @@ def start_noise_share(A, B, G, D, group, n_groups: int) -> np.ndarray:
     return out
 
 
-def run_information(prob, u, V, W: WindowSet, start_sigma_m) -> Information:
+def run_information(prob, u, V, W: WindowSet, start_sigma_m, *, offsets=False) -> Information:
     """Information per run of a window set (see `Information`); `start_sigma_m`: noise of
-    the two measured start positions (frame_m, head_rel_m), m. Raises RuntimeError if a
-    window cannot be simulated."""
-    V4 = np.concatenate([np.asarray(V)[:, :2], np.zeros((len(V), 2))], axis=1)
+    the two measured start positions (frame_m, head_rel_m), m; `offsets`: the fit estimates
+    the start-position offsets (profiled out, Q = 0). Raises RuntimeError if a window cannot
+    be simulated."""
+    V = np.asarray(V)
+    # the start offsets where V carries them (the fit's own, fitted), else zero
+    V4 = V if V.shape[1] == 4 else np.concatenate([V[:, :2], np.zeros((len(V), 2))], axis=1)
     _, A, B4, ok = linearize(prob, jnp.asarray(u), jnp.asarray(V4), window_arrays(W))
     if not np.all(ok):
         bad = [W.run_ids[W.run[k]] for k in np.flatnonzero(~np.asarray(ok))]
@@ -125,15 +130,22 @@ def run_information(prob, u, V, W: WindowSet, start_sigma_m) -> Information:
     A, B4 = np.asarray(A), np.asarray(B4)
     B, G = B4[..., :2], B4[..., 2:]
     R = len(W.run_ids)
-    S = profiled_by_group(A, B, W.run, R)
-    Q = start_noise_share(A, B, G, np.diag(np.square(start_sigma_m)), W.run, R)
+    if offsets:
+        S = profiled_by_group(A, B4, W.run, R)
+        Q = np.zeros_like(S)
+    else:
+        S = profiled_by_group(A, B, W.run, R)
+        Q = start_noise_share(A, B, G, np.diag(np.square(start_sigma_m)), W.run, R)
     return Information(to_log_params(prob, u, S), to_log_params(prob, u, Q))
 
 
-def in_hand_information(prob, u, W: WindowSet, start_sigma_m) -> Information:
-    """Per-run information of the data in hand, in the fit's windows: the rates are
+def in_hand_information(prob, u, W: WindowSet, start_sigma_m, *, offsets=False) -> Information:
+    """Per-run information of the data in hand, in the fit's windows: the nuisance is
     refined at the parameters as the fit leaves them (`fit_nuisance`)."""
-    V = fit_nuisance(prob, jnp.asarray(u), W.rate0.copy(), window_arrays(W))
+    V0 = start_nuisance(W, offsets)
+    V = fit_nuisance(prob, jnp.asarray(u), V0, window_arrays(W))
+    if offsets:
+        return run_information(prob, u, V, W, start_sigma_m, offsets=True)
     return run_information(prob, u, V, W, start_sigma_m)
 
 
