@@ -171,7 +171,14 @@ def predicted_sweep(cfg, spec, runs, sigma, truth, settle_s):
     ]
     sim = simulate_candidates(prob, u, cands, spec, rate_hz=RATE_HZ, settle_s=settle_s)
     assert len(sim.kept) == len(cands), sim.dropped
-    info = run_information(prob, u, sim.V, sim.W, (sigma["frame_m"], sigma["head_rel_m"]))
+    info = run_information(
+        prob,
+        u,
+        sim.V,
+        sim.W,
+        (sigma["frame_m"], sigma["head_rel_m"]),
+        offsets=spec.start_offsets,
+    )
     names = [short_name(k) for k in spec.parameters]
     vals = [truth[k] for k in spec.parameters]
     S, Q = info.S.sum(0), info.Q.sum(0)
