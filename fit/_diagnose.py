@@ -104,7 +104,18 @@ DEFAULTS = {
     # noise model's power on the held-out windows (the noise power is estimated to ~10 %:
     # a smaller drop cannot be told from an error of the noise floor)
     "step_margin": 0.1,
+    # and it must remove at least this share of the baseline's excess held-out power: on
+    # independent data (benchmarks/rigsim) a planted 3 kg link mode was followed by a head
+    # mode removing 0.3 % and a ram delay removing 0.03 % of the excess, both spurious, while
+    # the shipped benches' second effects (true stops) remove 1.9 % and 11 %
+    "min_effect_share": 0.01,
+    # the sensor noise's spectrum: "white" (difference-based variance per channel) or
+    # "estimated" (a coloured spectrum from the residual, `fit._noise.sensor_acov`). White
+    # by default: on the independent benchmark the estimated spectrum took model error on
+    # the held-out runs for sensor noise and hid planted effects (benchmarks/README_diagnose.md)
+    "noise_spectrum": "white",
 }
+_CHOICES = {"noise_spectrum": ("white", "estimated")}
 _INT_KEYS = (
     "ljung_box_lags",
     "top_k",
@@ -134,6 +145,13 @@ def parse_options(cfg) -> dict:
                 raise InputError(f"diagnose.test_hz must be a list of Hz, got {v!r}", where=where)
             out[k] = None if v is None else [float(x) for x in v]
             continue
+        if k in _CHOICES:
+            if v not in _CHOICES[k]:
+                raise InputError(
+                    f"diagnose.{k} must be one of {', '.join(_CHOICES[k])}, got {v!r}", where=where
+                )
+            out[k] = v
+            continue
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
             raise InputError(f"diagnose.{k} must be a number, got {v!r}", where=where)
         if k in _INT_KEYS and (int(v) != v or v < 1):
@@ -143,6 +161,7 @@ def parse_options(cfg) -> dict:
             "alpha_noise",
             "explained_fraction",
             "min_excess_fraction",
+            "min_effect_share",
             "score_skip_fraction",
         ) and not (0 <= v < 1 if k == "score_skip_fraction" else 0 < v < 1):
             raise InputError(f"diagnose.{k} must lie in (0, 1), got {v!r}", where=where)
@@ -470,7 +489,9 @@ def noise_model(prob, u, V, W: WindowSet, freqs, rate, opts, model_ch=None) -> N
     d_ram = d_ram / np.maximum(counts, 1)
     # the residual's difference-based variance counts the ram noise's response too
     sigma_out = np.sqrt(np.maximum(sigma_out**2 - d_ram, 0.1 * sigma_out**2))
-    acov = _sensor_spectra(W, model_ch, scale, sigma_out, gamma)
+    acov = None
+    if opts["noise_spectrum"] == "estimated":
+        acov = _sensor_spectra(W, model_ch, scale, sigma_out, gamma)
     if acov is not None:
         sigma_out = np.sqrt(acov[..., 0])
     return NoiseModel(sigma_out, gamma, s_ram, acov)
@@ -1296,7 +1317,10 @@ def _entry(cands, cand, col, o, prev, before, noise_rss, W_test, freqs, spec, op
             "heldout_rss_ratio": o.rss / prev.rss,
             "penalised_improvement": o.n * math.log(prev.rss / max(o.rss, 1e-300))
             - k_pen * math.log(o.n),
-            "margin_ok": bool(prev.rss - o.rss >= opts["step_margin"] * noise_rss),
+            # a drop the noise floor's error could make, or a sliver of the excess, is no
+            # evidence for naming one more effect
+            "margin_ok": bool(prev.rss - o.rss >= opts["step_margin"] * noise_rss)
+            and (e_before <= 0 or (e_prev - e_after) / e_before >= opts["min_effect_share"]),
             "added_parameters": k_extra,
             "penalised_parameters": k_pen,
             "fitted": {lf.name: {"value": lf.physical(o.params[k]), "unit": lf.unit}

@@ -278,7 +278,7 @@ def test_step_entry_shares_and_margin():
     o = NS(rss=110.0, gap=0.1, n=1000, params={key: 0.5}, keymap={
         "ram_delay": (((cand.amplitude, key),), None)}, by_band={}, V=None)
     spec = NS(parameters=())
-    opts = {"step_margin": 0.1}
+    opts = {"step_margin": 0.1, "min_effect_share": 0.01}
     e = D._entry([cand], cand, col, o, prev, before, 100.0, W, {"a": 5.0}, spec, opts)
     assert e["explained_fraction"] == pytest.approx((200 - 10) / 200)
     assert e["share_of_excess"] == pytest.approx((50 - 10) / 200)
@@ -289,6 +289,9 @@ def test_step_entry_shares_and_margin():
     o2 = NS(**{**vars(o), "rss": 145.0})
     assert not D._entry([cand], cand, col, o2, prev, before, 100.0, W, {"a": 5.0}, spec,
                         opts)["margin_ok"]
+    # nor is a sliver of the baseline's excess: here the step removes 40 / 200 = 20 %
+    assert not D._entry([cand], cand, col, o, prev, before, 100.0, W, {"a": 5.0}, spec,
+                        {**opts, "min_effect_share": 0.25})["margin_ok"]
 
 
 def test_unexplained_verdict_says_how_far_the_best_refit_got():

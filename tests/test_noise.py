@@ -168,7 +168,7 @@ def test_artefact_only_dataset_has_no_physical_attribution(tmp_path):
     """Nothing withheld, recorded through an anti-alias filter at a quarter of the rate, a
     14-bit A/D and 20 um of 50 Hz pickup on every channel (`benchmarks/recorder.py`): the
     pickup is reported as an artefact, the coloured noise passes the noise tests, and no
-    physical effect is named."""
+    physical effect is named, with the estimated noise spectrum."""
     from benchmarks.nullcase import config_for
     from benchmarks.recorder import CASES, make_recorded
     from fit import _diagnose as D
@@ -177,8 +177,9 @@ def test_artefact_only_dataset_has_no_physical_attribution(tmp_path):
     data = make_recorded(CASES["aaf0.25-14bit-mains50"], tmp_path / "data", 1)
     cfg = pj.load_config(config_for(data, tmp_path))
     spec = parse_fit_spec(cfg)
-    doc = D.diagnose(cfg, spec, pj.load_dataset(spec.dataset), opts=D.parse_options(cfg),
-                     log=lambda m: None)
+    # the coloured spectrum is an option (white by default, docs/diagnose.md)
+    opts = {**D.parse_options(cfg), "noise_spectrum": "estimated"}
+    doc = D.diagnose(cfg, spec, pj.load_dataset(spec.dataset), opts=opts, log=lambda m: None)
     assert doc["verdict"] == "no_significant_gap" and doc["chosen"] == []
     assert doc["noise"]["run_channels_with_model_error"] == 0
     lines = [e for e in doc["where"] if e["kind"] == "artefact"]
