@@ -58,6 +58,7 @@ from ._run import (
     window_solver_options,
 )
 from ._spec import FitSpec
+from ._stats import chi2_sf
 from ._windows import WindowSet, cut_windows
 
 # --------------------------------------------------------------------------------------------
@@ -177,19 +178,6 @@ def parse_options(cfg) -> dict:
 
 # --------------------------------------------------------------------------------------------
 # Small statistics (no scipy at run time)
-
-
-def chi2_sf(x: float, k: float) -> float:
-    """P(chi2_k > x): exact for k = 1, 2; Wilson-Hilferty otherwise (|error| < 1e-3 in p for
-    k >= 10, which is all the Ljung-Box tests use)."""
-    if x <= 0:
-        return 1.0
-    if k == 1:
-        return math.erfc(math.sqrt(x / 2.0))
-    if k == 2:
-        return math.exp(-x / 2.0)
-    z = ((x / k) ** (1.0 / 3.0) - (1.0 - 2.0 / (9.0 * k))) / math.sqrt(2.0 / (9.0 * k))
-    return 0.5 * math.erfc(z / math.sqrt(2.0))
 
 
 def chi2_1_isf(p: float) -> float:

@@ -26,6 +26,7 @@ import math
 import numpy as np
 
 from ._ram import band_sigma, lsq
+from ._stats import chi2_sf
 
 MAINS_HZ = (50.0, 60.0)
 LINE_SEARCH_HZ = 0.5  # mains frequency searched within +- this of 50 / 60 Hz
@@ -212,18 +213,6 @@ def refine_line(runs_t, runs_x, runs_f, fl, rate):
     return float(grid[int(np.argmax(total))])
 
 
-def _chi2_sf(x, k):
-    """P(chi2_k > x): exact for k = 1, 2; Wilson-Hilferty otherwise."""
-    if x <= 0:
-        return 1.0
-    if k == 1:
-        return math.erfc(math.sqrt(x / 2.0))
-    if k == 2:
-        return math.exp(-x / 2.0)
-    z = ((x / k) ** (1.0 / 3.0) - (1.0 - 2.0 / (9.0 * k))) / math.sqrt(2.0 / (9.0 * k))
-    return 0.5 * math.erfc(z / math.sqrt(2.0))
-
-
 def find_lines(ds, freqs, *, channels, alpha=0.01):
     """Mains lines in the recorded channels (see the module docstring).
 
@@ -267,7 +256,7 @@ def _one_line(data, freqs, fl0, rate, level, corr, c):
     fits = [(d, *line_amplitude(d[1], d[2], freqs[d[0].id], fl, rate)) for d in sep]
     # the frequency was searched: Bonferroni over the independent frequencies there
     n_freq = max(1.0, 2 * LINE_SEARCH_HZ * max(d[1][-1] - d[1][0] for d in sep))
-    p = min(1.0, _chi2_sf(sum(x[2] for x in fits), 2 * len(fits)) * n_freq)
+    p = min(1.0, chi2_sf(sum(x[2] for x in fits), 2 * len(fits)) * n_freq)
     # pickup is in every run: at least half of them must show it on their own (p < 0.01),
     # and it must matter: at least MIN_LINE_TO_NOISE of the noise's sd
     amp = float(np.median([x[1] for x in fits]))
@@ -351,7 +340,7 @@ def residual_drift(W, model_ch, run_spans, *, sigma_m, alpha=0.01):
             C = np.linalg.inv(X.T @ X)[1:, 1:] * var
             b = coef[1:]
             stat = float(b @ np.linalg.solve(C, b))
-            p = _chi2_sf(stat, deg)
+            p = chi2_sf(stat, deg)
             grid = np.linspace(-1.0, 1.0, 101)
             shape = np.stack([grid, grid * grid - 1.0 / 3.0][:deg], axis=1) @ -b
             size = float(np.ptp(shape))  # in the data over the run

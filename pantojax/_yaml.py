@@ -46,7 +46,11 @@ def parse_yaml(text: str, where: str) -> Any:
     """Parse YAML text; syntax errors and duplicate keys raise one `InputError` at `where`
     naming the line(s)."""
     try:
-        return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader)
+        loader = _UniqueKeyLoader(text)  # a SafeLoader that refuses duplicate keys
+        try:
+            return loader.get_single_data()
+        finally:
+            loader.dispose()
     except _DuplicateKey as e:
         raise InputError(
             f"duplicate key {e.key!r} at lines {e.first} and {e.second}; a key may appear"
