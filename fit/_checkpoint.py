@@ -14,9 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pantojax import InputError
-from pantojax._config import config_value_names, model_leaf
-from pantojax._output import atomic_write
+from pantojax import InputError, atomic_write, config_value_names, model_leaf
 
 from ._optimise import LMState
 

@@ -10,10 +10,7 @@ the fit uses.
 
 import numpy as np
 
-from pantojax import InputError
-from pantojax._geometry import height_range
-from pantojax._loads import RAM_STROKE_M
-from pantojax._static import uplift
+from pantojax import RAM_STROKE_M, InputError, height_range, uplift
 
 from ._windows import snapped_samples
 

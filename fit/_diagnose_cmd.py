@@ -10,8 +10,15 @@ from pathlib import Path
 
 import numpy as np
 
-from pantojax import InputError, load_config, load_dataset
-from pantojax._output import atomic_write, check_output_dir, made_dirs, remove_empty
+from pantojax import (
+    InputError,
+    atomic_write,
+    check_output_dir,
+    load_config,
+    load_dataset,
+    made_dirs,
+    remove_empty,
+)
 
 from . import _diagnose as D
 from ._checks import check_dataset

@@ -46,13 +46,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pantojax import Effect, EffectTerms
+from pantojax import Effect, EffectTerms, static_suspension_force, suspension_force
 from pantojax._config import model_leaf
 from pantojax._frame import conservative_torque, inertia_terms, pivot_friction_torque
 from pantojax._geometry import delta3, theta1_from_height
 from pantojax._params import _f
-from pantojax._static import static_suspension_force
-from pantojax._suspension import suspension_force
 
 NAMES = (
     "link_mode",

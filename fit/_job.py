@@ -9,8 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pantojax import InputError, load_config, load_dataset
-from pantojax._output import check_output_dir, remove_empty
+from pantojax import InputError, check_output_dir, load_config, load_dataset, remove_empty
 
 from ._checkpoint import CHECKPOINT, fingerprint, read_checkpoint, write_checkpoint
 from ._checks import check_dataset, window_notes

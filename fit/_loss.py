@@ -15,9 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pantojax import RamLoad, SolverOptions, make_field, trace
+from pantojax import RamLoad, SolverOptions, Trace, make_field, trace
 from pantojax._config import leaf_getter
-from pantojax._loads import Trace
 from pantojax._runtime import classic_cpu_runtime
 from pantojax._simulate import _solve_core, observe
 

@@ -8,8 +8,15 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from pantojax import RamLoad, make_field, simulate_batch, trace
-from pantojax._output import atomic_write, check_output_dir, made_dirs
+from pantojax import (
+    RamLoad,
+    atomic_write,
+    check_output_dir,
+    made_dirs,
+    make_field,
+    simulate_batch,
+    trace,
+)
 
 
 def plan_results_dir(parent: Path, stem: str, out: str | None, overwrite: bool, *, where: str):

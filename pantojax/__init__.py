@@ -13,8 +13,10 @@ import jax  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 from ._config import Config as Config  # noqa: E402
+from ._config import config_value_names as config_value_names  # noqa: E402
 from ._config import find_config as find_config  # noqa: E402
 from ._config import load_config as load_config  # noqa: E402
+from ._config import model_leaf as model_leaf  # noqa: E402
 from ._config import parse_config as parse_config  # noqa: E402
 from ._data import FORMAT as FORMAT  # noqa: E402
 from ._data import Dataset as Dataset  # noqa: E402
@@ -37,12 +39,17 @@ from ._linear import LinearModel as LinearModel  # noqa: E402
 from ._linear import frequency_response as frequency_response  # noqa: E402
 from ._linear import linearise as linearise  # noqa: E402
 from ._linear import state_space as state_space  # noqa: E402
+from ._loads import RAM_STROKE_M as RAM_STROKE_M  # noqa: E402
 from ._loads import ForceLoad as ForceLoad  # noqa: E402
 from ._loads import RamLoad as RamLoad  # noqa: E402
 from ._loads import Sine as Sine  # noqa: E402
 from ._loads import Trace as Trace  # noqa: E402
 from ._loads import WireLoad as WireLoad  # noqa: E402
 from ._loads import trace as trace  # noqa: E402
+from ._output import atomic_write as atomic_write  # noqa: E402
+from ._output import check_output_dir as check_output_dir  # noqa: E402
+from ._output import made_dirs as made_dirs  # noqa: E402
+from ._output import remove_empty as remove_empty  # noqa: E402
 from ._params import Frame as Frame  # noqa: E402
 from ._params import Head as Head  # noqa: E402
 from ._params import Pantograph as Pantograph  # noqa: E402
@@ -64,6 +71,7 @@ from ._smooth import smooth_ramp as smooth_ramp  # noqa: E402
 from ._smooth import smooth_sign as smooth_sign  # noqa: E402
 from ._smooth import smooth_step as smooth_step  # noqa: E402
 from ._static import calibrate_preten as calibrate_preten  # noqa: E402
+from ._static import static_suspension_force as static_suspension_force  # noqa: E402
 from ._static import uplift as uplift  # noqa: E402
 from ._suspension import rest_deflection as rest_deflection  # noqa: E402
 from ._suspension import spring_force as spring_force  # noqa: E402
