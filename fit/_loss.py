@@ -149,7 +149,7 @@ def simulate_window(prob: Problem, u, v, win, options=None):
         y0 = {"x": y0["x"], "a": y0["a"].at[: v.shape[0] - 4].set(v[4:])}
     _, ys, result, _ = _solve_core(field, y0, t[0], t[-1], t, options or prob.options)
     ch = observe(field, t, ys)
-    ok = (result == 0) & jnp.all(jnp.isfinite(ys["x"]))
+    ok = (result == diffrax.RESULTS.successful) & jnp.all(jnp.isfinite(ys["x"]))
     return ch, ok
 
 

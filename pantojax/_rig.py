@@ -110,11 +110,6 @@ class Effect(eqx.Module):
         return channels
 
 
-def _zero_terms(n):
-    z = jnp.zeros(())
-    return EffectTerms(z, z, z, z, z, jnp.zeros((n,)))
-
-
 class PantographField(eqx.Module):
     """The vector field, usable as `diffrax.ODETerm(field)`."""
 

@@ -95,7 +95,8 @@ class Simulation(eqx.Module):
         ys: state pytree at ts ({"x": (..., 4), "a": (..., n)}).
         channels: dict name -> array at ts (see `CHANNELS`); displacements are changes from
             static rest, positive up, as in the dataset format.
-        result: diffrax result code (0 = success; see `message`).
+        result: diffrax's own `diffrax.RESULTS` item (batched like the runs): compare it
+            with `diffrax.RESULTS.successful`, or read `message`.
         num_steps: accepted + rejected steps taken.
         finite: whether every saved state is finite.
     """
@@ -103,12 +104,12 @@ class Simulation(eqx.Module):
     ts: Array
     ys: dict
     channels: dict
-    result: Array
+    result: diffrax.RESULTS
     num_steps: Array
     finite: Array
 
     def ok(self) -> np.ndarray:
-        return (np.asarray(self.result) == 0) & np.asarray(self.finite)
+        return np.asarray(self.result == diffrax.RESULTS.successful) & np.asarray(self.finite)
 
 
 def _solve_core(field: PantographField, y0, t0, t1, ts, opts: SolverOptions):
@@ -127,7 +128,7 @@ def _solve_core(field: PantographField, y0, t0, t1, ts, opts: SolverOptions):
         adjoint=adjoint,
         throw=False,
     )
-    return sol.ts, sol.ys, sol.result._value, sol.stats["num_steps"]
+    return sol.ts, sol.ys, sol.result, sol.stats["num_steps"]
 
 
 def observe(field: PantographField, ts, ys) -> dict:
@@ -206,21 +207,31 @@ _SCAN_REMAT = tuple(int(v) for v in jax.__version__.split(".")[:2]) < (0, 7)
 _run_jit = eqx.filter_jit(_run)
 _run_vmap = eqx.filter_jit(_run_batch)
 
-_MESSAGES = {
-    0: "finished",
-    1: "max_steps reached",
-    2: "step size fell below its minimum",
-    3: "implicit solver did not converge",
-    4: "stopped by an event",
-}
+# Short words for the failures a user meets; any other item reads as diffrax's own message.
+_MESSAGES = (
+    (diffrax.RESULTS.successful, "finished"),
+    (diffrax.RESULTS.max_steps_reached, "max_steps reached"),
+    (diffrax.RESULTS.dt_min_reached, "step size fell below its minimum"),
+    (diffrax.RESULTS.nonlinear_divergence, "implicit solver did not converge"),
+    (diffrax.RESULTS.nonlinear_max_steps_reached, "implicit solver did not converge"),
+    (diffrax.RESULTS.event_occurred, "stopped by an event"),
+)
+
+
+def _item(sim: Simulation, i):
+    """Run i's `diffrax.RESULTS` item (the whole one when unbatched)."""
+    return sim.result if i is None else jax.tree_util.tree_map(lambda x: x[i], sim.result)
 
 
 def message(sim: Simulation, i=None) -> str:
-    res = np.asarray(sim.result if i is None else sim.result[i]).item()
     fin = bool(np.asarray(sim.finite if i is None else sim.finite[i]))
     if not fin:
         return "non-finite state (check the parameters and the initial state for NaN or inf)"
-    return _MESSAGES.get(res, f"diffrax result code {res}")
+    item = _item(sim, i)
+    for known, words in _MESSAGES:
+        if bool(item == known):
+            return words
+    return diffrax.RESULTS[item]
 
 
 def _check(sim: Simulation, names, opts: SolverOptions):
@@ -229,10 +240,11 @@ def _check(sim: Simulation, names, opts: SolverOptions):
         return
     bad = [i for i in range(ok.size) if not ok[i]]
     i = bad[0]
-    res = np.atleast_1d(np.asarray(sim.result))[i]
-    msg = message(sim, i if np.ndim(sim.result) else None)
+    j = i if np.ndim(sim.finite) else None
+    msg = message(sim, j)
+    max_steps = bool(_item(sim, j) == diffrax.RESULTS.max_steps_reached)
     fin = bool(np.atleast_1d(np.asarray(sim.finite))[i])
-    hint = f" (max_steps={opts.max_steps}; raise it or loosen rtol)" if res == 1 and fin else ""
+    hint = f" (max_steps={opts.max_steps}; raise it or loosen rtol)" if max_steps and fin else ""
     more = f", and {len(bad) - 1} more" if len(bad) > 1 else ""
     raise SimulationError(f"simulation of {names[i]} stopped: {msg}{hint}{more}")
 
@@ -311,7 +323,7 @@ def simulate_batch(
         y0 = eqx.filter_vmap(lambda f: f.rest_state())(fields)
     sim = _run_vmap(fields, y0, ts[0], ts[-1], ts, options)
     if throw:
-        n = int(np.shape(sim.result)[0])
+        n = int(np.shape(sim.finite)[0])
         _check(sim, names or [f"run {i}" for i in range(n)], options)
     return sim
 

@@ -5,6 +5,7 @@ Compilations dominate this file's time, so tests share solver options and save-t
 wherever they can (the jit cache is keyed on them, on the load's type and on batch size).
 """
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -356,7 +357,8 @@ def test_max_steps_names_the_run(model):
         pj.sweep(model, frequencies=[3.0, 7.0], amplitudes=[0.0, 0.005], **kw)
     sim = pj.sweep(model, frequencies=[3.0, 7.0], amplitudes=[0.0, 0.005], throw=False, **kw)
     # At rest (zero amplitude) 300 steps are plenty; the 7 Hz run (~1000 steps) is cut short.
-    assert list(np.asarray(sim.result)) == [0, 1]
+    assert list(np.asarray(sim.result == diffrax.RESULTS.successful)) == [True, False]
+    assert list(np.asarray(sim.result == diffrax.RESULTS.max_steps_reached)) == [False, True]
     assert list(sim.ok()) == [True, False]
     assert message(sim, 1) == "max_steps reached"
     with pytest.raises(pj.SimulationError, match=r"f07 stopped: max_steps reached.*max_steps=300"):
