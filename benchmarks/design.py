@@ -42,7 +42,7 @@ import pantojax as pj
 from fit.__main__ import main as fit_main
 from fit._run import build_problem, prepare, run_lm, short_name
 from fit._spec import parse_fit_spec
-from pantojax._config import leaf_getter
+from pantojax import leaf_getter
 
 ROOT = Path(__file__).resolve().parent.parent
 RATE_HZ = 500.0

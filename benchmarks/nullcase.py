@@ -15,8 +15,7 @@ import numpy as np
 import yaml
 
 import pantojax as pj
-from pantojax._loads import Signal
-from pantojax._params import _f
+from pantojax import Signal, as_float64
 
 ROOT = Path(__file__).resolve().parent.parent
 HEIGHT = 2.0
@@ -33,14 +32,14 @@ NOISE_M = {"ram_m": 1.0e-5, "head_rel_m": 1.5e-5, "frame_m": 2.0e-5}
 class Command(Signal):
     """A fundamental with 2nd and 3rd harmonics, faded in over `ramp_s` (a distorted ram)."""
 
-    amplitude: jnp.ndarray = eqx.field(converter=_f)
-    frequency: jnp.ndarray = eqx.field(converter=_f)
-    h2: jnp.ndarray = eqx.field(converter=_f)
-    p2: jnp.ndarray = eqx.field(converter=_f)
-    h3: jnp.ndarray = eqx.field(converter=_f)
-    p3: jnp.ndarray = eqx.field(converter=_f)
-    p1: jnp.ndarray = eqx.field(converter=_f)
-    ramp_s: jnp.ndarray = eqx.field(converter=_f, default=0.5)
+    amplitude: jnp.ndarray = eqx.field(converter=as_float64)
+    frequency: jnp.ndarray = eqx.field(converter=as_float64)
+    h2: jnp.ndarray = eqx.field(converter=as_float64)
+    p2: jnp.ndarray = eqx.field(converter=as_float64)
+    h3: jnp.ndarray = eqx.field(converter=as_float64)
+    p3: jnp.ndarray = eqx.field(converter=as_float64)
+    p1: jnp.ndarray = eqx.field(converter=as_float64)
+    ramp_s: jnp.ndarray = eqx.field(converter=as_float64, default=0.5)
 
     def __call__(self, t):
         w = 2 * jnp.pi * self.frequency

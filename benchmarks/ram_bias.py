@@ -59,7 +59,7 @@ def run_one(job) -> dict:
         keys = list(spec.parameters)
         names = [short_name(k) for k in keys]
         table, _ = parameter_table(prob, res, names, [spec.units[k] for k in keys], keys)
-    truth = {short_name(k): float(pj._config.model_leaf(cfg.model, k)) for k in keys}
+    truth = {short_name(k): float(pj.model_leaf(cfg.model, k)) for k in keys}
     return dict(
         job,
         seconds=time.perf_counter() - t0,

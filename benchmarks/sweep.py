@@ -162,19 +162,17 @@ class Bench:
 
     def environment(self) -> None:
         jax = self.jax
-        from pantojax import _runtime
-
         load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
         self.notes["environment"] = {
             "python": platform.python_version(),
             "jax": jax.__version__,
-            "classic_cpu_runtime": _runtime.classic_cpu_runtime(),
+            "classic_cpu_runtime": self.pj.classic_cpu_runtime(),
             "cpus": os.cpu_count(),
             "load_average": load,
             "device": str(jax.devices()[0]),
         }
         self.say(
-            f"jax {jax.__version__} ({'classic' if _runtime.classic_cpu_runtime() else 'thunk'}"
+            f"jax {jax.__version__} ({'classic' if self.pj.classic_cpu_runtime() else 'thunk'}"
             f" CPU runtime), python {platform.python_version()}, {os.cpu_count()} CPUs,"
             f" load average {load[0]:.1f} (timings on a shared machine move by 2x)"
         )
@@ -322,13 +320,11 @@ class Bench:
         import jax.numpy as jnp
 
         pj = self.pj
-        from pantojax._config import leaf_getter
-
         dur = 2.0 if self.quick else self.duration
         ts = jnp.asarray(self.ts[: int(round(dur * RATE)) + 1])
         n = ts.shape[0]
         freqs = jnp.asarray(FREQS)
-        getters = [leaf_getter(k) for k in GRAD_KEYS]
+        getters = [pj.leaf_getter(k) for k in GRAD_KEYS]
         logp0 = jnp.log(jnp.array([float(g(self.model)) for g in getters]))
         ref_f = jnp.asarray(self.ref_frame[:, :n])
         ref_h = jnp.asarray(self.ref_head[:, :n])

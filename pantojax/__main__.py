@@ -2,7 +2,7 @@
 
 import sys
 
-from ._cli import run_main
+from .cli import run_main
 from ._commands import COMMANDS
 
 

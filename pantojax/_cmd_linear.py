@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._cli import add_common, check_new_file, emit_json
+from .cli import add_common, check_new_file, emit_json
 from ._cmd_static import (
     add_height_options,
     check_finite,

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._cli import add_common, check_new_file, emit_json
+from .cli import add_common, check_new_file, emit_json
 from ._data import _excerpt
 from ._errors import InputError
 from ._loads import RAM_STROKE_M

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._cli import add_common, check_new_file, emit_json
+from .cli import add_common, check_new_file, emit_json
 from ._config import Config, load_config
 from ._errors import InputError
 from ._geometry import delta3, height_range, theta1_from_height

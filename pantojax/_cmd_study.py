@@ -13,7 +13,7 @@ import sys
 
 import numpy as np
 
-from ._cli import _Parser, add_common, check_new_file, emit_json
+from .cli import Parser, add_common, check_new_file, emit_json
 from ._config import _SCHEMA, load_config
 from ._errors import InputError
 from ._geometry import height_range
@@ -262,7 +262,7 @@ def _solver_opts(p):
 
 
 def build(p: argparse.ArgumentParser) -> None:
-    sub = p.add_subparsers(dest="study", metavar="STUDY", parser_class=_Parser)
+    sub = p.add_subparsers(dest="study", metavar="STUDY", parser_class=Parser)
     p.set_defaults(_parser=p)
 
     g = sub.add_parser(

@@ -10,8 +10,13 @@ import jax.numpy as jnp
 from ._custom_types import Array
 
 
-def _f(x) -> Array:
+def as_float64(x) -> Array:
+    """`x` as a float64 JAX array: the converter of every parameter leaf, so that a leaf
+    set from a Python number, a list or a numpy value is always a differentiable array."""
     return jnp.asarray(x, dtype=jnp.float64)
+
+
+_f = as_float64  # the short converter name the field declarations below use
 
 
 class Frame(eqx.Module):

@@ -38,8 +38,7 @@ import equinox as eqx
 import jax.numpy as jnp
 
 import pantojax as pj
-from pantojax import Effect, EffectTerms, Equilibrium, PantographField
-from pantojax._loads import Signal
+from pantojax import Effect, EffectTerms, Equilibrium, PantographField, Signal
 
 
 def _f(x):

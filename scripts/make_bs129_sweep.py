@@ -38,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_model import Bench, RamCommand, bench_field, inner_spring  # noqa: E402
 
 import pantojax as pj  # noqa: E402
-from pantojax._config import config_value_names, model_leaf  # noqa: E402
+from pantojax import config_value_names, model_leaf  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 SEED = 1983

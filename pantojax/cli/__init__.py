@@ -1,0 +1,11 @@
+"""The command-line layer shared by `python -m pantojax`, `python -m pantojax.digitize` and
+`python -m fit`: one parser class, the common options, JSON output and the single guarded
+exit (bad input -> one `error:` line and status 2, Ctrl-C -> 130, a file-system fault -> 1).
+"""
+
+from ._parser import Parser as Parser
+from ._parser import add_common as add_common
+from ._parser import check_new_file as check_new_file
+from ._parser import emit_json as emit_json
+from ._parser import guarded as guarded
+from ._parser import run_main as run_main
