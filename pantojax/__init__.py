@@ -48,8 +48,11 @@ from ._loads import ForceLoad as ForceLoad  # noqa: E402
 from ._loads import RamLoad as RamLoad  # noqa: E402
 from ._loads import Signal as Signal  # noqa: E402
 from ._loads import Sine as Sine  # noqa: E402
+from ._loads import SpringContact as SpringContact  # noqa: E402
 from ._loads import Trace as Trace  # noqa: E402
 from ._loads import WireLoad as WireLoad  # noqa: E402
+from ._loads import make_load as make_load  # noqa: E402
+from ._loads import rest_penetration as rest_penetration  # noqa: E402
 from ._loads import trace as trace  # noqa: E402
 from ._output import atomic_write as atomic_write  # noqa: E402
 from ._output import check_output_dir as check_output_dir  # noqa: E402
@@ -86,3 +89,4 @@ from ._suspension import rest_deflection as rest_deflection  # noqa: E402
 from ._suspension import spring_force as spring_force  # noqa: E402
 from ._suspension import stop_law_constants as stop_law_constants  # noqa: E402
 from ._suspension import suspension_force as suspension_force  # noqa: E402
+from ._variants import LinearSuspension as LinearSuspension  # noqa: E402

@@ -60,7 +60,7 @@ def _positive(vals, where, *, allow_zero=False):
 
 
 def _param(text: str, where: str = "--param") -> tuple[str, list[float]]:
-    from ._studies import check_keys
+    from .studies import check_keys
 
     if "=" not in text:
         raise InputError(f"{text!r} must be KEY=V1,V2,... (e.g. head.B_hc=0,10,20)", where=where)
@@ -188,7 +188,7 @@ def _common(
     contact="wire",
     out_help="write results (CSV, JSON, figures) into this folder",
 ):
-    from ._studies import WIRE_DAMPING, WIRE_STIFFNESS
+    from .studies import WIRE_DAMPING, WIRE_STIFFNESS
 
     add_common(p)
     p.add_argument("--out", metavar="DIR", help=out_help)
@@ -318,7 +318,7 @@ def build(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="let --out write into an existing, non-empty folder",
     )
-    from ._studies import Chapter2Settings
+    from .studies import Chapter2Settings
 
     d = Chapter2Settings()
     c.add_argument(
@@ -472,7 +472,7 @@ def _print_grid(res) -> None:
 
 
 def _run_grid(args) -> int:
-    from ._studies import plot_grid, run_study
+    from .studies import plot_grid, run_study
 
     cfg = load_config(args.config)
     params = dict(_param(t) for t in args.param)
@@ -490,7 +490,7 @@ def _run_grid(args) -> int:
     n = int(np.prod([len(v) for v in params.values()] or [1])) * len(freqs) * len(amps)
     say = _say(args)
     say(f"grid: {n} points in chunks of {chunk}")
-    from ._studies import grid_points
+    from .studies import grid_points
 
     res = run_study(
         cfg.model,
@@ -533,7 +533,7 @@ def _run_grid(args) -> int:
 
 
 def _run_chapter2(args) -> int:
-    from ._studies import Chapter2Settings, chapter2, plot_chapter2
+    from .studies import Chapter2Settings, chapter2, plot_chapter2
 
     cfg = load_config(args.config)
     _positive([args.stiffness], "--stiffness")
@@ -605,7 +605,7 @@ def _write_rows(path, rows) -> None:
 
 def _run_sensitivity(args) -> int:
     from ._simulate import SolverOptions
-    from ._studies import check_keys, physical_keys, plot_sensitivity, sensitivities
+    from .studies import check_keys, physical_keys, plot_sensitivity, sensitivities
 
     cfg = load_config(args.config)
     freqs = _positive(_numbers(args.freq, "--freq"), "--freq")
@@ -707,7 +707,7 @@ def _fmt(x, sign=True):
 
 
 def _run_scale(args) -> int:
-    from ._studies import SCALE_FREQUENCIES, scale_study
+    from .studies import SCALE_FREQUENCIES, scale_study
 
     cfg = load_config(args.config)
     if args.n < 1:
@@ -761,7 +761,7 @@ def _run_scale(args) -> int:
             fh.write("\n")
         written = [os.path.join(out, f) for f in ("scale.csv", "resources.json")]
     if args.plot:
-        from ._studies import plot_grid
+        from .studies import plot_grid
 
         plot_grid(res, args.plot)
         written.append(args.plot)

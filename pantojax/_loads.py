@@ -16,6 +16,7 @@ from ._custom_types import Array, ArrayLike
 from ._params import Pantograph, _f
 from ._smooth import smooth_ramp, smooth_step
 
+CONTACTS = ("wire", "spring", "rig")  # the loads `make_load` builds, by name
 RAM_STROKE_M = 0.05  # the test rig's ram stroke, m (the thesis drove 0.3-1 cm)
 
 
@@ -127,8 +128,7 @@ class WireLoad(Load):
     def rest_penetration(self, F_c0, width):
         """The penetration at which the smoothed ramp carries F_c0 (> 0): k ramp(p0) = F_c0,
         so p0 = F_c0 / k - width^2 k / (4 F_c0); F_c0 / k alone would kick the rest state."""
-        y = F_c0 / self.stiffness
-        return y - width**2 / (4.0 * y)
+        return rest_penetration(F_c0, self.stiffness, width)
 
     def penetration(self, t, dyh, F_c0, width):
         return dyh - self.input(t)[0] + self.rest_penetration(F_c0, width)
@@ -142,6 +142,46 @@ class WireLoad(Load):
         # The damper alone would pull while the head leaves the wire fast (tens of N at
         # 1 Hz, 10 cm with stops): a contact can only push.
         return jnp.maximum(spring + damper, 0.0)
+
+
+class SpringContact(Load):
+    """A two-sided linear contact spring (stiffness k, damping c) on the full head mass m_h,
+    whose far end moves by `wire(t)`: the load under which the linear 2-mass model is a
+    linear model. F_c = F_c0 + k (dy_h - w) + c (dy_h' - w')."""
+
+    wire: Sine
+    stiffness: Array = eqx.field(converter=_f)  # N/m
+    damping: Array = eqx.field(converter=_f, default=0.0)  # N s/m
+
+    def input(self, t):
+        w, wd = self.wire(t)
+        return jnp.reshape(w, ()), jnp.reshape(wd, ())
+
+    def contact_force(self, t, dyh, dyh_dot, F_c0, model, shift=0.0, shift_rate=0.0):
+        w, wd = self.input(t)
+        return (
+            F_c0 + self.stiffness * (dyh - w - shift) + self.damping * (dyh_dot - wd - shift_rate)
+        )
+
+
+def make_load(contact: str, frequency, amplitude, stiffness, damping=0.0) -> Load:
+    """The load of a study point: a sine of `amplitude` (m) at `frequency` (Hz) through a
+    one-sided wire, a two-sided spring, or the test rig's ram (its own K_f, c_f, m_red)."""
+    sig = Sine(amplitude, frequency)
+    if contact == "wire":
+        return WireLoad(sig, stiffness, damping)
+    if contact == "spring":
+        return SpringContact(sig, stiffness, damping)
+    if contact == "rig":
+        return RamLoad(sig)
+    raise ValueError(f"contact must be one of {CONTACTS}, got {contact!r}")
+
+
+def rest_penetration(F_c0, stiffness, width):
+    """How far the head presses into the smoothed one-sided wire at rest, m (the inverse
+    of k smooth_ramp(p, width) = F_c0)."""
+    y = F_c0 / stiffness
+    return y - width**2 / (4.0 * y)
 
 
 def as_numpy(x) -> np.ndarray:

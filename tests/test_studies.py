@@ -11,7 +11,7 @@ import pytest
 from conftest import one_error
 
 import pantojax as pj
-from pantojax import _studies as st
+from pantojax import studies as st
 from pantojax.__main__ import main
 from pantojax._simulate import SolverOptions
 from pantojax._suspension import spring_force
@@ -104,7 +104,7 @@ def test_grid_point_matches_a_single_simulation(grid, model):
     load = pj.WireLoad(pj.Sine(0.01, 3.0), st.WIRE_STIFFNESS, st.WIRE_DAMPING)
     sim = pj.simulate(m, load, height=HEIGHT, duration=1.0)
     eq = pj.equilibrium(m, HEIGHT, load)
-    p0 = st.rest_penetration(eq.F_c, st.WIRE_STIFFNESS, m.smoothing.contact)
+    p0 = pj.rest_penetration(eq.F_c, st.WIRE_STIFFNESS, m.smoothing.contact)
     ref = st.sharp_metrics(sim.channels, sim.ts >= 0.5, "wire", p0)
     for k in st.METRICS:
         np.testing.assert_allclose(
@@ -132,7 +132,7 @@ def test_bad_study_arguments_are_named(model):
 
 
 def test_linear_suspension_keeps_rest_and_has_slope_K_h(model):
-    eff = st.LinearSuspension(HEIGHT)
+    eff = pj.LinearSuspension(HEIGHT)
     eq = pj.equilibrium(model, HEIGHT, pj.WireLoad(pj.Sine(0.0, 1.0), 1e5))
     hd = model.head
 
@@ -215,8 +215,8 @@ def test_sensitivities_match_finite_differences(model):
     h = 1e-5
     for j, k in enumerate(keys):
         v = float(st.get_value(model, k))
-        up = st.sensitivities(st._set(model, k, v * (1 + h)), **kw)
-        dn = st.sensitivities(st._set(model, k, v * (1 - h)), **kw)
+        up = st.sensitivities(st.set_value(model, k, v * (1 + h)), **kw)
+        dn = st.sensitivities(st.set_value(model, k, v * (1 - h)), **kw)
         for m in st.SENSITIVITY_METRICS:
             fd = (up.metrics[m][0] - dn.metrics[m][0]) / (2 * h) / res.metrics[m][0]
             ad = res.elasticity[m][0, j]
