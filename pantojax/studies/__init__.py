@@ -10,13 +10,14 @@ study of any length compiles once (the last chunk is padded by repeating its las
 Modules: `_keys` (what a study may vary), `_points` (one point, its metrics, a chunk),
 `_results` (`StudyResult`), `_run` (`run_points`, `run_study`, `run_grid`), `_linear` (the
 2-mass model under the same load), `_sensitivity` (elasticities by jacfwd), `_chapter2` (the
-thesis's Chapter 2 studies and claims), `_plots` (figures), `_scale` (many random sets, timed).
+thesis's Chapter 2 studies), `_claims` (each of its claims checked), `_plots` (figures),
+`_scale` (many random parameter sets, timed).
 """
 
-from ._chapter2 import ADEQUATE_NRMS as ADEQUATE_NRMS
 from ._chapter2 import Chapter2Result as Chapter2Result
 from ._chapter2 import Chapter2Settings as Chapter2Settings
 from ._chapter2 import chapter2 as chapter2
+from ._claims import ADEQUATE_NRMS as ADEQUATE_NRMS
 from ._keys import LOAD_KEYS as LOAD_KEYS
 from ._keys import check_keys as check_keys
 from ._keys import get_value as get_value

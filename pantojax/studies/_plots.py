@@ -3,7 +3,8 @@
 import numpy as np
 
 from .._output import atomic_target
-from ._chapter2 import ADEQUATE_NRMS, Chapter2Result
+from ._chapter2 import Chapter2Result
+from ._claims import ADEQUATE_NRMS
 from ._results import StudyResult
 from ._sensitivity import SensitivityResult
 
