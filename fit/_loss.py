@@ -17,6 +17,7 @@ import numpy as np
 
 from pantojax import RamLoad, SolverOptions, Trace, make_field, trace
 from pantojax._config import leaf_getter
+from pantojax._parallel import can_spread, cpu_devices, map_spread
 from pantojax._runtime import classic_cpu_runtime
 from pantojax._simulate import _solve_core, observe
 
@@ -173,43 +174,67 @@ def _map(f, *xs):
     return jax.lax.map(lambda a: f(*a), xs)
 
 
+def _residual_one(vw, pu):
+    return window_residual(pu[0], pu[1], vw[0], vw[1])
+
+
+def _linearize_one(vw, pu):
+    prob, u = pu
+    v, w = vw
+    fwd = dataclasses.replace(prob.options, adjoint="forward")
+
+    def f(uu, vv):
+        return window_residual(prob, uu, vv, w, fwd)[0]
+
+    r, ok = window_residual(prob, u, v, w, fwd)
+    A, B = jax.jacfwd(f, argnums=(0, 1))(u, v)
+    return r, A, B, ok
+
+
+def _channels_one(vw, pu):
+    return simulate_window(pu[0], pu[1], vw[0], vw[1])
+
+
 @eqx.filter_jit
 def _residuals(prob: Problem, u, V, W):
-    return _map(lambda v, w: window_residual(prob, u, v, w), V, W)
+    return _map(lambda v, w: _residual_one((v, w), (prob, u)), V, W)
 
 
 @eqx.filter_jit
 def _linearize(prob: Problem, u, V, W):
-    fwd = dataclasses.replace(prob.options, adjoint="forward")
-
-    def one(v, w):
-        def f(uu, vv):
-            return window_residual(prob, uu, vv, w, fwd)[0]
-
-        r, ok = window_residual(prob, u, v, w, fwd)
-        A, B = jax.jacfwd(f, argnums=(0, 1))(u, v)
-        return r, A, B, ok
-
-    return _map(one, V, W)
+    return _map(lambda v, w: _linearize_one((v, w), (prob, u)), V, W)
 
 
 @eqx.filter_jit
 def _window_channels(prob: Problem, u, V, W):
-    return _map(lambda v, w: simulate_window(prob, u, v, w), V, W)
+    return _map(lambda v, w: _channels_one((v, w), (prob, u)), V, W)
+
+
+# The per-window function behind each chunked call, for spreading a chunk over the host's
+# CPU devices (pantojax._parallel); a function without one here runs on one device.
+_PER_WINDOW = {_residuals: _residual_one, _linearize: _linearize_one}
+_PER_WINDOW[_window_channels] = _channels_one
 
 
 def _chunked(fn, prob, u, V, W):
     """Apply a vmapped window function in fixed-size chunks (the last one padded by
     repeating its final window), so any number of windows reuses one compilation and memory
-    stays bounded."""
+    stays bounded. Under the sequential map with several host devices, a chunk holds CHUNK
+    windows per device and is spread over them (the same per-device shape, one compilation)."""
+    one = _PER_WINDOW.get(fn)
+    spread = one is not None and _MAP == "map" and can_spread(prob, u, V, W)
+    size = CHUNK * (len(cpu_devices()) if spread else 1)
     K = V.shape[0]
     outs = []
-    for i in range(0, K, CHUNK):
-        j = min(i + CHUNK, K)
-        idx = np.minimum(np.arange(i, i + CHUNK), j - 1)
+    for i in range(0, K, size):
+        j = min(i + size, K)
+        idx = np.minimum(np.arange(i, i + size), j - 1)
         Vc = jnp.asarray(V)[idx]
         Wc = jax.tree_util.tree_map(lambda x: x[idx], W)
-        out = fn(prob, jnp.asarray(u), Vc, Wc)
+        if spread:
+            out = map_spread(one, (Vc, Wc), (prob, jnp.asarray(u)))
+        else:
+            out = fn(prob, jnp.asarray(u), Vc, Wc)
         outs.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[: j - i], out))
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=0), *outs)
 

@@ -4,13 +4,15 @@ float64 is switched on at import: the model is stiff and nonsmooth, and its para
 span eight orders of magnitude.
 """
 
-from ._runtime import prefer_classic_cpu_runtime
+from ._runtime import prefer_classic_cpu_runtime, single_blas_thread, use_all_cores
 
 prefer_classic_cpu_runtime()
+single_blas_thread()
 
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+use_all_cores(jax)
 
 from ._config import Config as Config  # noqa: E402
 from ._config import config_value_names as config_value_names  # noqa: E402

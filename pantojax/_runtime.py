@@ -1,17 +1,32 @@
-"""CPU runtime choice, made before JAX starts its backend.
+"""Runtime choices made before JAX starts its backend (and before numpy loads its BLAS).
 
-Measured on this project's workloads (benchmarks/jax_versions.md, and the fit on 2 cores):
-jaxlib 0.6's classic CPU runtime (`--xla_cpu_use_thunk_runtime=false`) runs the small,
-step-by-step ODE loops of this model 2-3x faster than the thunk runtime that later jaxlib
-releases made the only one, and it runs a batch of solves fastest one after another
-(`lax.map`) rather than vmapped in lockstep. The flag is set only where the installed jaxlib
-still has it, and never over a user's own XLA_FLAGS setting.
+* CPU runtime. Measured on this project's workloads (benchmarks/jax_versions.md, and the fit
+  on 2 cores): jaxlib 0.6's classic CPU runtime (`--xla_cpu_use_thunk_runtime=false`) runs
+  the small, step-by-step ODE loops of this model 2-3x faster than the thunk runtime that
+  later jaxlib releases made the only one, and it runs a batch of solves fastest one after
+  another (`lax.map`) rather than vmapped in lockstep. The flag is set only where the
+  installed jaxlib still has it, and never over a user's own XLA_FLAGS setting.
+* All cores. Independent solves (a sweep's runs, a fit's windows) are spread over several
+  XLA host devices, one per core (`pantojax._parallel`). Their number is fixed when JAX's
+  backend starts, so it is set here, at import: `PANTOJAX_CPU_DEVICES=n` chooses it (1 turns
+  the spreading off); a user's own `jax_num_cpu_devices` / `JAX_NUM_CPU_DEVICES` or
+  `--xla_force_host_platform_device_count` is left alone, and so is a backend that has
+  already started. Default: the cores this process may use, at most `MAX_CPU_DEVICES`.
+* BLAS threads. numpy's OpenBLAS runs its QR and least squares multi-threaded; on a shared
+  2-core machine that made a 10001 x 203 QR (the ram smoothing of one fit run) 1.7-6.0 s
+  against 0.34 s single-threaded (measured under load). The cores belong to the XLA devices,
+  so one BLAS thread is the default while numpy is not yet loaded; any of
+  `OPENBLAS_NUM_THREADS`, `OMP_NUM_THREADS`, `MKL_NUM_THREADS` the user sets is kept.
 """
 
 import os
+import sys
 from importlib.metadata import PackageNotFoundError, version
 
 _FLAG = "--xla_cpu_use_thunk_runtime=false"
+ENV_DEVICES = "PANTOJAX_CPU_DEVICES"
+MAX_CPU_DEVICES = 32
+_BLAS_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def _jaxlib_version() -> tuple[int, int]:
@@ -33,3 +48,50 @@ def prefer_classic_cpu_runtime() -> None:
 def classic_cpu_runtime() -> bool:
     """Whether the classic runtime is in use (then sequential maps beat vmap)."""
     return _jaxlib_version() < (0, 7) and _FLAG in os.environ.get("XLA_FLAGS", "")
+
+
+def single_blas_thread() -> None:
+    """One BLAS thread unless the user chose, or numpy (hence its BLAS) is already loaded."""
+    if "numpy" in sys.modules or any(v in os.environ for v in _BLAS_VARS):
+        return
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
+
+
+def usable_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def requested_cpu_devices() -> int:
+    """The number of host devices to ask for: PANTOJAX_CPU_DEVICES, else the usable cores
+    (at most MAX_CPU_DEVICES). A malformed variable is bad input: one `error:` line, exit 2
+    (it is read at import, before any command can catch it)."""
+    raw = os.environ.get(ENV_DEVICES, "").strip()
+    if raw:
+        try:
+            n = int(raw)
+        except ValueError:
+            n = 0
+        if n < 1:
+            msg = f"error: {ENV_DEVICES}: must be a whole number >= 1, got {raw!r}"
+            print(msg, file=sys.stderr)
+            raise SystemExit(2)
+        return n
+    return max(1, min(usable_cores(), MAX_CPU_DEVICES))
+
+
+def use_all_cores(jax) -> int | None:
+    """Ask for one XLA host device per core; returns the number asked for, or None where the
+    user (or a started backend) already decided. Call right after `import jax`."""
+    if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
+        return None
+    if jax.config.jax_num_cpu_devices >= 0:  # the user's setting (or JAX_NUM_CPU_DEVICES)
+        return None
+    n = requested_cpu_devices()
+    try:
+        jax.config.update("jax_num_cpu_devices", n)
+    except RuntimeError:  # the backend is already running: its devices stay as they are
+        return None
+    return n

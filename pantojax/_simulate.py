@@ -21,6 +21,7 @@ import numpy as np
 from ._custom_types import Array
 from ._geometry import base_spring_stretch
 from ._loads import Load, RamLoad, Sine
+from ._parallel import can_spread, map_spread
 from ._params import Pantograph
 from ._rig import Effect, PantographField, make_field
 
@@ -63,7 +64,10 @@ class SolverOptions:
     # How simulate_batch runs a batch: "map" (lax.map, one run after another), "vmap" (in
     # lockstep until the slowest lane finishes) or "auto": map on CPU, where it measured
     # 1.7-5x faster for the 17-run sweep (benchmarks/README.md), vmap on accelerators.
+    # A "map" batch called with concrete values is spread over the host's CPU devices, one
+    # per core (pantojax._parallel); `devices` caps how many (1: one core, as before).
     batch: str = "auto"
+    devices: int | None = None
 
     def build(self):
         solvers = {
@@ -81,6 +85,8 @@ class SolverOptions:
             raise ValueError(f"solver must be one of {sorted(solvers)}, got {self.solver!r}")
         if self.adjoint not in adjoints:
             raise ValueError(f"adjoint must be one of {sorted(adjoints)}, got {self.adjoint!r}")
+        if self.devices is not None and not (isinstance(self.devices, int) and self.devices >= 1):
+            raise ValueError(f"devices must be None or an integer >= 1, got {self.devices!r}")
         if self.batch not in ("auto", "map", "vmap"):
             raise ValueError(f"batch must be 'auto', 'map' or 'vmap', got {self.batch!r}")
         ctrl = diffrax.PIDController(rtol=self.rtol, atol=self.atol)
@@ -189,10 +195,7 @@ def _run(field, y0, t0, t1, ts, opts):
 
 
 def _run_batch(fields, y0, t0, t1, ts, opts):
-    mode = opts.batch
-    if mode == "auto":
-        mode = "map" if jax.default_backend() == "cpu" else "vmap"
-    if mode == "vmap":
+    if _batch_mode(opts) == "vmap":
         run = eqx.filter_vmap(_run, in_axes=(eqx.if_array(0), 0, None, None, None, None))
         return run(fields, y0, t0, t1, ts, opts)
     dynamic, static = eqx.partition(fields, eqx.is_array)
@@ -214,6 +217,17 @@ _SCAN_REMAT = tuple(int(v) for v in jax.__version__.split(".")[:2]) < (0, 7)
 
 _run_jit = eqx.filter_jit(_run)
 _run_vmap = eqx.filter_jit(_run_batch)
+
+
+def _run_item(item, shared):
+    """One member of a batch, for `map_spread`: item (field, y0), shared (t0, t1, ts, opts)."""
+    return _run(item[0], item[1], *shared)
+
+
+def _batch_mode(opts: SolverOptions) -> str:
+    if opts.batch == "auto":
+        return "map" if jax.default_backend() == "cpu" else "vmap"
+    return opts.batch
 
 # Short words for the failures a user meets; any other item reads as diffrax's own message.
 _MESSAGES = (
@@ -329,7 +343,12 @@ def simulate_batch(
     ts = jnp.asarray(ts, dtype=jnp.float64)
     if y0 is None:
         y0 = eqx.filter_vmap(lambda f: f.rest_state())(fields)
-    sim = _run_vmap(fields, y0, ts[0], ts[-1], ts, options)
+    if _batch_mode(options) == "map" and options.devices != 1 and can_spread(fields, y0, ts):
+        # concrete inputs: the batch over every core (pantojax._parallel)
+        shared = (ts[0], ts[-1], ts, options)
+        sim = map_spread(_run_item, (fields, y0), shared, devices=options.devices)
+    else:
+        sim = _run_vmap(fields, y0, ts[0], ts[-1], ts, options)
     if throw:
         n = int(np.shape(sim.finite)[0])
         _check(sim, names or [f"run {i}" for i in range(n)], options)
