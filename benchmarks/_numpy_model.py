@@ -268,3 +268,21 @@ def check_against_jax(model, height, amplitude=0.005, frequency=6.0, n=50, seed=
         ref = np.asarray(field(t, {"x": jnp.asarray(y), "a": jnp.zeros((0,))}, None)["x"])
         worst = max(worst, float(np.max(np.abs(out - ref) / (np.abs(ref) + 1e-9))))
     return worst
+
+
+def compile_numba_parallel(nrhs, ndp):
+    """A numba `prange` loop over runs (all cores) around the compiled Dormand-Prince loop:
+    sweep(ts, y0, P (runs, len(P_NAMES)), rtol, atol, dt0, max_steps) -> (ys, steps)."""
+    import numba
+
+    @numba.njit(parallel=True, cache=False)
+    def sweep(ts, y0, P, rtol, atol, dt0, max_steps):
+        out = np.empty((P.shape[0], ts.size, y0.size))
+        steps = np.empty(P.shape[0], dtype=np.int64)
+        for i in numba.prange(P.shape[0]):
+            ys, s = ndp(nrhs, ts, y0, P[i], rtol, atol, dt0, max_steps)
+            out[i] = ys
+            steps[i] = s
+        return out, steps
+
+    return sweep

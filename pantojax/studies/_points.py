@@ -115,7 +115,7 @@ def _solve(field, y0, ts, options: SolverOptions):
         adjoint=adjoint,
         throw=False,
     )
-    return sol.ys, sol.result._value, sol.stats["num_steps"]
+    return sol.ys, sol.result, sol.stats["num_steps"]
 
 
 def _point(model, effects, spec: _Spec, pv, f, a, height, stiffness, damping, ts, settle):
@@ -128,7 +128,7 @@ def _point(model, effects, spec: _Spec, pv, f, a, height, stiffness, damping, ts
     p0 = None
     if spec.contact == "wire":
         p0 = rest_penetration(field.eq.F_c, stiffness, model.smoothing.contact)
-    ok = (result == 0) & jnp.all(jnp.isfinite(ys["x"]))
+    ok = (result == diffrax.RESULTS.successful) & jnp.all(jnp.isfinite(ys["x"]))
     out = {
         k: jnp.where(ok, v, jnp.nan) for k, v in sharp_metrics(ch, mask, spec.contact, p0).items()
     }
