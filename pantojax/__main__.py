@@ -2,8 +2,8 @@
 
 import sys
 
-from .cli import run_main
 from ._commands import COMMANDS
+from .cli import run_main
 
 
 def main(argv=None) -> int:

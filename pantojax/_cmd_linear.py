@@ -8,7 +8,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .cli import add_common, check_new_file, emit_json
 from ._cmd_static import (
     add_height_options,
     check_finite,
@@ -19,6 +18,7 @@ from ._cmd_static import (
 from ._config import Config, load_config
 from ._linear import linearise
 from ._output import atomic_target
+from .cli import add_common, check_new_file, emit_json
 
 HELP = "linearised 2-mass parameters over height (Table 2.1, Figs. 2.7-2.9)"
 

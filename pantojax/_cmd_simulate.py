@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .cli import add_common, check_new_file, emit_json
-from ._data import _excerpt
 from ._errors import InputError
 from ._loads import RAM_STROKE_M
 from ._output import atomic_target
+from .cli import add_common, check_new_file, emit_json
+from .data._csv import _excerpt
 
 HELP = "one nonlinear simulation of the test rig, written as a dataset CSV"
 
@@ -265,7 +265,7 @@ def _command_line(args: argparse.Namespace) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from ._config import load_config
-    from ._data import FORMAT
+    from .data import FORMAT
 
     _check_args(args)
     cfg = load_config(args.config)

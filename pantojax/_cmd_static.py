@@ -11,12 +11,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .cli import add_common, check_new_file, emit_json
 from ._config import Config, load_config
 from ._errors import InputError
 from ._geometry import delta3, height_range, theta1_from_height
 from ._output import atomic_target
 from ._static import uplift
+from .cli import add_common, check_new_file, emit_json
 
 HELP = "static uplift F_c over control-bar height (Fig. 3.7)"
 

@@ -13,12 +13,12 @@ import sys
 
 import numpy as np
 
-from .cli import Parser, add_common, check_new_file, emit_json
 from ._config import _SCHEMA, load_config
 from ._errors import InputError
 from ._geometry import height_range
 from ._loads import RAM_STROKE_M
 from ._output import check_output_dir
+from .cli import Parser, add_common, check_new_file, emit_json
 
 HELP = "vmapped sensitivity studies (Chapter 2 reproductions, gradient sensitivities)"
 

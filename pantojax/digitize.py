@@ -11,14 +11,14 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from ._data import (
+from ._errors import InputError
+from .data import (
     append_run,
     import_webplotdigitizer,
     import_webplotdigitizer_multi,
     load_dataset,
     write_dataset,
 )
-from ._errors import InputError
 
 _EPILOG = """\
 examples:

@@ -248,7 +248,7 @@ def test_simulate_ram_trace_naming_a_foreign_file_is_not_echoed(tmp_path, capsys
 
 
 def test_webplotdigitizer_import_of_a_foreign_file_echoes_at_most_a_fragment(tmp_path):
-    from pantojax._data import import_webplotdigitizer
+    from pantojax.data import import_webplotdigitizer
 
     secret = "token=" + "s3cr3t" * 10 + "," + "x" * 50
     (tmp_path / "ram.csv").write_text("0,0\n1,1\n" + secret + "\n")

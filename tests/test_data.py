@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import yaml
 
-from pantojax._data import (
+from pantojax._errors import InputError
+from pantojax.data import (
     Dataset,
     Run,
     append_run,
@@ -18,7 +19,6 @@ from pantojax._data import (
     read_trace_csv,
     write_dataset,
 )
-from pantojax._errors import InputError
 from pantojax.digitize import main as digitize_main
 
 HEADER = "t_s,ram_m,head_rel_m,frame_m"

@@ -1,0 +1,235 @@
+"""One run's trace CSV, both ways: read and checked (`read_trace_csv`), and written with
+the comment line that says whether its numbers are synthetic."""
+
+from __future__ import annotations
+
+import io
+import os
+from collections.abc import Callable, Mapping
+from pathlib import Path
+
+import numpy as np
+
+from .._errors import InputError
+from ._types import (
+    _FLOAT_PATTERN,
+    FORMAT,
+    MAX_DISPLACEMENT_M,
+    OPTIONAL_CHANNELS,
+    REQUIRED_CHANNELS,
+    Run,
+)
+
+
+def read_trace_csv(path: str | os.PathLike) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Read and check one run's CSV.
+
+    Arguments:
+        path: the CSV file.
+
+    Returns:
+        `(t_s, channels)`: the time axis and a dict of every other column, float64, with NaN
+        where a cell is empty.
+
+    Raises:
+        InputError: naming the file and the 1-based line (comments and header counted).
+    """
+    where = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise InputError(f"not UTF-8 text ({e.reason} at byte {e.start})", where=where) from None
+    except OSError as e:
+        raise InputError(f"cannot read: {e.strerror}", where=where) from None
+
+    lines = text.splitlines()
+    # Line numbers (1-based) of the lines that carry data: not comments, not blank.
+    kept = [
+        i for i, line in enumerate(lines, 1) if line.strip() and not line.lstrip().startswith("#")
+    ]
+    if not kept:
+        raise InputError(
+            "empty file: no header row; expected a header row "
+            f"({', '.join(('t_s',) + REQUIRED_CHANNELS)}) and numeric rows",
+            where=where,
+        )
+    header_line = kept[0]
+    names = [_clean_name(cell) for cell in lines[header_line - 1].split(",")]
+    if all(_FLOAT_PATTERN.match(name) for name in names):
+        raise InputError(
+            "the first line that is not a comment holds numbers; expected a header row naming "
+            f"the columns ({', '.join(('t_s',) + REQUIRED_CHANNELS)}, ...)",
+            where=f"{where}: line {header_line}",
+        )
+    missing = [name for name in ("t_s",) + REQUIRED_CHANNELS if name not in names]
+    if len(missing) == 1 + len(REQUIRED_CHANNELS):
+        # not a trace at all: say so without echoing what the file holds
+        raise InputError(
+            "not a trace CSV: the header row names none of"
+            f" {', '.join(('t_s',) + REQUIRED_CHANNELS)}",
+            where=f"{where}: line {header_line}",
+        )
+    for j, name in enumerate(names):
+        if not name:
+            raise InputError(
+                f"column {j + 1} of the header has no name", where=f"{where}: line {header_line}"
+            )
+        if name in names[:j]:
+            raise InputError(
+                f"duplicate column name {name!r} (columns {names.index(name) + 1} and {j + 1})",
+                where=f"{where}: line {header_line}",
+            )
+    if missing:
+        raise InputError(
+            f"missing required column{'s' if len(missing) > 1 else ''} {', '.join(missing)}; "
+            f"columns present: {', '.join(names)}",
+            where=f"{where}: line {header_line}",
+        )
+
+    line_no = np.asarray(kept[1:], dtype=np.int64)
+    n, ncol = line_no.size, len(names)
+    if n == 0:
+        raise InputError(
+            "no data rows after the header; expected at least 2 numeric rows", where=where
+        )
+    if n < 2:
+        raise InputError(
+            f"only 1 data row (line {line_no[0]}); expected at least 2 numeric rows", where=where
+        )
+    rows = [lines[k - 1] for k in kept[1:]]
+    counts = np.fromiter((row.count(",") for row in rows), dtype=np.int64, count=n) + 1
+    bad = np.flatnonzero(counts != ncol)
+    if bad.size:
+        k = int(bad[0])
+        raise InputError(
+            f"{counts[k]} fields, expected {ncol} like the header (line {header_line})",
+            where=f"{where}: line {line_no[k]}",
+        )
+
+    cells = ",".join(rows).split(",")
+    data = _parse_cells(cells, names, line_no, where).reshape(n, ncol)
+    columns = {name: data[:, j] for j, name in enumerate(names)}
+    _check_columns(columns, lambda k: f"{where}: line {line_no[k]}")
+    t = columns.pop("t_s")
+    return t, columns
+
+
+def _excerpt(text: str, n: int = 20) -> str:
+    """A bad cell or line quoted for an error message, cut to `n` characters, so that an
+    error never prints more than a fragment of a file that may not be a trace at all."""
+    text = text.strip()
+    return repr(text) if len(text) <= n else repr(text[:n]) + "..."
+
+
+def _clean_name(cell: str) -> str:
+    name = cell.strip()
+    if len(name) >= 2 and name[0] == name[-1] == '"':
+        name = name[1:-1].strip()
+    return name
+
+
+def _parse_cells(cells: list[str], names: list[str], line_no: np.ndarray, where: str):
+    try:
+        return np.array(cells, dtype=np.float64)
+    except ValueError:
+        pass
+    # Slow path, only when something is not a plain number: empty cells are missing samples.
+    cells = [cell if cell.strip() else "nan" for cell in cells]
+    try:
+        return np.array(cells, dtype=np.float64)
+    except ValueError:
+        pass
+    ncol = len(names)
+    for k, cell in enumerate(cells):
+        try:
+            float(cell)
+        except ValueError:
+            row, col = divmod(k, ncol)
+            raise InputError(
+                f"column {names[col]!r}: {_excerpt(cell)} is not a number; expected a decimal "
+                "number (or an empty cell for a missing sample)",
+                where=f"{where}: line {line_no[row]}",
+            ) from None
+    raise AssertionError("unreachable: numpy refused a cell that float() accepts")
+
+
+def _check_columns(columns: Mapping[str, np.ndarray], at: Callable[[int], str]) -> None:
+    """The checks shared by reading and writing; `at(k)` says where sample k lives."""
+    for name, values in columns.items():
+        inf = np.flatnonzero(np.isinf(values))
+        if inf.size:
+            k = int(inf[0])
+            raise InputError(
+                f"column {name!r} is {float(values[k])}; expected a finite number (or an empty "
+                "cell for a missing sample)",
+                where=at(k),
+            )
+    for name in ("t_s", "ram_m"):
+        nan = np.flatnonzero(np.isnan(columns[name]))
+        if nan.size:
+            raise InputError(
+                f"column {name!r} is empty or NaN; {name} may not have missing samples",
+                where=at(int(nan[0])),
+            )
+    t = columns["t_s"]
+    step = np.flatnonzero(np.diff(t) <= 0)
+    if step.size:
+        k = int(step[0])
+        raise InputError(
+            f"t_s goes from {float(t[k])!r} to {float(t[k + 1])!r}; "
+            "expected t_s strictly increasing",
+            where=at(k + 1),
+        )
+    for name, values in columns.items():
+        if not name.endswith("_m") or np.all(np.isnan(values)):
+            continue
+        k = int(np.nanargmax(np.abs(values)))
+        if abs(values[k]) > MAX_DISPLACEMENT_M:
+            raise InputError(
+                f"column {name!r} reaches {float(values[k])!r} m, which looks like millimetres "
+                f"rather than metres (a rig displacement stays below {MAX_DISPLACEMENT_M} m); "
+                "divide the column by 1000",
+                where=at(k),
+            )
+
+
+def _csv_columns(csv_path: Path, run: Run) -> dict[str, np.ndarray]:
+    """The columns a run's CSV will hold, checked as `load_dataset` will check them."""
+    n = run.n_samples
+    columns = {"t_s": run.t_s}
+    for name in REQUIRED_CHANNELS:
+        columns[name] = run.channels.get(name, np.full(n, np.nan))
+    for name in OPTIONAL_CHANNELS + tuple(run.channels):
+        if name in run.channels and name not in columns:
+            columns[name] = run.channels[name]
+    for name in columns:
+        if not name or any(c in name for c in ',\n\r"#'):
+            raise InputError(
+                f"channel name {name!r} cannot be a CSV column name", where=str(csv_path)
+            )
+    _check_columns(columns, lambda k: f"{csv_path}: run {run.id!r}, sample {k}")
+    return columns
+
+
+def _write_run_csv(
+    csv_path: Path, run: Run, columns: dict, *, synthetic: bool, provenance: str
+) -> None:
+    if synthetic:
+        kind = "synthetic (generated, not measured)"
+    else:
+        kind = "not synthetic (measured or digitised)"
+    short = " ".join(provenance.split())
+    if len(short) > 160:
+        short = short[:157] + "..."
+    comment = f"# {FORMAT} run {run.id}: {kind} data; provenance: {short}"
+    table = np.column_stack(list(columns.values()))
+    buffer = io.StringIO()
+    # Times get more digits so that a long record stays strictly increasing once written.
+    fmt = ["%.12g"] + ["%.9g"] * (len(columns) - 1)
+    np.savetxt(buffer, table, fmt=fmt, delimiter=",")
+    # Only numbers and "nan" can appear in the body, so this turns NaN into empty cells.
+    body = buffer.getvalue().replace("nan", "")
+    with open(csv_path, "w", encoding="utf-8", newline="\n") as f:
+        f.write(comment + "\n")
+        f.write(",".join(columns) + "\n")
+        f.write(body)
