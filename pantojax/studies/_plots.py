@@ -33,14 +33,43 @@ def plot_chapter2(res: Chapter2Result, folder, *, show_s: float = 4.0) -> list[s
     """Write the Chapter 2 figures (PNG) into `folder`; returns their file names."""
     import os
 
+    figures = [
+        (lambda: _model_comparison(res), "fig2_10-15_model_comparison.png"),
+        (lambda: _adequacy(res), "linear_adequacy.png"),
+        *[(lambda k=k, t=t: _pair(res, k, t, show_s), fname) for k, t, fname in _PAIRS],
+    ]
+    for make, fname in figures:  # one figure open at a time
+        _save(make(), os.path.join(folder, fname))
+    return [fname for _, fname in figures]
+
+
+_PAIRS = (
+    (
+        "stops",
+        "Figs. 2.16-2.17: head suspension with stops against a linear one (1 Hz, 10 cm)",
+        "fig2_16-17_stops.png",
+    ),
+    (
+        "head_friction",
+        "Figs. 2.18-2.19: head-suspension Coulomb friction (linear suspension)",
+        "fig2_18-19_head_friction.png",
+    ),
+    (
+        "base_friction",
+        "Figs. 2.20-2.21: base-pivot Coulomb friction (linear suspension)",
+        "fig2_20-21_base_friction.png",
+    ),
+    (
+        "baseline",
+        "Figs. 2.22-2.23: all baseline nonlinearities (stops, 10 N, 1 Nm)",
+        "fig2_22-23_baseline.png",
+    ),
+)
+
+
+def _model_comparison(res: Chapter2Result):
+    """Figs. 2.10-2.15: head trajectories, nonlinear against linear."""
     plt = _plt()
-    written = []
-
-    def name(n):
-        written.append(n)
-        return os.path.join(folder, n)
-
-    # Figs. 2.10-2.15: head trajectories, nonlinear against linear
     mc = res.traces["model_comparison"]
     ts, cur = mc["ts"], mc["curves"]
     sel = ts <= res.settings["window"]
@@ -69,9 +98,12 @@ def plot_chapter2(res: Chapter2Result, folder, *, show_s: float = 4.0) -> list[s
     axes[-1, 1].set_xlabel("time (s)")
     axes[0, 0].legend(fontsize=7, loc="lower left")
     fig.suptitle("Figs. 2.10-2.15: nonlinear against linear model (head trajectory)")
-    _save(fig, name("fig2_10-15_model_comparison.png"))
+    return fig
 
-    # the adequacy threshold
+
+def _adequacy(res: Chapter2Result):
+    """The adequacy threshold: head NRMS against the 1 Hz amplitude."""
+    plt = _plt()
     sw = res.tables["adequacy_sweep"]
     a = np.array([r["amplitude_m"] for r in sw]) * 100
     fig, ax = plt.subplots(figsize=(6.5, 4))
@@ -88,50 +120,31 @@ def plot_chapter2(res: Chapter2Result, folder, *, show_s: float = 4.0) -> list[s
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, which="both")
     ax.set_title("Where the linear model stops being adequate", fontsize=10)
-    _save(fig, name("linear_adequacy.png"))
+    return fig
 
-    def pair(key, title, fname, labels=None):
-        tr = res.traces[key]
-        ts, cur = tr["ts"], tr["curves"]
-        sel = ts <= show_s
-        fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
-        first = next(iter(cur.values()))
-        a1.plot(
-            ts[sel], 100 * first["ram_m"][sel], label="wire input (displacement)", **_STYLE["input"]
-        )
-        for (lab, c), ls in zip(cur.items(), _LINES):
-            a1.plot(ts[sel], 100 * c["head_m"][sel], ls=ls, lw=1.1, label=lab)
-            a2.plot(ts[sel], c["contact_force_N"][sel], ls=ls, lw=1.0, label=lab)
-        a1.set_ylabel("head displacement (cm)")
-        a2.set_ylabel("contact force (N)")
-        a2.set_xlabel("time (s)")
-        a1.legend(fontsize=8, loc="lower left")
-        for ax in (a1, a2):
-            ax.grid(alpha=0.3)
-        a1.set_title(title, fontsize=10)
-        _save(fig, name(fname))
 
-    pair(
-        "stops",
-        "Figs. 2.16-2.17: head suspension with stops against a linear one (1 Hz, 10 cm)",
-        "fig2_16-17_stops.png",
+def _pair(res: Chapter2Result, key: str, title: str, show_s: float):
+    """Head displacement and contact force of one study's curves."""
+    plt = _plt()
+    tr = res.traces[key]
+    ts, cur = tr["ts"], tr["curves"]
+    sel = ts <= show_s
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    first = next(iter(cur.values()))
+    a1.plot(
+        ts[sel], 100 * first["ram_m"][sel], label="wire input (displacement)", **_STYLE["input"]
     )
-    pair(
-        "head_friction",
-        "Figs. 2.18-2.19: head-suspension Coulomb friction (linear suspension)",
-        "fig2_18-19_head_friction.png",
-    )
-    pair(
-        "base_friction",
-        "Figs. 2.20-2.21: base-pivot Coulomb friction (linear suspension)",
-        "fig2_20-21_base_friction.png",
-    )
-    pair(
-        "baseline",
-        "Figs. 2.22-2.23: all baseline nonlinearities (stops, 10 N, 1 Nm)",
-        "fig2_22-23_baseline.png",
-    )
-    return written
+    for (lab, c), ls in zip(cur.items(), _LINES):
+        a1.plot(ts[sel], 100 * c["head_m"][sel], ls=ls, lw=1.1, label=lab)
+        a2.plot(ts[sel], c["contact_force_N"][sel], ls=ls, lw=1.0, label=lab)
+    a1.set_ylabel("head displacement (cm)")
+    a2.set_ylabel("contact force (N)")
+    a2.set_xlabel("time (s)")
+    a1.legend(fontsize=8, loc="lower left")
+    for ax in (a1, a2):
+        ax.grid(alpha=0.3)
+    a1.set_title(title, fontsize=10)
+    return fig
 
 
 def plot_sensitivity(res: SensitivityResult, path, *, top: int = 12) -> None:

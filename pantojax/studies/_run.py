@@ -91,47 +91,21 @@ def run_points(
         A `StudyResult` in the order of the points. Metrics of a point whose solve failed
         are NaN and its `ok` is False.
     """
-    if contact not in CONTACTS:
-        raise ValueError(f"contact must be one of {CONTACTS}, got {contact!r}")
-    if suspension not in SUSPENSIONS:
-        raise ValueError(f"suspension must be one of {SUSPENSIONS}, got {suspension!r}")
-    if not duration > 0:
-        raise ValueError(f"duration must be > 0, got {duration!r}")
-    if not 0 <= settle < duration:
-        raise ValueError(f"settle must lie in [0, duration), got {settle!r}")
-    if not sample_rate > 0:
-        raise ValueError(f"sample_rate must be > 0, got {sample_rate!r}")
-    if not (isinstance(chunk_size, int) and chunk_size >= 1):
-        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
-    if batch not in ("vmap", "map"):
-        raise ValueError(f"batch must be 'vmap' or 'map', got {batch!r}")
-    for k in keep:
-        if k not in (*TRACE_CHANNELS, "separation_m"):
-            raise ValueError(f"keep: unknown channel {k!r}")
-    param_sets = dict(param_sets or {})
-    check_keys(list(param_sets))
-    keys = tuple(param_sets)
-    arrays = [
-        np.atleast_1d(np.asarray(v, dtype=float))
-        for v in (frequencies, amplitudes, *param_sets.values())
-    ]
-    try:
-        arrays = np.broadcast_arrays(*arrays)
-    except ValueError:
-        raise ValueError("frequencies, amplitudes and param_sets must have one length") from None
-    F, A, *cols = arrays
-    if F.ndim != 1:
-        raise ValueError("frequencies, amplitudes and param_sets must be 1-D")
-    for name, arr in (("frequencies", F), ("amplitudes", A)):
-        if not np.all(np.isfinite(arr)) or np.any(arr < 0):
-            raise ValueError(f"{name} must be finite and >= 0")
-    P = np.stack(cols, axis=-1) if keys else np.zeros((F.size, 0))
+    _check_options(
+        contact=contact,
+        suspension=suspension,
+        duration=duration,
+        settle=settle,
+        sample_rate=sample_rate,
+        chunk_size=chunk_size,
+        batch=batch,
+        keep=keep,
+    )
+    keys, F, A, P = _point_arrays(frequencies, amplitudes, param_sets)
     n = F.size
     # Solve like with like: a vmapped solve steps until its slowest member is done, so the
     # points are chunked in order of frequency and amplitude, then put back.
     order = np.lexsort((A, F))
-    n_chunks = -(-n // chunk_size)
-    idx = np.concatenate([order, np.repeat(order[-1:], n_chunks * chunk_size - n)])
     ts = jnp.asarray(np.arange(int(round(duration * sample_rate)) + 1) / sample_rate)
     spec = _Spec(keys, contact, suspension, hold_uplift, options, tuple(keep), batch)
     args = (
@@ -140,10 +114,8 @@ def run_points(
         jnp.asarray(float(damping)),
     )
     t0 = time.perf_counter()
-    outs, trs = [], []
-    for c in range(n_chunks):
-        sl = idx[c * chunk_size : (c + 1) * chunk_size]
-        m, tr = _chunk_jit(
+    outs, trs, n_chunks = _solve_chunks(
+        lambda sl: _chunk_jit(
             model,
             tuple(effects),
             spec,
@@ -153,24 +125,13 @@ def run_points(
             *args,
             ts,
             jnp.asarray(float(settle)),
-        )
-        outs.append(jax.tree_util.tree_map(np.asarray, m))
-        trs.append(jax.tree_util.tree_map(np.asarray, tr))
-        if progress is not None:
-            progress(c + 1, n_chunks)
+        ),
+        order,
+        chunk_size,
+        progress,
+    )
     elapsed = time.perf_counter() - t0
-    inv = np.empty(n, dtype=int)
-    inv[order] = np.arange(n)
-
-    def gather(parts):
-        return np.concatenate(parts)[:n][inv]
-
-    columns: dict[str, np.ndarray] = {k: P[:, i] for i, k in enumerate(keys)}
-    columns["frequency_hz"] = F
-    columns["amplitude_m"] = A
-    for name in (*METRICS, "static_contact_force_N", "ok", "num_steps"):
-        columns[name] = gather([o[name] for o in outs])
-    traces = {k: gather([t[k] for t in trs]) for k in trs[0]} if keep else None
+    columns, traces = _gather(keys, F, A, P, order, outs, trs if keep else None)
     settings = {
         "height_m": float(height),
         "contact": contact,
@@ -191,6 +152,85 @@ def run_points(
         "all_ok": bool(np.all(columns["ok"])),
     }
     return StudyResult(columns, keys, settings, np.asarray(ts) if keep else None, traces)
+
+
+def _gather(keys, F, A, P, order, outs, trs):
+    """The chunks' outputs back in the order of the points: (columns, traces or None)."""
+    n = F.size
+    inv = np.empty(n, dtype=int)
+    inv[order] = np.arange(n)
+
+    def gather(parts):
+        return np.concatenate(parts)[:n][inv]
+
+    columns: dict[str, np.ndarray] = {k: P[:, i] for i, k in enumerate(keys)}
+    columns["frequency_hz"] = F
+    columns["amplitude_m"] = A
+    for name in (*METRICS, "static_contact_force_N", "ok", "num_steps"):
+        columns[name] = gather([o[name] for o in outs])
+    traces = {k: gather([t[k] for t in trs]) for k in trs[0]} if trs is not None else None
+    return columns, traces
+
+
+def _check_options(*, contact, suspension, duration, settle, sample_rate, chunk_size, batch, keep):
+    if contact not in CONTACTS:
+        raise ValueError(f"contact must be one of {CONTACTS}, got {contact!r}")
+    if suspension not in SUSPENSIONS:
+        raise ValueError(f"suspension must be one of {SUSPENSIONS}, got {suspension!r}")
+    if not duration > 0:
+        raise ValueError(f"duration must be > 0, got {duration!r}")
+    if not 0 <= settle < duration:
+        raise ValueError(f"settle must lie in [0, duration), got {settle!r}")
+    if not sample_rate > 0:
+        raise ValueError(f"sample_rate must be > 0, got {sample_rate!r}")
+    if not (isinstance(chunk_size, int) and chunk_size >= 1):
+        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+    if batch not in ("vmap", "map"):
+        raise ValueError(f"batch must be 'vmap' or 'map', got {batch!r}")
+    for k in keep:
+        if k not in (*TRACE_CHANNELS, "separation_m"):
+            raise ValueError(f"keep: unknown channel {k!r}")
+
+
+def _point_arrays(frequencies, amplitudes, param_sets):
+    """(keys, F, A, P): the points' frequencies, amplitudes and (points, keys) values,
+    broadcast to one length and checked."""
+    param_sets = dict(param_sets or {})
+    check_keys(list(param_sets))
+    keys = tuple(param_sets)
+    arrays = [
+        np.atleast_1d(np.asarray(v, dtype=float))
+        for v in (frequencies, amplitudes, *param_sets.values())
+    ]
+    try:
+        arrays = np.broadcast_arrays(*arrays)
+    except ValueError:
+        raise ValueError("frequencies, amplitudes and param_sets must have one length") from None
+    F, A, *cols = arrays
+    if F.ndim != 1:
+        raise ValueError("frequencies, amplitudes and param_sets must be 1-D")
+    for name, arr in (("frequencies", F), ("amplitudes", A)):
+        if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+            raise ValueError(f"{name} must be finite and >= 0")
+    P = np.stack(cols, axis=-1) if keys else np.zeros((F.size, 0))
+    return keys, F, A, P
+
+
+def _solve_chunks(solve_chunk, order, chunk_size: int, progress):
+    """Run `solve_chunk(indices)` over the points in `order`, `chunk_size` at a time (the
+    last chunk padded by repeating its last point, so every chunk has one shape and the
+    study compiles once); returns (metrics per chunk, traces per chunk, chunks)."""
+    n = order.size
+    n_chunks = -(-n // chunk_size)
+    idx = np.concatenate([order, np.repeat(order[-1:], n_chunks * chunk_size - n)])
+    outs, trs = [], []
+    for c in range(n_chunks):
+        m, tr = solve_chunk(idx[c * chunk_size : (c + 1) * chunk_size])
+        outs.append(jax.tree_util.tree_map(np.asarray, m))
+        trs.append(jax.tree_util.tree_map(np.asarray, tr))
+        if progress is not None:
+            progress(c + 1, n_chunks)
+    return outs, trs, n_chunks
 
 
 def run_study(

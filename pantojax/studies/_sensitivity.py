@@ -149,82 +149,47 @@ class SensitivityResult:
         }
 
 
-def _sens_point(
-    model,
-    keys,
-    scales,
-    s,
-    f,
-    a,
-    height,
-    stiffness,
-    damping,
-    ts,
-    settle,
-    contact,
-    options,
-    force_width,
-    p,
-    hold,
-):
-    for k, sc, si in zip(keys, scales, s):
+@dataclasses.dataclass(frozen=True)
+class _SensSpec:
+    """The static part of a sensitivity study (hashable: part of the jit cache key)."""
+
+    keys: tuple[str, ...]
+    contact: str
+    options: SolverOptions
+    force_width: float
+    p: int
+    hold: float | None
+
+
+def _sens_point(model, spec: _SensSpec, scales, s, f, drive, ts, settle):
+    """The metrics at frequency f with parameter k at p0_k + scales_k s_k; `drive` is
+    (amplitude, height, stiffness, damping)."""
+    a, height, stiffness, damping = drive
+    for k, sc, si in zip(spec.keys, scales, s):
         model = set_value(model, k, get_value(model, k) + sc * si)
-    if hold is not None:
-        model = calibrate_preten(model, height, hold)
-    load = make_load(contact, f, a, stiffness, damping)
+    if spec.hold is not None:
+        model = calibrate_preten(model, height, spec.hold)
+    load = make_load(spec.contact, f, a, stiffness, damping)
     field = make_field(model, load, height)
-    ys, result, _ = _solve(field, field.rest_state(), ts, options)
+    ys, result, _ = _solve(field, field.rest_state(), ts, spec.options)
     ch = observe(field, ts, ys)
-    met = smooth_metrics(ch, ts >= settle, contact, force_width=force_width, p=p)
+    met = smooth_metrics(ch, ts >= settle, spec.contact, force_width=spec.force_width, p=spec.p)
     vec = jnp.stack([met[m] for m in SENSITIVITY_METRICS])
     return vec, (vec, result)
 
 
-def _sens_freq(
-    model,
-    keys,
-    scales,
-    f,
-    a,
-    height,
-    stiffness,
-    damping,
-    ts,
-    settle,
-    contact,
-    options,
-    force_width,
-    p,
-    hold,
-):
+def _sens_freq(model, spec: _SensSpec, scales, f, drive, ts, settle):
     TRACE_COUNT["sensitivity"] += 1
 
     def g(s):
-        return _sens_point(
-            model,
-            keys,
-            scales,
-            s,
-            f,
-            a,
-            height,
-            stiffness,
-            damping,
-            ts,
-            settle,
-            contact,
-            options,
-            force_width,
-            p,
-            hold,
-        )
+        return _sens_point(model, spec, scales, s, f, drive, ts, settle)
 
-    jac, (vals, result) = jax.jacfwd(g, has_aux=True)(jnp.zeros(len(keys)))
+    jac, (vals, result) = jax.jacfwd(g, has_aux=True)(jnp.zeros(len(spec.keys)))
     return jac, vals, result
 
 
 _sens_jit = eqx.filter_jit(
-    eqx.filter_vmap(_sens_freq, in_axes=(None, None, None, 0) + (None,) * 11)
+    eqx.filter_vmap(_sens_freq, in_axes=(None, None, None, 0, None, None, None))
 )
 
 
@@ -286,27 +251,13 @@ def sensitivities(
     n = freqs.size
     n_chunks = -(-n // chunk_size)
     padded = np.concatenate([freqs, np.repeat(freqs[-1:], n_chunks * chunk_size - n)])
+    spec = _SensSpec(tuple(keys), contact, options, float(force_width), int(p), hold_uplift)
+    drive = tuple(jnp.asarray(float(x)) for x in (amplitude, height, stiffness, damping))
     t0 = time.perf_counter()
     jacs, vals, res = [], [], []
     for c in range(n_chunks):
         fc = jnp.asarray(padded[c * chunk_size : (c + 1) * chunk_size])
-        j, v, r = _sens_jit(
-            model,
-            tuple(keys),
-            scales,
-            fc,
-            jnp.asarray(float(amplitude)),
-            jnp.asarray(float(height)),
-            jnp.asarray(float(stiffness)),
-            jnp.asarray(float(damping)),
-            ts,
-            jnp.asarray(float(settle)),
-            contact,
-            options,
-            float(force_width),
-            int(p),
-            hold_uplift,
-        )
+        j, v, r = _sens_jit(model, spec, scales, fc, drive, ts, jnp.asarray(float(settle)))
         jacs.append(np.asarray(j))
         vals.append(np.asarray(v))
         res.append(np.asarray(r))
