@@ -3,20 +3,28 @@
 Usage: python bench.py [--no-async] [--reps N]
 Prints human-readable lines and a final JSON line starting with 'RESULT '.
 """
-import json, os, sys, time, statistics, platform
+import json
+import os
+import platform
+import statistics
+import sys
+import time
 
 NO_ASYNC = "--no-async" in sys.argv
 REPS = 3
 if "--reps" in sys.argv:
     REPS = int(sys.argv[sys.argv.index("--reps") + 1])
 
-import jax
+import jax  # noqa: E402  (after reading the flags: they choose the jax configuration)
+
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_platforms", "cpu")
 if NO_ASYNC:
     jax.config.update("jax_cpu_enable_async_dispatch", False)
-import jax.numpy as jnp
-import jaxlib, diffrax, equinox
+import diffrax  # noqa: E402
+import equinox  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import jaxlib  # noqa: E402
 
 FREQS = jnp.array([float(f) for f in list(range(1, 15)) + [16, 18, 20]])  # 17
 
@@ -123,7 +131,10 @@ for name in ("optimistix", "optax", "lineax", "numpy"):
 c, w, (ys, n) = timeit(sweep, FREQS)
 res.update(sweep_compile=c, sweep_warm=w, sweep_steps_total=int(n.sum()),
            sweep_steps_max=int(n.max()), sweep_y_end_checksum=float(jnp.sum(ys[:, -1, 2])))
-print(f"sweep  compile {c:.2f}s warm {w:.3f}s steps total {int(n.sum())} max {int(n.max())}", flush=True)
+print(
+    f"sweep  compile {c:.2f}s warm {w:.3f}s steps total {int(n.sum())} max {int(n.max())}",
+    flush=True,
+)
 c, w, (ysm, nm) = timeit(sweep_map, FREQS)
 res.update(map_compile=c, map_warm=w, map_steps_total=int(nm.sum()),
            map_max_abs_diff_vs_vmap=float(jnp.max(jnp.abs(ysm - ys))))

@@ -2,18 +2,7 @@
 
 import sys
 
-from ._commands import COMMANDS
-from .cli import run_main
-
-
-def main(argv=None) -> int:
-    return run_main(
-        "python -m pantojax",
-        "The BS129 pantograph model: static curve, linearised parameters, simulations, studies.",
-        COMMANDS,
-        argv,
-    )
-
+from .cli import main
 
 if __name__ == "__main__":
     sys.exit(main())

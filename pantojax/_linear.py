@@ -151,3 +151,9 @@ def frequency_response(
         x = np.linalg.solve(s * np.eye(4) - A, u)
         out.append((C @ x)[:, 0])
     return np.array(out)
+
+
+@eqx.filter_jit
+def linear_curve(model, heights, head="nominal"):
+    """The `LinearModel` at each height, leaves batched: one compiled, vmapped evaluation."""
+    return jax.vmap(lambda y: linearise(model, y, head=head))(heights)

@@ -9,6 +9,7 @@ is removed again if it stayed empty (`made_dirs`, `remove_empty`).
 """
 
 import contextlib
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -129,3 +130,9 @@ def atomic_write(path, data: str | bytes) -> None:
             f.write(data.encode("utf-8") if isinstance(data, str) else data)
             f.flush()
             os.fsync(f.fileno())
+
+
+def write_json(path, doc, *, indent: int = 1) -> None:
+    """Write `doc` to `path` as one JSON document and a newline (NaN and inf refused, so the
+    file is valid JSON for any reader), atomically."""
+    atomic_write(path, json.dumps(doc, indent=indent, allow_nan=False) + "\n")

@@ -132,7 +132,7 @@ def _solve_core(field: PantographField, y0, t0, t1, ts, opts: SolverOptions):
 
 def solve_states(field: PantographField, y0, t0, t1, ts, opts: SolverOptions):
     """One raw diffrax solve of `field` from `y0` over [t0, t1], saved at `ts`: returns
-    (ts, ys, result code, num_steps), with no checks and no sensor channels. Traceable and
+    (ts, ys, diffrax result, num_steps), with no checks and no sensor channels. Traceable and
     differentiable (forward mode with `SolverOptions(adjoint="forward")`); the building block
     of `simulate` and of the fit's windowed solves, which add `observe` for the channels."""
     return _solve_core(field, y0, t0, t1, ts, opts)

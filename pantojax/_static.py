@@ -47,3 +47,9 @@ def calibrate_preten(model: Pantograph, height_m: float, uplift_N: float) -> Pan
     f0, f1 = at(p0), at(p0 + 1.0)
     p = p0 + (uplift_N - f0) / (f1 - f0)
     return eqx.tree_at(lambda m: m.frame.preten, model, jnp.asarray(p, dtype=jnp.float64))
+
+
+@eqx.filter_jit
+def uplift_curve(model, heights):
+    """F_c at each height, N: one compiled, vmapped evaluation."""
+    return jax.vmap(lambda y: uplift(model, y))(heights)

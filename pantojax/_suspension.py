@@ -1,8 +1,10 @@
 """The head suspension: precompressed spring on stops (Eq. 3.1, Fig. 3.4) plus damping.
 
-Conventions (model-notes.md): z = y_h - y_c is the head's displacement relative to the
-control bar, positive up, towards the stops; F_h is the compressive force across the
-suspension (it pushes the head up and the control bar down).
+Conventions, the ones under which (3.1) is continuous: z = y_h - y_c is the head's
+displacement relative to the control bar, positive up, towards the stops; F_h is the
+compressive force across the suspension (it pushes the head up and the control bar down).
+The printed bounds "z > 0.1 mm" and "0.1 cm > z" both mean w = 1.0 mm, and the sign printed
+for Region III is wrong (the one here keeps the slope of F_h continuous at z = 0).
 
     z < 0        (Region III, broken away)  F_h = BRKWY - K_h z
     0 <= z <= w  (Region II, transition)    F_h = F02 - exp(B (z + z0))

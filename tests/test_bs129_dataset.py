@@ -13,8 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
-from pantojax import load_dataset, parse_config
-from pantojax._config import model_leaf
+from pantojax import load_dataset, model_leaf, parse_config
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / "scripts" / "make_bs129_sweep.py"

@@ -161,9 +161,7 @@ def test_vmapped_curves_match_single_evaluations_and_are_fast():
     import equinox as eqx
     import jax.numpy as jnp
 
-    from pantojax import linearise, load_config, uplift
-    from pantojax._cmd_linear import linear_curve
-    from pantojax._cmd_static import uplift_curve
+    from pantojax import linear_curve, linearise, load_config, uplift, uplift_curve
 
     model = load_config("bs129.yaml").model
     hs = jnp.linspace(0.3, 3.4, 300)

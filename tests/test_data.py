@@ -553,7 +553,10 @@ def test_digitize_command_builds_and_appends(in_tmp, capsys):
             ["--run-id", "f02", "--operating-height", "2", "--channel", "frame_m=ram.csv"],
             r"error: run 'f02': no ram_m channel",
         ),
-        (["--run-id", "f02", "--frequency", "fast"], r"error: argument --frequency: invalid"),
+        (
+            ["--run-id", "f02", "--frequency", "fast"],
+            r"error: python -m pantojax.digitize: argument --frequency: invalid",
+        ),
         (["--run-id", "f02", "--channel", "ram_m"], r"error: --channel 'ram_m': expected NAME="),
         (
             ["--append", "--run-id", "f02", "--channel", "ram_m=ram.csv"],

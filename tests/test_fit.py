@@ -16,7 +16,7 @@ from fit.__main__ import main
 from fit._optimise import LMState, levenberg_marquardt
 from fit._run import build_problem, prepare, run_lm
 from fit._spec import parse_fit_spec
-from pantojax._config import find_config, leaf_getter
+from pantojax import find_config, leaf_getter
 
 TRUTH = {"head.K_h": 9200.0, "head.B_h": 280.0, "head.BRKWY": 250.0, "rig.K_f": 55000.0,
          "rig.m_red": 5.0}

@@ -13,7 +13,7 @@ import pytest
 from scipy.integrate import quad
 
 import pantojax as pj
-from pantojax._config import leaf_getter
+from pantojax import leaf_getter
 from pantojax._frame import generalized_inertia, potential
 from pantojax._loads import Signal
 from pantojax._simulate import TRACE_COUNT, message

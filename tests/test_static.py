@@ -70,7 +70,8 @@ def _curve(model, ys):
 
 
 def test_thesis_preten_gives_about_88_N(thesis):
-    # model-notes: with PRETEN = 11 650 N the uplift at 2.0 m is "about 88 N" (87.74).
+    # Table 3.1's PRETEN = 11 650 N gives about 88 N at 2.0 m (87.74); the thesis's rig was
+    # set to 90 N there, which needs about 11 700 N (next test).
     assert 87.0 < float(uplift(thesis, 2.0)) < 89.0
 
 

@@ -53,9 +53,9 @@ def model():
 
 @pytest.fixture(scope="module")
 def grid(model):
-    n0 = st.TRACE_COUNT["chunk"]
+    n0 = st.trace_counts()["chunk"]
     res = st.run_grid(model, height=HEIGHT, **GRID)
-    return res, st.TRACE_COUNT["chunk"] - n0
+    return res, st.trace_counts()["chunk"] - n0
 
 
 def _run(capsys, *argv):
@@ -238,10 +238,10 @@ def test_physical_keys_cover_frame_head_rig():
 
 def test_cli_grid_json_reuses_the_compiled_chunk(grid, capsys):
     res, _ = grid
-    n0 = st.TRACE_COUNT["chunk"]
+    n0 = st.trace_counts()["chunk"]
     rc, out, err = _run(capsys, *GRID_ARGV, "--json")
     assert rc == 0 and err == ""
-    assert st.TRACE_COUNT["chunk"] == n0  # the config calibrates: the same spec as `grid`
+    assert st.trace_counts()["chunk"] == n0  # the config calibrates: the same spec as `grid`
     doc = json.loads(out)
     assert len(doc["rows"]) == 4
     np.testing.assert_allclose(

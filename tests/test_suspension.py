@@ -89,8 +89,9 @@ def test_damping_opposes_relative_velocity(head):
 
 
 def test_head_rests_in_the_transition_under_90_N(head):
-    # model-notes: 90 N contact plus the head's weight is carried with the head in Region
-    # II, a little under 1 mm from the stop contact at z = w (the "slight separation").
+    # 90 N contact plus the head's weight is carried with the head in Region II, a little
+    # under 1 mm from the stop contact at z = w: the "slight separation" the thesis says the
+    # model predicts at low frequency (and why it proposes a true stop element).
     F = 90.0 + float(head.mh) * 9.81
     z = float(rest_deflection(head, F))
     assert 0.0 < z < float(head.w)

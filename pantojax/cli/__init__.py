@@ -9,3 +9,17 @@ from ._parser import check_new_file as check_new_file
 from ._parser import emit_json as emit_json
 from ._parser import guarded as guarded
 from ._parser import run_main as run_main
+from ._registry import COMMANDS as COMMANDS
+from ._registry import main as main
+
+# The public API (what the API reference documents): every name imported above.
+__all__ = [
+    "Parser",
+    "add_common",
+    "check_new_file",
+    "emit_json",
+    "guarded",
+    "run_main",
+    "COMMANDS",
+    "main",
+]

@@ -1,8 +1,11 @@
-"""Registry of `python -m pantojax` commands; each lives in its own `_cmd_<name>.py` module
-exposing HELP, build(parser) and run(args)."""
+"""The one registry of `python -m pantojax` commands. Each command is a module of this
+package exposing HELP, build(parser) and run(args): it parses, calls the library and formats
+the result; nothing else."""
 
 import importlib
 import importlib.util
+
+from ._parser import run_main
 
 _NAMES = {
     "static": "static uplift F_c over control-bar height (Fig. 3.7)",
@@ -13,7 +16,7 @@ _NAMES = {
 
 
 def _module(name):
-    return importlib.import_module(f"pantojax._cmd_{name}")
+    return importlib.import_module(f"pantojax.cli.{name}")
 
 
 def _entry(name):
@@ -29,5 +32,16 @@ def _entry(name):
 COMMANDS = {
     name: _entry(name)
     for name in _NAMES
-    if importlib.util.find_spec(f"pantojax._cmd_{name}") is not None
+    if importlib.util.find_spec(f"pantojax.cli.{name}") is not None
 }
+
+
+def main(argv=None) -> int:
+    """`python -m pantojax COMMAND ...`: the exit status (0, 1 on a failed solve or a
+    file-system fault, 2 on bad input, 130 on Ctrl-C)."""
+    return run_main(
+        "python -m pantojax",
+        "The BS129 pantograph model: static curve, linearised parameters, simulations, studies.",
+        COMMANDS,
+        argv,
+    )

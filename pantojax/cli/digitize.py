@@ -7,18 +7,18 @@ that says, in its manifest and in every CSV, that the numbers were read off a pl
 from __future__ import annotations
 
 import argparse
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from ._errors import InputError
-from .data import (
+from .._errors import InputError
+from ..data import (
     append_run,
     import_webplotdigitizer,
     import_webplotdigitizer_multi,
     load_dataset,
     write_dataset,
 )
+from ._parser import Parser, guarded
 
 _EPILOG = """\
 examples:
@@ -39,14 +39,8 @@ def _pair(text: str, what: str) -> tuple[str, str]:
     return key.strip(), value.strip()
 
 
-class _Parser(argparse.ArgumentParser):
-    # A malformed command line is bad input like any other: one line, status 2.
-    def error(self, message: str):
-        raise InputError(f"{message} (see --help)")
-
-
 def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(
+    parser = Parser(
         prog="python -m pantojax.digitize",
         description="Build a pantojax-traces/1 dataset (synthetic: false) from WebPlotDigitizer "
         "CSV exports, resampled onto a uniform time grid.",
@@ -128,11 +122,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns:
         The exit status: 0 on success, 2 on bad input (after one line `error: ...` on stderr).
     """
-    try:
-        return _run(_parser().parse_args(argv))
-    except InputError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    return guarded(lambda: _run(_parser().parse_args(argv)))
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -211,6 +201,3 @@ def _notes(args: argparse.Namespace, sources: str) -> str:
     text = f"digitised: {sources}"
     return f"{args.notes.strip()}; {text}" if args.notes.strip() else text
 
-
-if __name__ == "__main__":
-    sys.exit(main())

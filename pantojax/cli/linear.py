@@ -3,22 +3,20 @@ Table 2.1, Figs. 2.7-2.9)."""
 
 import argparse
 
-import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._cmd_static import (
+from .._config import Config, load_config
+from .._linear import linear_curve
+from .._output import atomic_target
+from ._options import (
     add_height_options,
     check_finite,
     default_heights,
     preten_line,
     resolve_heights,
 )
-from ._config import Config, load_config
-from ._linear import linearise
-from ._output import atomic_target
-from .cli import add_common, check_new_file, emit_json
+from ._parser import add_common, check_new_file, emit_json
 
 HELP = "linearised 2-mass parameters over height (Table 2.1, Figs. 2.7-2.9)"
 
@@ -33,12 +31,6 @@ FIELDS = (
     ("K_H_N_m", "K_H", "N/m"),
     ("B_H_N_s_m", "B_H", "N s/m"),
 )
-
-
-@eqx.filter_jit
-def linear_curve(model, heights, head="nominal"):
-    """The `LinearModel` at each height, leaves batched: one compiled, vmapped evaluation."""
-    return jax.vmap(lambda y: linearise(model, y, head=head))(heights)
 
 
 def build(p: argparse.ArgumentParser) -> None:

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ._errors import InputError
-from ._loads import RAM_STROKE_M
-from ._output import atomic_target
-from .cli import add_common, check_new_file, emit_json
-from .data._csv import _excerpt
+from .._errors import InputError
+from .._loads import RAM_STROKE_M
+from .._output import atomic_target
+from ..data import read_ram_trace
+from ._parser import add_common, check_new_file, emit_json
 
 HELP = "one nonlinear simulation of the test rig, written as a dataset CSV"
 
@@ -107,74 +107,12 @@ def _check_args(args: argparse.Namespace) -> None:
             raise InputError("--out and --plot name the same file", where="--plot")
 
 
-def read_ram_trace(path: str) -> tuple[np.ndarray, np.ndarray]:
-    """(t_s, ram_m) from a CSV with a header row naming at least t_s and ram_m.
-
-    Raises:
-        InputError: naming the file and line.
-    """
-    try:
-        lines = Path(path).read_text(encoding="utf-8-sig").splitlines()
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"cannot read: {getattr(e, 'strerror', None) or e}", where=path) from None
-    rows = [(i, ln) for i, ln in enumerate(lines, 1) if ln.strip() and not ln.startswith("#")]
-    if not rows:
-        raise InputError("no header row; expected columns t_s and ram_m", where=path)
-    hline, header = rows[0]
-    names = [c.strip().strip('"') for c in header.split(",")]
-    missing = [c for c in ("t_s", "ram_m") if c not in names]
-    if len(missing) == 2:  # not a trace: say so without echoing what the file holds
-        raise InputError(
-            "not a ram trace: the header row names neither t_s nor ram_m",
-            where=f"{path}: line {hline}",
-        )
-    if missing:
-        raise InputError(
-            f"missing column {', '.join(missing)} (columns:"
-            f" {', '.join(_excerpt(n) for n in names)})",
-            where=f"{path}: line {hline}",
-        )
-    jt, jr = names.index("t_s"), names.index("ram_m")
-    t, r = [], []
-    for i, ln in rows[1:]:
-        cells = ln.split(",")
-        if len(cells) != len(names):
-            raise InputError(
-                f"{len(cells)} fields, expected {len(names)} like the header",
-                where=f"{path}: line {i}",
-            )
-        try:
-            ti, ri = float(cells[jt]), float(cells[jr])
-        except ValueError:
-            raise InputError(
-                f"t_s and ram_m must be numbers, got {_excerpt(cells[jt])},"
-                f" {_excerpt(cells[jr])}",
-                where=f"{path}: line {i}",
-            ) from None
-        if not (math.isfinite(ti) and math.isfinite(ri)):
-            raise InputError("t_s and ram_m must be finite", where=f"{path}: line {i}")
-        if t and not ti > t[-1]:
-            raise InputError(
-                f"t_s must increase strictly, got {ti!r} after {t[-1]!r}", where=f"{path}: line {i}"
-            )
-        if abs(ri) > MAX_AMPLITUDE_M:
-            raise InputError(
-                f"ram_m = {ri!r} m is beyond the ram's {MAX_AMPLITUDE_M:g} m stroke",
-                where=f"{path}: line {i}",
-            )
-        t.append(ti)
-        r.append(ri)
-    if len(t) < 4:
-        raise InputError(f"only {len(t)} samples; expected at least 4", where=path)
-    return np.asarray(t), np.asarray(r)
-
-
 def _simulate(args, cfg):
     import pantojax as pj
 
     opts = pj.SolverOptions(max_steps=args.max_steps)
     if args.ram_trace is not None:
-        t, r = read_ram_trace(args.ram_trace)
+        t, r = read_ram_trace(args.ram_trace, stroke_m=MAX_AMPLITUDE_M)
         if args.duration is not None:
             keep = t <= t[0] + args.duration + 1e-12
             if keep.sum() < 4:
@@ -202,9 +140,9 @@ def _simulate(args, cfg):
 
 
 def _summary(args, cfg, sim, ts, ch, wall, ram) -> dict:
-    from ._loads import RamLoad, Sine
-    from ._rig import equilibrium
-    from ._simulate import message
+    from .._loads import RamLoad, Sine
+    from .._rig import equilibrium
+    from .._simulate import message
 
     eq = equilibrium(cfg.model, cfg.height_m, RamLoad(Sine(0.0, 1.0)))
     z = ch["head_rel_m"] + float(eq.z)
@@ -235,17 +173,6 @@ def _ptp(x: np.ndarray) -> float | None:
     return float(np.ptp(x)) if x.size else None
 
 
-def write_run_csv(path: str, ts: np.ndarray, ch: dict, header: list[str]) -> None:
-    """The run in the dataset's CSV layout: `#` comment lines, a header row, numbers."""
-    table = np.column_stack([ts] + [ch[c] for c in COLUMNS])
-    fmt = ["%.12g"] + ["%.9g"] * len(COLUMNS)
-    with atomic_target(path) as tmp, open(tmp, "w", encoding="utf-8", newline="\n") as f:
-        for line in header:
-            f.write(f"# {line}\n")
-        f.write(",".join(("t_s",) + COLUMNS) + "\n")
-        np.savetxt(f, table, fmt=fmt, delimiter=",")
-
-
 def _command_line(args: argparse.Namespace) -> str:
     """The command that reproduces this run, every value spelled out."""
     argv = ["python", "-m", "pantojax", "simulate", "--config", args.config]
@@ -264,8 +191,8 @@ def _command_line(args: argparse.Namespace) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ._config import load_config
-    from .data import FORMAT
+    from .._config import load_config
+    from ..data import FORMAT, write_trace_csv
 
     _check_args(args)
     cfg = load_config(args.config)
@@ -279,10 +206,9 @@ def run(args: argparse.Namespace) -> int:
             else (f"sine {args.amplitude:g} m at {args.freq:g} Hz, phase {args.phase:g} rad")
         )
         command = _command_line(args)
-        write_run_csv(
+        write_trace_csv(
             args.out,
-            ts,
-            ch,
+            {"t_s": ts, **{c: ch[c] for c in COLUMNS}},
             [
                 f"{FORMAT} run {Path(args.out).stem}: synthetic (generated, not measured) data;"
                 f" provenance: pantojax nonlinear rig simulation",

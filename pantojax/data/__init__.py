@@ -9,7 +9,9 @@ read and written), `_read` (`load_dataset`: the manifest and every run), `_write
 (`write_dataset`, `append_run`), `_wpd` (WebPlotDigitizer exports -> a `Run`).
 """
 
+from ._csv import read_ram_trace as read_ram_trace
 from ._csv import read_trace_csv as read_trace_csv
+from ._csv import write_trace_csv as write_trace_csv
 from ._read import load_dataset as load_dataset
 from ._types import FORMAT as FORMAT
 from ._types import MAX_DISPLACEMENT_M as MAX_DISPLACEMENT_M
@@ -21,3 +23,21 @@ from ._wpd import import_webplotdigitizer as import_webplotdigitizer
 from ._wpd import import_webplotdigitizer_multi as import_webplotdigitizer_multi
 from ._write import append_run as append_run
 from ._write import write_dataset as write_dataset
+
+# The public API (what the API reference documents): every name imported above.
+__all__ = [
+    "read_ram_trace",
+    "read_trace_csv",
+    "write_trace_csv",
+    "load_dataset",
+    "FORMAT",
+    "MAX_DISPLACEMENT_M",
+    "OPTIONAL_CHANNELS",
+    "REQUIRED_CHANNELS",
+    "Dataset",
+    "Run",
+    "import_webplotdigitizer",
+    "import_webplotdigitizer_multi",
+    "append_run",
+    "write_dataset",
+]

@@ -1,16 +1,19 @@
-"""One run's trace CSV, both ways: read and checked (`read_trace_csv`), and written with
-the comment line that says whether its numbers are synthetic."""
+"""Trace CSVs, both ways: one run's CSV read and checked (`read_trace_csv`), a recorded ram
+trace read for a simulation (`read_ram_trace`), and a run written in the dataset's layout
+(`write_trace_csv`)."""
 
 from __future__ import annotations
 
 import io
+import math
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
 
 from .._errors import InputError
+from .._output import atomic_write
 from ._types import (
     _FLOAT_PATTERN,
     FORMAT,
@@ -112,6 +115,69 @@ def read_trace_csv(path: str | os.PathLike) -> tuple[np.ndarray, dict[str, np.nd
     _check_columns(columns, lambda k: f"{where}: line {line_no[k]}")
     t = columns.pop("t_s")
     return t, columns
+
+
+def read_ram_trace(path: str, *, stroke_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(t_s, ram_m) from a CSV with a header row naming at least t_s and ram_m, every |ram_m|
+    within the ram's `stroke_m`.
+
+    Raises:
+        InputError: naming the file and line.
+    """
+    try:
+        lines = Path(path).read_text(encoding="utf-8-sig").splitlines()
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"cannot read: {getattr(e, 'strerror', None) or e}", where=path) from None
+    rows = [(i, ln) for i, ln in enumerate(lines, 1) if ln.strip() and not ln.startswith("#")]
+    if not rows:
+        raise InputError("no header row; expected columns t_s and ram_m", where=path)
+    hline, header = rows[0]
+    names = [c.strip().strip('"') for c in header.split(",")]
+    missing = [c for c in ("t_s", "ram_m") if c not in names]
+    if len(missing) == 2:  # not a trace: say so without echoing what the file holds
+        raise InputError(
+            "not a ram trace: the header row names neither t_s nor ram_m",
+            where=f"{path}: line {hline}",
+        )
+    if missing:
+        raise InputError(
+            f"missing column {', '.join(missing)} (columns:"
+            f" {', '.join(_excerpt(n) for n in names)})",
+            where=f"{path}: line {hline}",
+        )
+    jt, jr = names.index("t_s"), names.index("ram_m")
+    t, r = [], []
+    for i, ln in rows[1:]:
+        cells = ln.split(",")
+        if len(cells) != len(names):
+            raise InputError(
+                f"{len(cells)} fields, expected {len(names)} like the header",
+                where=f"{path}: line {i}",
+            )
+        try:
+            ti, ri = float(cells[jt]), float(cells[jr])
+        except ValueError:
+            raise InputError(
+                f"t_s and ram_m must be numbers, got {_excerpt(cells[jt])},"
+                f" {_excerpt(cells[jr])}",
+                where=f"{path}: line {i}",
+            ) from None
+        if not (math.isfinite(ti) and math.isfinite(ri)):
+            raise InputError("t_s and ram_m must be finite", where=f"{path}: line {i}")
+        if t and not ti > t[-1]:
+            raise InputError(
+                f"t_s must increase strictly, got {ti!r} after {t[-1]!r}", where=f"{path}: line {i}"
+            )
+        if abs(ri) > stroke_m:
+            raise InputError(
+                f"ram_m = {ri!r} m is beyond the ram's {stroke_m:g} m stroke",
+                where=f"{path}: line {i}",
+            )
+        t.append(ti)
+        r.append(ri)
+    if len(t) < 4:
+        raise InputError(f"only {len(t)} samples; expected at least 4", where=path)
+    return np.asarray(t), np.asarray(r)
 
 
 def _excerpt(text: str, n: int = 20) -> str:
@@ -221,15 +287,19 @@ def _write_run_csv(
     short = " ".join(provenance.split())
     if len(short) > 160:
         short = short[:157] + "..."
-    comment = f"# {FORMAT} run {run.id}: {kind} data; provenance: {short}"
+    write_trace_csv(csv_path, columns, [f"{FORMAT} run {run.id}: {kind} data; provenance: {short}"])
+
+
+def write_trace_csv(path, columns: Mapping[str, np.ndarray], comments: Iterable[str]) -> None:
+    """One run in the dataset's CSV layout, atomically: a `# ` line per comment, the header
+    row (the column names, `t_s` first), then the samples; times with 12 significant digits
+    (so a long record stays strictly increasing once written), channels with 9, and NaN as an
+    empty cell (a missing sample)."""
     table = np.column_stack(list(columns.values()))
     buffer = io.StringIO()
-    # Times get more digits so that a long record stays strictly increasing once written.
     fmt = ["%.12g"] + ["%.9g"] * (len(columns) - 1)
     np.savetxt(buffer, table, fmt=fmt, delimiter=",")
     # Only numbers and "nan" can appear in the body, so this turns NaN into empty cells.
     body = buffer.getvalue().replace("nan", "")
-    with open(csv_path, "w", encoding="utf-8", newline="\n") as f:
-        f.write(comment + "\n")
-        f.write(",".join(columns) + "\n")
-        f.write(body)
+    head = "".join(f"# {c}\n" for c in comments) + ",".join(columns) + "\n"
+    atomic_write(path, head + body)

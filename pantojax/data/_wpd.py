@@ -99,8 +99,8 @@ def import_webplotdigitizer_multi(
     Arguments:
         path: the CSV export.
         mapping: series name (as in the first row) -> channel name; must map to `ram_m`.
-        run_id, frequency_hz, amplitude_m, sample_rate_hz, scale_m, t_scale_s, t_offset_s,
-            notes: as for `import_webplotdigitizer`.
+        run_id, frequency_hz, amplitude_m, sample_rate_hz, scale_m, t_scale_s, t_offset_s, notes: as
+            for `import_webplotdigitizer`.
 
     Returns:
         The Run (its `file` is None).

@@ -7,22 +7,18 @@ chunks (`_points`): each chunk is one vmapped, jit-compiled diffrax solve that r
 the metrics (and, if asked, a few traces), so memory stays bounded by the chunk size and a
 study of any length compiles once (the last chunk is padded by repeating its last point).
 
-Modules: `_keys` (what a study may vary), `_points` (one point, its metrics, a chunk),
+Modules: `_varied` (the keys a study may vary), `_points` (one point, its metrics, a chunk),
 `_results` (`StudyResult`), `_run` (`run_points`, `run_study`, `run_grid`), `_linear` (the
 2-mass model under the same load), `_sensitivity` (elasticities by jacfwd), `_chapter2` (the
 thesis's Chapter 2 studies), `_claims` (each of its claims checked), `_plots` (figures),
-`_scale` (many random parameter sets, timed).
+`_scale` (many random parameter sets, timed), `_write` (results into a folder).
 """
 
 from ._chapter2 import Chapter2Result as Chapter2Result
 from ._chapter2 import Chapter2Settings as Chapter2Settings
 from ._chapter2 import chapter2 as chapter2
 from ._claims import ADEQUATE_NRMS as ADEQUATE_NRMS
-from ._keys import LOAD_KEYS as LOAD_KEYS
-from ._keys import check_keys as check_keys
-from ._keys import get_value as get_value
-from ._keys import set_value as set_value
-from ._keys import study_keys as study_keys
+from ._compiles import trace_counts as trace_counts
 from ._linear import LinearField as LinearField
 from ._linear import linear_runs as linear_runs
 from ._linear import nrms as nrms
@@ -32,7 +28,6 @@ from ._plots import plot_sensitivity as plot_sensitivity
 from ._points import METRICS as METRICS
 from ._points import SUSPENSIONS as SUSPENSIONS
 from ._points import TRACE_CHANNELS as TRACE_CHANNELS
-from ._points import TRACE_COUNT as TRACE_COUNT
 from ._points import WIRE_DAMPING as WIRE_DAMPING
 from ._points import WIRE_STIFFNESS as WIRE_STIFFNESS
 from ._points import sharp_metrics as sharp_metrics
@@ -53,3 +48,61 @@ from ._sensitivity import SensitivityResult as SensitivityResult
 from ._sensitivity import physical_keys as physical_keys
 from ._sensitivity import sensitivities as sensitivities
 from ._sensitivity import smooth_metrics as smooth_metrics
+from ._varied import LOAD_KEYS as LOAD_KEYS
+from ._varied import check_keys as check_keys
+from ._varied import get_value as get_value
+from ._varied import set_value as set_value
+from ._varied import study_keys as study_keys
+from ._write import write_chapter2 as write_chapter2
+from ._write import write_grid as write_grid
+from ._write import write_rows as write_rows
+from ._write import write_scale as write_scale
+from ._write import write_sensitivity as write_sensitivity
+
+# The public API (what the API reference documents): every name imported above.
+__all__ = [
+    "Chapter2Result",
+    "Chapter2Settings",
+    "chapter2",
+    "ADEQUATE_NRMS",
+    "trace_counts",
+    "LinearField",
+    "linear_runs",
+    "nrms",
+    "plot_chapter2",
+    "plot_grid",
+    "plot_sensitivity",
+    "METRICS",
+    "SUSPENSIONS",
+    "TRACE_CHANNELS",
+    "WIRE_DAMPING",
+    "WIRE_STIFFNESS",
+    "sharp_metrics",
+    "StudyResult",
+    "grid_points",
+    "run_grid",
+    "run_points",
+    "run_study",
+    "SCALE_FREQUENCIES",
+    "SCALE_KEYS",
+    "cpu_seconds",
+    "peak_rss_mb",
+    "random_parameter_sets",
+    "scale_study",
+    "SENSITIVITY_CONTACTS",
+    "SENSITIVITY_METRICS",
+    "SensitivityResult",
+    "physical_keys",
+    "sensitivities",
+    "smooth_metrics",
+    "LOAD_KEYS",
+    "check_keys",
+    "get_value",
+    "set_value",
+    "study_keys",
+    "write_chapter2",
+    "write_grid",
+    "write_rows",
+    "write_scale",
+    "write_sensitivity",
+]

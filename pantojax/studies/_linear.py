@@ -11,7 +11,7 @@ from .._loads import Load, make_load, rest_penetration
 from .._params import Pantograph
 from .._simulate import SolverOptions
 from .._static import static_suspension_force, uplift
-from ._points import TRACE_COUNT, WIRE_DAMPING, WIRE_STIFFNESS, _solve
+from ._points import WIRE_DAMPING, WIRE_STIFFNESS, _solve
 
 
 class LinearField(eqx.Module):
@@ -35,8 +35,8 @@ class LinearField(eqx.Module):
         return jnp.stack([vF, aF, vH, aH])
 
 
+@eqx.debug.assert_max_traces(max_traces=None)  # counted: `trace_counts`
 def _linear_point(model, contact, f, a, height, stiffness, damping, ts, options, head):
-    TRACE_COUNT["linear"] += 1
     load = make_load(contact, f, a, stiffness, damping)
     mh = load.head_mass(model)
     lin = linearise(model, height, head=head, head_mass=mh)

@@ -30,7 +30,7 @@ from .._rig import make_field
 from .._simulate import SolverOptions, observe
 from .._static import calibrate_preten
 from .._variants import LinearSuspension
-from ._keys import set_value
+from ._varied import set_value
 
 SUSPENSIONS = ("stops", "linear")
 METRICS = (
@@ -52,9 +52,6 @@ TRACE_CHANNELS = (
     "contact_force_N",
     "suspension_force_N",
 )
-
-# Compilations of the chunked solve; tests check that a chunked study compiles once.
-TRACE_COUNT = {"chunk": 0, "linear": 0, "sensitivity": 0}
 
 # The default contact: a stiff "displacement input" wire, 100 kN/m with 700 N s/m (damping
 # ratio 0.3 on the head mass, restitution about 0.37). docs/studies.md shows the scan over
@@ -177,8 +174,8 @@ def sharp_metrics(ch: Mapping[str, Array], mask: Array, contact: str, p0=None) -
     }
 
 
+@eqx.debug.assert_max_traces(max_traces=None)  # counted: `trace_counts`
 def _chunk(model, effects, spec, pv, f, a, height, stiffness, damping, ts, settle):
-    TRACE_COUNT["chunk"] += 1
 
     def one(p, fi, ai):
         return _point(model, effects, spec, p, fi, ai, height, stiffness, damping, ts, settle)

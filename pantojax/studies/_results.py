@@ -1,10 +1,11 @@
 """Tidy study results: one row per point, as JSON, CSV or a selection of points."""
 
 import dataclasses
-import json
 import math
 
 import numpy as np
+
+from .._output import write_json
 
 
 @dataclasses.dataclass
@@ -48,9 +49,7 @@ class StudyResult:
                 fh.write(",".join(_csv(row[k]) for k in self.names) + "\n")
 
     def write_json(self, path) -> None:
-        with open(path, "w") as fh:
-            json.dump(self.to_json(), fh, indent=1, allow_nan=False)
-            fh.write("\n")
+        write_json(path, self.to_json())
 
     def select(self, **match) -> np.ndarray:
         """Indices of the points whose columns equal the given values (keys with dots may

@@ -15,7 +15,6 @@ from .._loads import (
 from .._params import Pantograph
 from .._rig import Effect
 from .._simulate import SolverOptions
-from ._keys import check_keys
 from ._points import (
     METRICS,
     SUSPENSIONS,
@@ -26,6 +25,7 @@ from ._points import (
     _Spec,
 )
 from ._results import StudyResult
+from ._varied import check_keys
 
 
 def grid_points(params: Mapping[str, Sequence[float]] | None = None) -> dict[str, np.ndarray]:

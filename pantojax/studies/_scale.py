@@ -7,9 +7,9 @@ import jax
 import numpy as np
 
 from .._params import Pantograph
-from ._keys import check_keys, get_value
 from ._results import StudyResult
 from ._run import run_study
+from ._varied import check_keys, get_value
 
 SCALE_KEYS = (
     "head.K_h",

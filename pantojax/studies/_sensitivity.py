@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._config import config_value_names
+from .._keys import config_value_names
 from .._loads import (
     make_load,
 )
@@ -19,14 +19,13 @@ from .._rig import make_field
 from .._simulate import SolverOptions, observe
 from .._smooth import smooth_step
 from .._static import calibrate_preten
-from ._keys import check_keys, get_value, set_value
 from ._points import (
-    TRACE_COUNT,
     WIRE_DAMPING,
     WIRE_STIFFNESS,
     _solve,
 )
 from ._results import _jsonable, _py
+from ._varied import check_keys, get_value, set_value
 
 SENSITIVITY_METRICS = (
     "contact_force_rms_N",
@@ -178,8 +177,8 @@ def _sens_point(model, spec: _SensSpec, scales, s, f, drive, ts, settle):
     return vec, (vec, result)
 
 
+@eqx.debug.assert_max_traces(max_traces=None)  # counted: `trace_counts`
 def _sens_freq(model, spec: _SensSpec, scales, f, drive, ts, settle):
-    TRACE_COUNT["sensitivity"] += 1
 
     def g(s):
         return _sens_point(model, spec, scales, s, f, drive, ts, settle)

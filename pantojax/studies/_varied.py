@@ -3,11 +3,8 @@
 
 from collections.abc import Sequence
 
-import equinox as eqx
-import jax.numpy as jnp
-
-from .._config import config_value_names, leaf_getter
-from .._errors import InputError
+from .._errors import InputError, did_you_mean
+from .._keys import config_value_names, model_leaf, set_leaf
 from .._params import Pantograph
 
 LOAD_KEYS = {"wire.stiffness": "N/m", "wire.damping": "Ns/m", "operating.height": "m"}
@@ -30,10 +27,7 @@ def check_keys(keys: Sequence[str], where: str = "params") -> None:
     allowed = study_keys()
     for k in keys:
         if k not in allowed:
-            import difflib
-
-            close = difflib.get_close_matches(k, list(allowed), n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
+            hint = did_you_mean(k, allowed)
             raise InputError(
                 f"{k!r} is not a parameter{hint} (expected section.key, one of: "
                 f"{', '.join(allowed)})",
@@ -43,13 +37,9 @@ def check_keys(keys: Sequence[str], where: str = "params") -> None:
 
 def set_value(model: Pantograph, key: str, value) -> Pantograph:
     """`model` with the leaf of config key `key` (e.g. 'head.B_hc', 'environment.g') set."""
-    if key == "environment.g":
-        return eqx.tree_at(lambda m: m.g, model, jnp.asarray(value, dtype=jnp.float64))
-    return eqx.tree_at(leaf_getter(key), model, jnp.asarray(value, dtype=jnp.float64))
+    return set_leaf(model, key, value)
 
 
 def get_value(model: Pantograph, key: str):
     """The leaf of config key `key` in `model`."""
-    if key == "environment.g":
-        return model.g
-    return leaf_getter(key)(model)
+    return model_leaf(model, key)
