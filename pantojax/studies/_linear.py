@@ -42,7 +42,7 @@ def _linear_point(model, contact, f, a, height, stiffness, damping, ts, options,
     lin = linearise(model, height, head=head, head_mass=mh)
     F_c0 = uplift(model, height, head_mass=mh)
     field = LinearField(lin, load, model, F_c0)
-    ys, result, _ = _solve(field, jnp.zeros(4), ts, options)
+    ys, finished, _ = _solve(field, jnp.zeros(4), ts, options)
     Fc = jax.vmap(field.contact)(ts, ys)
     w = jax.vmap(lambda t: load.input(t)[0])(ts)
     Fh = jax.vmap(
@@ -64,7 +64,7 @@ def _linear_point(model, contact, f, a, height, stiffness, damping, ts, options,
         ch["separation_m"] = (
             w - ys[:, 2] - rest_penetration(F_c0, stiffness, model.smoothing.contact)
         )
-    return ch, result
+    return ch, finished
 
 
 _linear_jit = eqx.filter_jit(
@@ -111,7 +111,7 @@ def linear_runs(
         options,
         head,
     )
-    if np.any(np.asarray(res) != 0):
+    if not np.all(np.asarray(res)):
         raise RuntimeError("a linear-model solve did not finish")
     return np.asarray(ts), {k: np.asarray(v) for k, v in ch.items()}
 

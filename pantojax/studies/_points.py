@@ -112,20 +112,21 @@ def _solve(field, y0, ts, options: SolverOptions):
         adjoint=adjoint,
         throw=False,
     )
-    return sol.ys, sol.result._value, sol.stats["num_steps"]
+    # whether the solve finished, by diffrax's own result items
+    return sol.ys, sol.result == diffrax.RESULTS.successful, sol.stats["num_steps"]
 
 
 def _point(model, effects, spec: _Spec, pv, f, a, height, stiffness, damping, ts, settle):
     model, height, stiffness, damping = _point_setup(model, spec, pv, height, stiffness, damping)
     load = make_load(spec.contact, f, a, stiffness, damping)
     field = make_field(model, load, height, _effects(spec, height, effects))
-    ys, result, steps = _solve(field, field.rest_state(), ts, spec.options)
+    ys, finished, steps = _solve(field, field.rest_state(), ts, spec.options)
     ch = observe(field, ts, ys)
     mask = ts >= settle
     p0 = None
     if spec.contact == "wire":
         p0 = rest_penetration(field.eq.F_c, stiffness, model.smoothing.contact)
-    ok = (result == 0) & jnp.all(jnp.isfinite(ys["x"]))
+    ok = finished & jnp.all(jnp.isfinite(ys["x"]))
     out = {
         k: jnp.where(ok, v, jnp.nan) for k, v in sharp_metrics(ch, mask, spec.contact, p0).items()
     }

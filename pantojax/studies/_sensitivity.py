@@ -170,11 +170,11 @@ def _sens_point(model, spec: _SensSpec, scales, s, f, drive, ts, settle):
         model = calibrate_preten(model, height, spec.hold)
     load = make_load(spec.contact, f, a, stiffness, damping)
     field = make_field(model, load, height)
-    ys, result, _ = _solve(field, field.rest_state(), ts, spec.options)
+    ys, finished, _ = _solve(field, field.rest_state(), ts, spec.options)
     ch = observe(field, ts, ys)
     met = smooth_metrics(ch, ts >= settle, spec.contact, force_width=spec.force_width, p=spec.p)
     vec = jnp.stack([met[m] for m in SENSITIVITY_METRICS])
-    return vec, (vec, result)
+    return vec, (vec, finished)
 
 
 @eqx.debug.assert_max_traces(max_traces=None)  # counted: `trace_counts`
@@ -183,8 +183,8 @@ def _sens_freq(model, spec: _SensSpec, scales, f, drive, ts, settle):
     def g(s):
         return _sens_point(model, spec, scales, s, f, drive, ts, settle)
 
-    jac, (vals, result) = jax.jacfwd(g, has_aux=True)(jnp.zeros(len(spec.keys)))
-    return jac, vals, result
+    jac, (vals, finished) = jax.jacfwd(g, has_aux=True)(jnp.zeros(len(spec.keys)))
+    return jac, vals, finished
 
 
 _sens_jit = eqx.filter_jit(
@@ -262,9 +262,9 @@ def sensitivities(
         res.append(np.asarray(r))
     jac = np.concatenate(jacs)[:n]  # (F, M, P): d metric / d s
     val = np.concatenate(vals)[:n]  # (F, M)
-    result = np.concatenate(res)[:n]
-    if np.any(result != 0):
-        bad = freqs[result != 0]
+    finished = np.concatenate(res)[:n]
+    if not np.all(finished):
+        bad = freqs[~finished]
         raise RuntimeError(f"sensitivity solves did not finish at {bad.tolist()} Hz")
     sc = np.asarray(scales)
     sign = np.where(values != 0.0, np.sign(values), 0.0)
