@@ -11,7 +11,7 @@ from .._loads import Load, make_load, rest_penetration
 from .._params import Pantograph
 from .._simulate import SolverOptions
 from .._static import static_suspension_force, uplift
-from ._points import TRACE_COUNT, WIRE_DAMPING, WIRE_STIFFNESS, _solve
+from ._points import WIRE_DAMPING, WIRE_STIFFNESS, _solve
 
 
 class LinearField(eqx.Module):
@@ -35,14 +35,14 @@ class LinearField(eqx.Module):
         return jnp.stack([vF, aF, vH, aH])
 
 
+@eqx.debug.assert_max_traces(max_traces=None)  # counted: `trace_counts`
 def _linear_point(model, contact, f, a, height, stiffness, damping, ts, options, head):
-    TRACE_COUNT["linear"] += 1
     load = make_load(contact, f, a, stiffness, damping)
     mh = load.head_mass(model)
     lin = linearise(model, height, head=head, head_mass=mh)
     F_c0 = uplift(model, height, head_mass=mh)
     field = LinearField(lin, load, model, F_c0)
-    ys, result, _ = _solve(field, jnp.zeros(4), ts, options)
+    ys, finished, _ = _solve(field, jnp.zeros(4), ts, options)
     Fc = jax.vmap(field.contact)(ts, ys)
     w = jax.vmap(lambda t: load.input(t)[0])(ts)
     Fh = jax.vmap(
@@ -64,7 +64,7 @@ def _linear_point(model, contact, f, a, height, stiffness, damping, ts, options,
         ch["separation_m"] = (
             w - ys[:, 2] - rest_penetration(F_c0, stiffness, model.smoothing.contact)
         )
-    return ch, result
+    return ch, finished
 
 
 _linear_jit = eqx.filter_jit(
@@ -111,7 +111,7 @@ def linear_runs(
         options,
         head,
     )
-    if np.any(np.asarray(res) != 0):
+    if not np.all(np.asarray(res)):
         raise RuntimeError("a linear-model solve did not finish")
     return np.asarray(ts), {k: np.asarray(v) for k, v in ch.items()}
 

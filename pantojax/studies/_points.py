@@ -30,7 +30,7 @@ from .._rig import make_field
 from .._simulate import SolverOptions, observe
 from .._static import calibrate_preten
 from .._variants import LinearSuspension
-from ._keys import set_value
+from ._varied import set_value
 
 SUSPENSIONS = ("stops", "linear")
 METRICS = (
@@ -52,9 +52,6 @@ TRACE_CHANNELS = (
     "contact_force_N",
     "suspension_force_N",
 )
-
-# Compilations of the chunked solve; tests check that a chunked study compiles once.
-TRACE_COUNT = {"chunk": 0, "linear": 0, "sensitivity": 0}
 
 # The default contact: a stiff "displacement input" wire, 100 kN/m with 700 N s/m (damping
 # ratio 0.3 on the head mass, restitution about 0.37). docs/studies.md shows the scan over
@@ -115,20 +112,21 @@ def _solve(field, y0, ts, options: SolverOptions):
         adjoint=adjoint,
         throw=False,
     )
-    return sol.ys, sol.result, sol.stats["num_steps"]
+    # whether the solve finished, by diffrax's own result items
+    return sol.ys, sol.result == diffrax.RESULTS.successful, sol.stats["num_steps"]
 
 
 def _point(model, effects, spec: _Spec, pv, f, a, height, stiffness, damping, ts, settle):
     model, height, stiffness, damping = _point_setup(model, spec, pv, height, stiffness, damping)
     load = make_load(spec.contact, f, a, stiffness, damping)
     field = make_field(model, load, height, _effects(spec, height, effects))
-    ys, result, steps = _solve(field, field.rest_state(), ts, spec.options)
+    ys, finished, steps = _solve(field, field.rest_state(), ts, spec.options)
     ch = observe(field, ts, ys)
     mask = ts >= settle
     p0 = None
     if spec.contact == "wire":
         p0 = rest_penetration(field.eq.F_c, stiffness, model.smoothing.contact)
-    ok = (result == diffrax.RESULTS.successful) & jnp.all(jnp.isfinite(ys["x"]))
+    ok = finished & jnp.all(jnp.isfinite(ys["x"]))
     out = {
         k: jnp.where(ok, v, jnp.nan) for k, v in sharp_metrics(ch, mask, spec.contact, p0).items()
     }
@@ -177,8 +175,8 @@ def sharp_metrics(ch: Mapping[str, Array], mask: Array, contact: str, p0=None) -
     }
 
 
+@eqx.debug.assert_max_traces(max_traces=None)  # counted: `trace_counts`
 def _chunk(model, effects, spec, pv, f, a, height, stiffness, damping, ts, settle):
-    TRACE_COUNT["chunk"] += 1
 
     def one(p, fi, ai):
         return _point(model, effects, spec, p, fi, ai, height, stiffness, damping, ts, settle)
