@@ -334,6 +334,10 @@ def simulate_batch(
 ) -> Simulation:
     """Integrate a batch of runs in one jit-compiled call (see `SolverOptions.batch`).
 
+    Under the sequential map on CPU, a batch of concrete values is spread over the host's
+    devices, one per core (`SolverOptions.devices` caps them), with the one-device results
+    bit for bit; traced inside a user's `jit` or `grad` it runs on one device.
+
     Arguments:
         fields: a `PantographField` whose array leaves carry a leading batch axis (build it
             with `jax.vmap` over `make_field`, or use `sweep`).
