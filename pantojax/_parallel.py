@@ -53,8 +53,11 @@ def layout(size: int, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _local(one, batched, shared):
-    """lax.map of `one(item, shared)` over `batched` (exactly what one device runs)."""
-    return jax.lax.map(lambda b: one(b, shared), batched)
+    """lax.map of `one(item, shared)` over the array leaves of `batched` (exactly what one
+    device runs); its other leaves (e.g. a plain float in an effect) go to every item as
+    they are."""
+    dynamic, static = eqx.partition(batched, eqx.is_array)
+    return jax.lax.map(lambda b: one(eqx.combine(b, static), shared), dynamic)
 
 
 class _Static:

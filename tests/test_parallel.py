@@ -45,7 +45,10 @@ def test_map_spread_is_lax_map():
 
 @several
 def test_spread_sweep_equals_one_device_bit_for_bit():
-    model = pj.load_config("bs129.yaml").model
+    import equinox as eqx
+
+    # a plain float leaf (as eqx.tree_at leaves it) is shared by every run, not mapped over
+    model = eqx.tree_at(lambda m: m.rig.Kf, pj.load_config("bs129.yaml").model, 35000.0)
     kw = dict(frequencies=[3.0, 7.0, 11.0], **GRID)
     spread = pj.sweep(model, **kw)
     one = pj.sweep(model, options=pj.SolverOptions(devices=1), **kw)
