@@ -81,7 +81,7 @@ def run_case(case, folder) -> dict:
             doc = json.loads((Path(tmp) / "d" / "diagnosis.json").read_text())
             out.update(status="ok", **_digest(doc))
             with contextlib.suppress(Exception):  # the verdict in the diagnosis's own words
-                from fit._diagnose_cmd import verdict_text
+                from fit.diagnose.report import verdict_text
 
                 out["why"] = verdict_text(doc)
     out["seconds"] = time.perf_counter() - t0

@@ -106,8 +106,9 @@ def make_recorded(case: dict, folder: Path, seed: int) -> Path:
 
 
 def run_case(job) -> dict:
-    from fit import _diagnose as D
     from fit._spec import parse_fit_spec
+    from fit.diagnose.diagnosis import diagnose
+    from fit.diagnose.options import parse_options
 
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
@@ -115,7 +116,7 @@ def run_case(job) -> dict:
         data = make_recorded(CASES[job["case"]], tmp / "data", job["seed"])
         cfg = pj.load_config(nc.config_for(data, tmp))
         spec = parse_fit_spec(cfg)
-        doc = D.diagnose(cfg, spec, pj.load_dataset(spec.dataset), opts=D.parse_options(cfg),
+        doc = diagnose(cfg, spec, pj.load_dataset(spec.dataset), opts=parse_options(cfg),
                          log=lambda m: None)
     return dict(
         job,

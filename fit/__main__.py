@@ -12,7 +12,7 @@ def main(argv=None) -> int:
 
     def body():
         if argv and argv[0] == "diagnose":
-            from . import _diagnose_cmd as cmd
+            from .diagnose import command as cmd
 
             p = _Parser(prog="python -m fit diagnose", description=cmd.HELP)
             cmd.build(p)

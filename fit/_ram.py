@@ -21,7 +21,7 @@ SURE = |x - S x|^2 - n sigma^2 + 2 sigma^2 tr(S) estimates |S x_true - x_true|^2
 S^T)-ish (the smoothing's bias plus its noise), so a periodic model that does not fit the ram
 loses to the local one by its residual. The smoothing is linear in the data (for the chosen
 structure), so the noise it leaves is the smoother applied to the sensor noise: `RamFit.apply`
-lets the noise model push exactly that through the rig (`fit._diagnose.noise_model`).
+lets the noise model push exactly that through the rig (`fit.diagnose.noise_model.noise_model`).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""fit._diagnose and `python -m fit diagnose`: the score test finds a planted effect, a null
+"""fit.diagnose and `python -m fit diagnose`: the score test finds a planted effect, a null
 dataset is consistent with noise, the command's JSON and report, bad input."""
 
 import copy
@@ -11,10 +11,16 @@ import pytest
 import yaml
 
 import pantojax as pj
-from fit import _diagnose as D
 from fit import _effects as E
 from fit.__main__ import main
+from fit._ram import noise_sigma
 from fit._spec import parse_fit_spec
+from fit._stats import chi2_sf
+from fit.diagnose.baseline import fitted_values
+from fit.diagnose.diagnosis import diagnose
+from fit.diagnose.options import parse_options
+from fit.diagnose.stats import chi2_1_isf, ljung_box
+from fit.diagnose.verdict import _entry, decide, select_effect
 
 SHIPPED = Path(__file__).resolve().parent.parent / "configs" / "bs129.yaml"
 FREQS = (5.0, 9.0, 13.0, 16.0)
@@ -99,7 +105,7 @@ def _run_diagnose(cfg_path, **kw):
     cfg = pj.load_config(cfg_path)
     spec = parse_fit_spec(cfg)
     ds = pj.load_dataset(spec.dataset)
-    return D.diagnose(cfg, spec, ds, opts=D.parse_options(cfg), log=lambda m: None, **kw)
+    return diagnose(cfg, spec, ds, opts=parse_options(cfg), log=lambda m: None, **kw)
 
 
 def test_score_test_ranks_planted_effect_first(planted_case):
@@ -205,28 +211,28 @@ def test_fitted_json_errors(null_case, tmp_path):
     f = tmp_path / "fitted.json"
     f.write_text("{not json")
     with pytest.raises(pj.InputError, match="not valid JSON"):
-        D.fitted_values(str(f), spec)
+        fitted_values(str(f), spec)
     f.write_text(json.dumps({"parameters": {"K_h": {"value": 9580.0}}}))
     with pytest.raises(pj.InputError, match="no value for head.B_h"):
-        D.fitted_values(str(f), spec)
+        fitted_values(str(f), spec)
     vals = {k: {"key": k, "value": spec.start[k]} for k in spec.parameters}
     vals["head.K_h"]["value"] = 1e9
     f.write_text(json.dumps({"parameters": vals}))
     with pytest.raises(pj.InputError, match="outside the config's bounds"):
-        D.fitted_values(str(f), spec)
+        fitted_values(str(f), spec)
 
 
 def test_statistics_helpers():
     # chi2 tails: exact for 1 and 2 dof, Wilson-Hilferty beyond
-    assert D.chi2_sf(3.841458820694124, 1) == pytest.approx(0.05, rel=1e-9)
-    assert D.chi2_sf(5.991464547107979, 2) == pytest.approx(0.05, rel=1e-9)
-    assert D.chi2_sf(18.307038053275146, 10) == pytest.approx(0.05, abs=1e-3)
-    assert D.chi2_1_isf(0.05) == pytest.approx(3.841458820694124, rel=1e-9)
+    assert chi2_sf(3.841458820694124, 1) == pytest.approx(0.05, rel=1e-9)
+    assert chi2_sf(5.991464547107979, 2) == pytest.approx(0.05, rel=1e-9)
+    assert chi2_sf(18.307038053275146, 10) == pytest.approx(0.05, abs=1e-3)
+    assert chi2_1_isf(0.05) == pytest.approx(3.841458820694124, rel=1e-9)
     rng = np.random.default_rng(0)
     x = rng.normal(0, 2.0, 4000)
     t = np.arange(4000) / 500.0
-    assert D.noise_sigma(x + 0.01 * np.sin(2 * np.pi * 3 * t), 3) == pytest.approx(2.0, rel=0.05)
-    q = [D.chi2_sf(D.ljung_box(rng.normal(size=200), 10), 10) for _ in range(200)]
+    assert noise_sigma(x + 0.01 * np.sin(2 * np.pi * 3 * t), 3) == pytest.approx(2.0, rel=0.05)
+    q = [chi2_sf(ljung_box(rng.normal(size=200), 10), 10) for _ in range(200)]
     assert 0.005 < np.mean(np.asarray(q) < 0.05) < 0.12  # about 5 % rejections when white
 
 
@@ -238,27 +244,27 @@ def test_verdict_rule():
     ranking = [weak, invalid, link]
     # one step of the sequential selection: the valid refit with the largest penalised
     # improvement, if it clears the noise margin
-    assert D.select_effect(ranking) is link
-    assert D.select_effect([weak, invalid]) is weak
-    assert D.select_effect([invalid, dict(link, margin_ok=False)]) is None
-    assert D.select_effect([dict(link, penalised_improvement=-1.0)]) is None
-    assert D.select_effect([dict(link, refitted=False)]) is None
+    assert select_effect(ranking) is link
+    assert select_effect([weak, invalid]) is weak
+    assert select_effect([invalid, dict(link, margin_ok=False)]) is None
+    assert select_effect([dict(link, penalised_improvement=-1.0)]) is None
+    assert select_effect([dict(link, refitted=False)]) is None
     # nothing flagged: no refit needed
-    assert D.decide(True, False, False, False, [], 0.9) == ("no_significant_gap", [])
+    assert decide(True, False, False, False, [], 0.9) == ("no_significant_gap", [])
     # flagged by the scores or by the noise tests, but the held-out runs do not confirm it
-    assert D.decide(True, True, True, False, [link], 0.9) == ("no_significant_gap", [])
-    assert D.decide(False, False, True, False, [link], 0.9) == ("no_significant_gap", [])
+    assert decide(True, True, True, False, [link], 0.9) == ("no_significant_gap", [])
+    assert decide(False, False, True, False, [link], 0.9) == ("no_significant_gap", [])
     # confirmed: the combination of the effects added one after another decides
-    assert D.decide(False, True, True, True, [link], 0.9) == ("explained", ["link_mode"])
-    assert D.decide(False, True, True, True, [link], 0.96) == ("unexplained", [])
+    assert decide(False, True, True, True, [link], 0.9) == ("explained", ["link_mode"])
+    assert decide(False, True, True, True, [link], 0.96) == ("unexplained", [])
     first = dict(link, explained_fraction=0.88)
     second = dict(weak, effect="stop_element", explained_fraction=0.97)
-    assert D.decide(False, True, True, True, [first], 0.9) == ("unexplained", [])
-    assert D.decide(False, True, True, True, [first, second], 0.9) == (
+    assert decide(False, True, True, True, [first], 0.9) == ("unexplained", [])
+    assert decide(False, True, True, True, [first, second], 0.9) == (
         "explained", ["link_mode", "stop_element"])
-    assert D.decide(False, True, True, True, [], 0.9) == ("unexplained", [])
+    assert decide(False, True, True, True, [], 0.9) == ("unexplained", [])
     # noise tests failed and nothing could be judged on held-out runs
-    assert D.decide(False, False, False, False, [], 0.9) == ("unexplained", [])
+    assert decide(False, False, False, False, [], 0.9) == ("unexplained", [])
 
 
 def test_step_entry_shares_and_margin():
@@ -279,7 +285,7 @@ def test_step_entry_shares_and_margin():
         "ram_delay": (((cand.amplitude, key),), None)}, by_band={}, V=None)
     spec = NS(parameters=())
     opts = {"step_margin": 0.1, "min_effect_share": 0.01}
-    e = D._entry([cand], cand, col, o, prev, before, 100.0, W, {"a": 5.0}, spec, opts)
+    e = _entry([cand], cand, col, o, prev, before, 100.0, W, {"a": 5.0}, spec, opts)
     assert e["explained_fraction"] == pytest.approx((200 - 10) / 200)
     assert e["share_of_excess"] == pytest.approx((50 - 10) / 200)
     assert e["penalised_improvement"] == pytest.approx(1000 * math.log(150 / 110)
@@ -287,15 +293,15 @@ def test_step_entry_shares_and_margin():
     assert e["margin_ok"] and e["valid"]
     # a drop below a tenth of the noise power is no evidence
     o2 = NS(**{**vars(o), "rss": 145.0})
-    assert not D._entry([cand], cand, col, o2, prev, before, 100.0, W, {"a": 5.0}, spec,
+    assert not _entry([cand], cand, col, o2, prev, before, 100.0, W, {"a": 5.0}, spec,
                         opts)["margin_ok"]
     # nor is a sliver of the baseline's excess: here the step removes 40 / 200 = 20 %
-    assert not D._entry([cand], cand, col, o, prev, before, 100.0, W, {"a": 5.0}, spec,
+    assert not _entry([cand], cand, col, o, prev, before, 100.0, W, {"a": 5.0}, spec,
                         {**opts, "min_effect_share": 0.25})["margin_ok"]
 
 
 def test_unexplained_verdict_says_how_far_the_best_refit_got():
-    from fit._diagnose_cmd import verdict_text
+    from fit.diagnose.report import verdict_text
 
     def doc(ranking):
         return {"verdict": "unexplained", "chosen": [], "ranking": ranking,
@@ -351,7 +357,7 @@ def test_baseline_at_its_bounds_goes_on_and_says_so(tmp_path):
     ends at a bound; the diagnosis goes on from there and its verdict says so first."""
     import equinox as eqx
 
-    from fit._diagnose_cmd import verdict_text
+    from fit.diagnose.report import verdict_text
 
     model = eqx.tree_at(lambda m: m.rig.Kf, pj.load_config("bs129.yaml").model, 35000.0)
     data = _dataset(tmp_path / "data", seed=5, model=model)

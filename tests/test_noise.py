@@ -171,15 +171,16 @@ def test_artefact_only_dataset_has_no_physical_attribution(tmp_path):
     physical effect is named, with the estimated noise spectrum."""
     from benchmarks.nullcase import config_for
     from benchmarks.recorder import CASES, make_recorded
-    from fit import _diagnose as D
     from fit._spec import parse_fit_spec
+    from fit.diagnose.diagnosis import diagnose
+    from fit.diagnose.options import parse_options
 
     data = make_recorded(CASES["aaf0.25-14bit-mains50"], tmp_path / "data", 1)
     cfg = pj.load_config(config_for(data, tmp_path))
     spec = parse_fit_spec(cfg)
     # the coloured spectrum is an option (white by default, docs/diagnose.md)
-    opts = {**D.parse_options(cfg), "noise_spectrum": "estimated"}
-    doc = D.diagnose(cfg, spec, pj.load_dataset(spec.dataset), opts=opts, log=lambda m: None)
+    opts = {**parse_options(cfg), "noise_spectrum": "estimated"}
+    doc = diagnose(cfg, spec, pj.load_dataset(spec.dataset), opts=opts, log=lambda m: None)
     assert doc["verdict"] == "no_significant_gap" and doc["chosen"] == []
     assert doc["noise"]["run_channels_with_model_error"] == 0
     lines = [e for e in doc["where"] if e["kind"] == "artefact"]

@@ -134,8 +134,8 @@ def test_a_jacobian_that_stops_being_finite_ends_with_exit_1(tiny, tmp_path, cap
 @pytest.mark.parametrize("value", ["abc", True, float("inf")])
 def test_diagnose_fitted_json_with_a_bad_value_is_one_line(tiny, tmp_path, value):
     """`InputError` was given `where` positionally: a TypeError traceback instead."""
-    from fit._diagnose import fitted_values
     from fit._spec import parse_fit_spec
+    from fit.diagnose.baseline import fitted_values
     from pantojax import InputError, load_config
 
     spec = parse_fit_spec(load_config(str(tiny["config"])))
@@ -150,8 +150,8 @@ def test_diagnose_fitted_json_with_a_bad_value_is_one_line(tiny, tmp_path, value
 def test_diagnose_reads_a_fitted_json_with_a_parameter_at_its_bound(tiny, tmp_path):
     """A fit that ends at a bound writes the bound itself; `fit diagnose --fitted` refused it
     as 'outside the config's bounds'."""
-    from fit._diagnose import fitted_values
     from fit._spec import parse_fit_spec
+    from fit.diagnose.baseline import fitted_values
     from pantojax import load_config
 
     spec = parse_fit_spec(load_config(str(tiny["config"])))

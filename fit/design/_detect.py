@@ -16,10 +16,11 @@ import statistics
 import jax.numpy as jnp
 import numpy as np
 
-from .._diagnose import chi2_1_isf, score_candidates
 from .._effects import by_name, catalogue, mode_grid
 from .._loss import window_arrays
 from .._optimise import fit_nuisance
+from ..diagnose.score import score_candidates
+from ..diagnose.stats import chi2_1_isf
 from ._information import profiled_by_group
 
 POWER = 0.8

@@ -10,8 +10,9 @@ import numpy as np
 
 from pantojax import InputError
 
-from .._diagnose import fitted_values, noise_sigma
 from .._effects import NAMES
+from .._ram import noise_sigma
+from ..diagnose.baseline import fitted_values
 from ._candidates import RIG_F_MAX_HZ, RIG_F_MIN_HZ, Grid, check_rig
 from ._information import Point
 
@@ -124,7 +125,7 @@ def read_fitted(path: str, spec) -> tuple[dict, dict]:
 
 def data_noise(ds, channels) -> dict:
     """Sensor noise per channel from a dataset's own records: the median over runs of a
-    difference-based estimate (fit._diagnose.noise_sigma), m."""
+    difference-based estimate (fit._ram.noise_sigma), m."""
     out = {}
     for c in channels:
         s = [noise_sigma(r.channel(c)[np.isfinite(r.channel(c))]) for r in ds.runs]

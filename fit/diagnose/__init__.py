@@ -1,0 +1,22 @@
+"""The sim-to-real gap diagnosis (`python -m fit diagnose`, docs/diagnose.md), one module per
+stage:
+
+- `options`: the thresholds and switches (`diagnose:` section of the config);
+- `stats`: small statistics (chi-square quantile, Ljung-Box, excitation frequency);
+- `windows`: window sets stacked, trimmed and cut for the diagnosis;
+- `baseline`: the configured fit or a `fitted.json` read back;
+- `noise_model`: the noise floor (sensor noise, ram noise through the model), whitening,
+  mains lines and drift;
+- `where`: the gap by run, channel, harmonic and phase of the cycle;
+- `score`: the score (Lagrange-multiplier) test of every catalogue column, ranking;
+- `refit`: refits of the leading candidates, judged on held-out runs;
+- `verdict`: sequential selection and the verdict (`decide`);
+- `diagnosis`: the whole pipeline (`diagnose`);
+- `report`, `figures`, `command`: report.md, the figures and the command line.
+"""
+
+from .baseline import fitted_values as fitted_values
+from .diagnosis import diagnose as diagnose
+from .options import DEFAULTS as DEFAULTS
+from .options import parse_options as parse_options
+from .verdict import decide as decide

@@ -1,0 +1,301 @@
+"""Sim-to-real gap diagnosis: where the fitted model misses the data, which catalogued effect
+explains it, and how far the gap shrinks when that effect is added.
+
+Stages (docs/diagnose.md gives the reasoning and every threshold):
+
+1. Baseline: the configured fit (`fit._run.run_lm`), or a `fitted.json` read back.
+2. Where: every run's windows (fitted and held-out; per-window nuisance: start rates and
+   offsets of the measured start positions) broken down by run, channel, harmonic of the
+   run's excitation (f/2, f, 3f/2, 2f, 3f, 4f) and phase of the cycle (head on its stops,
+   broken away, model and data disagreeing about contact), against a noise model (white
+   sensor noise plus the ram sensor's noise pushed through the fitted model); the residual
+   whitened by it, with the fitted parameters and the nuisance projected out, is tested for
+   whiteness (Ljung-Box) and for correlation with the ram.
+3. Which: every catalogue column (`fit._effects`) is scored at the fitted baseline by a
+   score (Lagrange-multiplier) test; no refit. The leading significant candidates are then
+   refitted with the baseline parameters on training runs and judged on held-out runs.
+4. How far: the held-out gap before and after, by band and channel.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+
+from pantojax import InputError
+
+from .. import _effects
+from .._run import (
+    band_gaps,
+    prepare,
+    short_name,
+    total_gap,
+    window_solver_options,
+)
+from .._spec import FitSpec
+from .baseline import baseline_fit, fixed_model, refit_baseline
+from .noise_model import _noise_rss, noise_model, remove_drift, remove_lines, whiten
+from .options import DEFAULTS
+from .refit import _evaluate, _fit_and_judge, _nuisance0, split_test
+from .score import column_stats, project, rank_families, score_candidates
+from .stats import estimate_frequency
+from .verdict import _entry, decide, sequential
+from .where import where_analysis
+from .windows import _cut, _skip_start, concat_windows
+
+
+def diagnose(
+    cfg, spec: FitSpec, ds, *, fitted=None, log=print, opts=None, only=None, refit=True
+) -> dict:
+    """Run the diagnosis; return the JSON document (docs/diagnose.md), with the arrays the
+    report's figures need under the private key "_arrays".
+
+    Arguments:
+        cfg: the `Config`; spec: its `FitSpec`; ds: the `Dataset`.
+        fitted: a `fitted.json` to read the baseline from instead of fitting it.
+        log: progress sink (one line per call).
+        opts: options (`parse_options`), default `DEFAULTS`.
+        only: restrict the catalogue to these candidate names (tests, benchmarks).
+        refit: False stops after the score test (no held-out comparison; a gap is then
+            reported as "unexplained").
+    """
+    t_start = time.perf_counter()
+    opts = dict(DEFAULTS if opts is None else opts)
+    burn = opts["burn_in_s"]
+    options = window_solver_options(spec.window_s + burn)
+    freqs = {r.id: estimate_frequency(r) for r in ds.runs}
+    # mains lines found on the recorded traces and removed first (drift: after the baseline)
+    artefacts, ds = remove_lines(ds, spec, freqs, opts)
+    prep = prepare(spec, ds)
+    rate = spec.rate_hz or float(min(r.sample_rate_hz for r in ds.runs))
+    roles = {r: "fit" for r in prep.fit_ids} | {r: "heldout" for r in prep.heldout_ids}
+    W_fit = _cut(spec, ds, prep.fit_ids, rate, burn)
+    base = baseline_fit(cfg, prep, W_fit, options, fitted=fitted, log=log)
+    W_all = concat_windows(W_fit, _cut(spec, ds, prep.heldout_ids, rate, burn))
+    log(f"nuisance rates and noise model on {W_all.n_windows} windows of {len(ds.runs)} runs ...")
+    ev_all = _evaluate(base.prob, base.u, W_all, _nuisance0(W_all, 0), freqs)
+    V_all = ev_all.V
+    noise = noise_model(base.prob, base.u, V_all, W_all, freqs, rate, opts, ev_all.model)
+    drift, ds_clean = remove_drift(ds, W_all, ev_all.model, noise, prep.scale, opts)
+    if drift:
+        # the drift removed, the baseline refitted from where it was, and looked at again
+        log(f"drift in {len(drift)} run-channels removed; baseline refitted ...")
+        artefacts, ds = artefacts + drift, ds_clean
+        prep = dataclasses.replace(prepare(spec, ds), scale=prep.scale)  # the same units
+        W_fit = _cut(spec, ds, prep.fit_ids, rate, burn)
+        base = refit_baseline(base, W_fit, spec, log)
+        W_all = concat_windows(W_fit, _cut(spec, ds, prep.heldout_ids, rate, burn))
+        ev_all = _evaluate(base.prob, base.u, W_all, _nuisance0(W_all, 0), freqs)
+        V_all = ev_all.V
+        noise = noise_model(base.prob, base.u, V_all, W_all, freqs, rate, opts, ev_all.model)
+
+    # ---- which (score pass); its projected residual also feeds the noise tests
+    model0, _ = fixed_model(base.prob, base.u)
+    grid = _effects.mode_grid(min(freqs.values()), max(freqs.values()), rate, opts["grid_ratio"])
+    cands = _effects.catalogue(
+        model0, height=prep.height, grid=grid, fitted_keys=spec.parameters, rate_hz=rate
+    )
+    if only is not None:
+        cands = [c for c in cands if c.name in only]
+    W_score = _skip_start(W_all, opts["score_skip_fraction"])
+    r, A, B, E, ok, col_meta = score_candidates(cands, base.prob, base.u, V_all, W_score, log)
+    if not np.all(ok):
+        bad = sorted({W_all.run_ids[W_all.run[k]] for k in np.flatnonzero(~ok)})
+        raise InputError(
+            f"the fitted model could not be simulated in {int(np.sum(~ok))} windows (runs"
+            f" {', '.join(bad)})",
+            where=str(ds.root or ds.name),
+        )
+    rw, Aw, Bw, Ew = whiten(W_score, noise, r, A, B, E)
+    rt, Et, dof = project(rw, Aw, Bw, Ew, int(W_score.mask.sum()))
+    cols, sigma2 = column_stats(rt, Et, dof, col_meta, opts["alpha"])
+    ranked = rank_families(cols, cands)
+
+    # ---- where
+    scale = np.asarray(prep.scale)
+    fit_gap = _pooled_gap(ev_all, prep.fit_ids)
+    where_all = where_analysis(
+        W_all, W_score, ev_all.model, rt, noise, scale, ds, spec, freqs, opts, rate, roles
+    )
+    noise_ok = all(not e["model_error"] for e in where_all)
+    any_sig = any(c["significant"] for c in ranked)
+
+    # ---- which: refits on the training runs, judged on the test runs, one effect after
+    # another
+    train_ids, test_ids = split_test(prep, ds, opts)
+    W_train = _cut(spec, ds, train_ids, rate, burn)
+    W_test = _cut(spec, ds, test_ids, rate, burn)
+    before = None
+    noise_rss_test = None
+    steps, effects, final = [], [], None
+    if refit and (not noise_ok or any_sig):
+        log(f"refits on {len(train_ids)} runs, judged on held-out {', '.join(test_ids)} ...")
+        before = _fit_and_judge(
+            "baseline",
+            base.prob,
+            np.asarray([base.values[k] for k in spec.parameters]),
+            W_train,
+            W_test,
+            spec,
+            opts["refit_iterations"],
+            ds,
+            log,
+            freqs=freqs,
+        )
+        noise_test = noise_model(
+            before.prob, before.u, before.V, W_test, freqs, rate, opts, before.model_ch
+        )
+        noise_rss_test = _noise_rss(W_test, noise_test)
+        ctx = dict(
+            model0=model0, spec=spec, prep=prep, W_train=W_train, W_test=W_test, W_all=W_all,
+            noise=noise, ds=ds, opts=opts, options=options, freqs=freqs,
+            base_values=base.values,
+        )
+        steps, effects, final = sequential(ctx, ranked, Et, cands, before, noise_rss_test, log)
+
+    # ---- judge
+    excess_before = max(before.rss - noise_rss_test, 0.0) if before is not None else None
+    if steps:
+        ranking = steps[0]
+    else:
+        ranking = [
+            _entry(cands, _effects.by_name(cands, col["effect"]), col, None, None, None, None,
+                   W_test, freqs, spec, opts)
+            for col in ranked
+        ]
+    gap_on_test = (
+        before is not None and excess_before > opts["min_excess_fraction"] * before.rss
+    )
+    verdict, chosen = decide(
+        noise_ok, any_sig, before is not None, gap_on_test, effects, opts["explained_fraction"]
+    )
+    for rk in steps or [ranking]:
+        # refitted first (by penalised held-out improvement), then the rest by score
+        rk.sort(
+            key=lambda e: (
+                (0 if e["valid"] else 1, -e["penalised_improvement"])
+                if e["refitted"]
+                else (2, -e["score"])
+            )
+        )
+    after = final if effects else None
+    where_sig = sorted((e for e in where_all if e["model_error"]), key=lambda e: -e["excess_gap"])
+    for e in artefacts:
+        log(f"  artefact: {e['what']} in {e['channel']}"
+            + (f" at {e['frequency_hz']:g} Hz" if e["frequency_hz"] else f" (run {e['run']})")
+            + f", {e['amplitude_m'] * 1e6:.1f} um")
+    doc = {
+        "format": "pantojax-diagnose/1",
+        "verdict": verdict,
+        "where": artefacts + [
+            {
+                "kind": "model_error",
+                "run": e["run"],
+                "frequency_hz": e["frequency_hz"],
+                "channel": e["channel"],
+                "gap": e["gap"],
+                "excess_gap": e["excess_gap"],
+                "noise_floor": e["noise_floor"],
+                "role": e["role"],
+                "dominant": max(e["components"], key=e["components"].get),
+            }
+            for e in where_sig
+        ],
+        "ranking": ranking,
+        "chosen": chosen,
+        "effects": [
+            {k: e[k] for k in ("effect", "share_of_excess", "heldout_gap_after", "title",
+                               "step", "score", "explained_fraction", "penalised_improvement",
+                               "fitted")}
+            for e in effects
+        ],
+        "steps": [
+            [
+                {k: e.get(k) for k in ("effect", "score", "significant", "refitted", "valid",
+                                       "share_of_excess", "explained_fraction",
+                                       "heldout_gap_after", "penalised_improvement",
+                                       "margin_ok", "invalid_because")}
+                for e in rk if e["significant"] or e["refitted"]
+            ]
+            for rk in steps
+        ],
+        "heldout_gap_before": before.gap if before is not None else None,
+        "heldout_gap_after": (after or before).gap if before is not None else None,
+        "heldout": {
+            "runs": list(test_ids),
+            "training_runs": list(train_ids),
+            "noise_floor_gap": (
+                math.sqrt(noise_rss_test / max(_signal_power(W_test, scale), 1e-300))
+                if noise_rss_test is not None
+                else None
+            ),
+            "excess_power_fraction_before": (
+                excess_before / before.rss if before is not None else None
+            ),
+            "by_band_before": before.by_band if before is not None else None,
+            "by_band_after": after.by_band if after is not None else None,
+            "per_run_before": before.per_run if before is not None else None,
+            "per_run_after": after.per_run if after is not None else None,
+        },
+        "gap_map": where_all,
+        "noise": {
+            "consistent_with_noise": noise_ok,
+            "run_channels_with_model_error": sum(e["model_error"] for e in where_all),
+            "run_channels": len(where_all),
+        },
+        "scores": {
+            "columns": cols,
+            "n_columns": len(cols),
+            "residual_variance_ratio": sigma2,
+            "dof": dof,
+            "mode_grid_hz": list(grid),
+        },
+        "baseline": {
+            "source": base.source,
+            "parameters": {short_name(k): v for k, v in base.values.items()},
+            "iterations": base.iterations,
+            "seconds": base.seconds,
+            "fit_runs": list(prep.fit_ids),
+            "heldout_runs": list(prep.heldout_ids),
+            "gap_all_runs": total_gap(ev_all),
+            "gap_fit_runs": fit_gap,
+            "at_bounds": list(base.at_bounds),
+            "ill_conditioned": base.ill_conditioned,
+            "note": base.note,
+            "by_band_all_runs": band_gaps(spec, ds, ev_all),
+        },
+        "thresholds": dict(opts),
+        "dataset": {"path": str(spec.dataset), "name": ds.name, "synthetic": ds.synthetic},
+        "config": cfg.path,
+        "wall_time_s": time.perf_counter() - t_start,
+    }
+    doc["_arrays"] = {
+        "W_all": W_all,
+        "model_all": ev_all.model,
+        "W_test": W_test,
+        "before": before,
+        "after": after,
+        "freqs": freqs,
+    }
+    return doc
+
+
+def _pooled_gap(ev, ids):
+    """Relative gap pooled over the runs `ids` (all channels)."""
+    rows = [s for rid in ids for s in ev.per_run.get(rid, {}).values()]
+    tr = sum(s["rms_residual_m"] ** 2 for s in rows)
+    ts = sum(s["rms_signal_m"] ** 2 for s in rows)
+    return math.sqrt(tr / max(ts, 1e-30))
+
+
+def _signal_power(W, scale):
+    tot = 0.0
+    for ci in range(len(W.channels)):
+        m = W.mask[:, ci] > 0
+        for k in range(W.t.shape[0]):
+            x = W.target[k, ci][m[k]] * scale[ci]
+            tot += float(np.sum((x - x.mean()) ** 2))
+    return tot

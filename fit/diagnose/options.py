@@ -1,0 +1,122 @@
+"""Thresholds and switches of the diagnosis (each documented in docs/diagnose.md; all
+may be set in the config's `diagnose:` section)."""
+
+from __future__ import annotations
+
+import math
+
+from pantojax import InputError
+
+DEFAULTS = {
+    # family-wise level of the score tests, Bonferroni over every tested column
+    "alpha": 0.01,
+    # family-wise level of the noise tests (whiteness, ram cross-correlation), Bonferroni
+    # over run-channels (and lags)
+    "alpha_noise": 0.01,
+    # Ljung-Box lags per window
+    "ljung_box_lags": 10,
+    # candidates refitted at each step, best scores first (only significant ones, and not
+    # one whose column is that of a better one)
+    "top_k": 4,
+    # a candidate "accounts for the gap" when it removes at least this share of the excess
+    # held-out residual power (residual power above the noise floor): effects that are
+    # there remove nearly all of it (0.93-1.0 in the benchmark), surrogates for an effect
+    # outside the catalogue up to ~0.86
+    "explained_fraction": 0.9,
+    # the held-out residual power must exceed the noise model's by at least this share of
+    # itself for a gap to count as confirmed there (the noise power is estimated to ~10 %)
+    "min_excess_fraction": 0.25,
+    # LM iterations of each refit
+    "refit_iterations": 15,
+    # unscored lead of every diagnosis window, s (0: the config's windows as they are)
+    "burn_in_s": 0.0,
+    # share of each window (from its start) left out of the score test, where a candidate
+    # mode's deflection, started at zero, has not yet settled
+    "score_skip_fraction": 0.4,
+    # mode grid spacing (ratio of neighbouring frequencies)
+    "grid_ratio": 1.2,
+    # difference order of the noise estimator
+    "noise_difference_order": 3,
+    # Monte Carlo realisations of the ram sensor's noise pushed through the fitted model
+    "noise_realisations": 3,
+    # held-out runs for the refit comparison, Hz (None: every second held-out run)
+    "test_hz": None,
+    # sequential selection: at most this many effects are added, one after another
+    "max_effects": 4,
+    # an added effect must lower the held-out residual power by at least this share of the
+    # noise model's power on the held-out windows (the noise power is estimated to ~10 %:
+    # a smaller drop cannot be told from an error of the noise floor)
+    "step_margin": 0.1,
+    # and it must remove at least this share of the baseline's excess held-out power: on
+    # independent data (benchmarks/rigsim) a planted 3 kg link mode was followed by a head
+    # mode removing 0.3 % and a ram delay removing 0.03 % of the excess, both spurious, while
+    # the shipped benches' second effects (true stops) remove 1.9 % and 11 %
+    "min_effect_share": 0.01,
+    # the sensor noise's spectrum: "white" (difference-based variance per channel) or
+    # "estimated" (a coloured spectrum from the residual, `fit._noise.sensor_acov`). White
+    # by default: on the independent benchmark the estimated spectrum took model error on
+    # the held-out runs for sensor noise and hid planted effects (benchmarks/README_diagnose.md)
+    "noise_spectrum": "white",
+}
+
+
+_CHOICES = {"noise_spectrum": ("white", "estimated")}
+
+
+_INT_KEYS = (
+    "ljung_box_lags",
+    "top_k",
+    "max_effects",
+    "refit_iterations",
+    "noise_difference_order",
+    "noise_realisations",
+)
+
+
+def parse_options(cfg) -> dict:
+    """The config's `diagnose:` section checked against DEFAULTS."""
+    raw = cfg.sections.get("diagnose") or {}
+    where = cfg.path
+    if not isinstance(raw, dict):
+        raise InputError(f"diagnose must be a mapping, got {raw!r}", where=where)
+    out = dict(DEFAULTS)
+    for k, v in raw.items():
+        if k not in DEFAULTS:
+            raise InputError(
+                f"unknown key diagnose.{k} (expected one of: {', '.join(DEFAULTS)})", where=where
+            )
+        if k == "test_hz":
+            if v is not None and (
+                not isinstance(v, list) or not all(isinstance(x, int | float) for x in v)
+            ):
+                raise InputError(f"diagnose.test_hz must be a list of Hz, got {v!r}", where=where)
+            out[k] = None if v is None else [float(x) for x in v]
+            continue
+        if k in _CHOICES:
+            if v not in _CHOICES[k]:
+                raise InputError(
+                    f"diagnose.{k} must be one of {', '.join(_CHOICES[k])}, got {v!r}", where=where
+                )
+            out[k] = v
+            continue
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise InputError(f"diagnose.{k} must be a number, got {v!r}", where=where)
+        if k in _INT_KEYS and (int(v) != v or v < 1):
+            raise InputError(f"diagnose.{k} must be a whole number >= 1, got {v!r}", where=where)
+        if k in (
+            "alpha",
+            "alpha_noise",
+            "explained_fraction",
+            "min_excess_fraction",
+            "min_effect_share",
+            "score_skip_fraction",
+        ) and not (0 <= v < 1 if k == "score_skip_fraction" else 0 < v < 1):
+            raise InputError(f"diagnose.{k} must lie in (0, 1), got {v!r}", where=where)
+        if k == "burn_in_s" and not v >= 0:
+            raise InputError(f"diagnose.burn_in_s must be >= 0, got {v!r}", where=where)
+        if k == "step_margin" and not v >= 0:
+            raise InputError(f"diagnose.step_margin must be >= 0, got {v!r}", where=where)
+        if k == "grid_ratio" and not v > 1.01:
+            raise InputError(f"diagnose.grid_ratio must exceed 1.01, got {v!r}", where=where)
+        out[k] = int(v) if k in _INT_KEYS else float(v)
+    return out

@@ -1,0 +1,212 @@
+"""The score pass: residual Jacobians w.r.t. globals, nuisance rates, initial positions and
+the candidates' amplitude leaves (linear, at their off values), by forward mode; the
+candidates' score statistics, their ranking and the order of the refits."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pantojax._config import model_leaf
+
+from .._loss import (
+    _chunked,
+    _map,
+    _resolve,
+    window_arrays,
+    window_residual,
+)
+from .._stats import chi2_sf
+from .._windows import WindowSet
+from .baseline import fixed_model
+from .stats import chi2_1_isf
+
+
+def _set_leaves(base, setters, theta):
+    i = 0
+    for key, shape, off in setters:
+        n = int(np.prod(shape)) if shape else 1
+        val = jnp.asarray(off) + jnp.reshape(theta[i : i + n], shape)
+        base = eqx.tree_at(_resolve(key), base, val)
+        i += n
+    return base
+
+
+@eqx.filter_jit
+def _score_lin(prob, u, theta, setters, V, W):
+    fwd = dataclasses.replace(prob.options, adjoint="forward")
+
+    def one(v, w):
+        def f(uu, vv, th):
+            p2 = eqx.tree_at(lambda p: p.base, prob, _set_leaves(prob.base, setters, th))
+            return window_residual(p2, uu, vv, w, fwd)[0]
+
+        p2 = eqx.tree_at(lambda p: p.base, prob, _set_leaves(prob.base, setters, theta))
+        r, ok = window_residual(p2, u, v, w, fwd)
+        A, B, E = jax.jacfwd(f, argnums=(0, 1, 2))(u, v, theta)
+        return r, A, B, E, ok
+
+    return _map(one, V, W)
+
+
+def score_jacobians(prob, u, V, W: WindowSet, setters):
+    """r (K, m), A = dr/du (K, m, P), B = dr/dV (K, m, N: rates, start-position offsets),
+    E = dr/dtheta (K, m, J: every candidate column at its off value), ok (K,)."""
+    n_theta = sum(int(np.prod(s)) if s else 1 for _, s, _ in setters)
+    theta = jnp.zeros((n_theta,))
+    setters = tuple((k, tuple(s), float(o)) for k, s, o in setters)
+
+    def fn(p, uu, Vc, Wc):
+        return _score_lin(p, uu, theta, setters, Vc, Wc)
+
+    return _chunked(fn, prob, u, V, window_arrays(W))
+
+
+def _orth(X, tol=1e-10):
+    """Orthonormal basis of X's columns (rank-revealing SVD)."""
+    if X.shape[1] == 0:
+        return X
+    U, s, _ = np.linalg.svd(X, full_matrices=False)
+    keep = s > tol * max(s[0], 1e-300)
+    return U[:, keep]
+
+
+def project(r, A, B, E, n_samples):
+    """Residual and candidate columns with the globals (A) and every window's initial
+    conditions (B: rates and start-position offsets) projected out; all already whitened.
+
+    Returns:
+        rt (K, m), Et (K, m, J): projected; dof: residual degrees of freedom.
+    """
+    K, m = r.shape
+    At, Et, rt = np.empty_like(A), np.empty_like(E), np.empty_like(r)
+    nuis = 0
+    for k in range(K):
+        Q = _orth(B[k])
+        nuis += Q.shape[1]
+        At[k] = A[k] - Q @ (Q.T @ A[k])
+        Et[k] = E[k] - Q @ (Q.T @ E[k])
+        rt[k] = r[k] - Q @ (Q.T @ r[k])
+    Ag = _orth(At.reshape(K * m, -1))
+    Ef = Et.reshape(K * m, -1)
+    Ef = Ef - Ag @ (Ag.T @ Ef)
+    rf = rt.reshape(-1)
+    rf = rf - Ag @ (Ag.T @ rf)
+    dof = n_samples - nuis - Ag.shape[1]
+    return rf.reshape(K, m), Ef.reshape(K, m, -1), max(dof, 1)
+
+
+def score_candidates(cands, base_prob, u, V, W, log=print):
+    """One forward-mode pass over every window at the fitted baseline: the residual and its
+    Jacobians w.r.t. the baseline's fitted leaves (A), the windows' nuisance (B: rates and
+    start-position offsets) and every candidate column (E, each amplitude leaf at its off
+    value).
+
+    Returns:
+        r, A, B, E, ok (see `score_jacobians`) and one (candidate, grid value) per column.
+    """
+    model, effects0 = fixed_model(base_prob, u)
+    effects = list(effects0)
+    setters, col_meta = [], []
+    for c in cands:
+        if c.is_model_leaf:
+            off = float(model_leaf(model, c.amplitude.key))
+            setters.append((c.amplitude.key, (), off))
+            col_meta.append((c, None))
+        else:
+            slot = len(effects)
+            eff = c.bank()
+            effects.append(eff)
+            shape = tuple(jnp.shape(getattr(eff, c.amplitude.key.split(".")[-1])))
+            setters.append((c.amplitude.at(slot), shape, c.amplitude.off))
+            for g in c.grid or (None,):
+                col_meta.append((c, g))
+    prob = eqx.tree_at(lambda p: p.base, base_prob, (model, tuple(effects)))
+    t0 = time.perf_counter()
+    log(f"score test: {len(col_meta)} columns over {W.n_windows} windows ...")
+    out = score_jacobians(prob, u, V, W, setters)
+    log(f"  done in {time.perf_counter() - t0:.0f} s")
+    return (*out, col_meta)
+
+
+def column_stats(rt, Et, dof, col_meta, alpha):
+    cols = []
+    H = np.einsum("kmj,kmj->j", Et, Et)
+    g = np.einsum("kmj,km->j", Et, rt)
+    sigma2 = float(np.sum(rt * rt)) / dof
+    n_cols = len(col_meta)
+    crit_two = chi2_1_isf(alpha / n_cols)
+    crit_one = chi2_1_isf(2 * alpha / n_cols)
+    for j, (c, gval) in enumerate(col_meta):
+        Hj = float(H[j])
+        if Hj <= 1e-300:
+            S, theta = 0.0, 0.0
+        else:
+            S = float(g[j] ** 2 / Hj / sigma2)
+            theta = float(-g[j] / Hj)
+        admissible = (theta > 0) or not c.amplitude.one_sided
+        if c.amplitude.one_sided:
+            p = 0.5 * chi2_sf(S, 1) if admissible else 1.0
+            crit = crit_one
+        else:
+            p = chi2_sf(S, 1)
+            crit = crit_two
+        cols.append(
+            {
+                "effect": c.name,
+                "column": j,
+                "grid_value": gval,
+                "score": S,
+                "p_value": p,
+                "critical": crit,
+                "significant": bool(admissible and S > crit),
+                "admissible": bool(admissible),
+                "one_step_leaf": c.amplitude.off + theta,
+                "one_step_value": c.amplitude.physical(c.amplitude.off + theta),
+                "rss_reduction_first_order": S * sigma2,
+            }
+        )
+    return cols, sigma2
+
+
+def rank_families(cols, cands):
+    fam = {}
+    for col in cols:
+        name = col["effect"]
+        best = fam.get(name)
+        key = col["score"] if col["admissible"] else -1.0
+        if best is None or key > (best["score"] if best["admissible"] else -1.0):
+            fam[name] = col
+    order = {c.name: i for i, c in enumerate(cands)}
+    ranked = sorted(
+        fam.values(),
+        key=lambda c: (-(c["score"] if c["admissible"] else -1.0), order[c["effect"]]),
+    )
+    return ranked
+
+
+def refit_order(ranked, Et, top_k, cos_max=0.99):
+    """The significant candidates to refit, best score first, at most `top_k`, skipping one
+    whose projected column is within `cos_max` (|cosine|) of a candidate already taken: the
+    score test cannot tell them apart, the held-out runs would judge the same direction twice
+    (a ram delay and a time-base error over windows that start at the same time) and leave
+    no room for a distinct candidate."""
+    X = Et.reshape(-1, Et.shape[-1])
+    norm = np.sqrt(np.einsum("ij,ij->j", X, X)) + 1e-300
+    picked = []
+    for col in ranked:
+        if not col["significant"]:
+            continue
+        j = col["column"]
+        if any(abs(float(X[:, j] @ X[:, p["column"]])) >= cos_max * norm[j] * norm[p["column"]]
+               for p in picked):
+            continue
+        picked.append(col)
+        if len(picked) == top_k:
+            break
+    return picked

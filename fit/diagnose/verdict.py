@@ -1,0 +1,203 @@
+"""Sequential selection of effects and the verdict (`decide`)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .. import _effects
+from .._optimise import FitFailed
+from .._run import (
+    short_name,
+)
+from .noise_model import whiten
+from .refit import (
+    Part,
+    _evaluate,
+    _nuisance0,
+    part_from_column,
+    part_from_outcome,
+    refit_joint,
+    refit_validity,
+)
+from .score import column_stats, project, rank_families, refit_order, score_candidates
+from .windows import _skip_start
+
+
+def _entry(cands, cand, col, o, prev, before, noise_rss, W_test, freqs, spec, opts):
+    """One ranking entry: the candidate's score and, when refitted (outcome `o`, with the
+    effects chosen before it), how far it got against the model before it (`prev`) and
+    against the baseline (`before`)."""
+    entry = {
+        "effect": cand.name,
+        "title": cand.title,
+        "score": col["score"],
+        "p_value": col["p_value"],
+        "significant": col["significant"],
+        "critical_score": col["critical"],
+        "admissible_sign": col["admissible"],
+        "best_grid_hz": col["grid_value"],
+        "one_step": {
+            "name": cand.amplitude.name,
+            "value": col["one_step_value"],
+            "unit": cand.amplitude.unit,
+        },
+        "refitted": o is not None,
+        "heldout_gap_before": prev.gap if prev is not None else None,
+        "heldout_gap_after": o.gap if o is not None else None,
+    }
+    if o is None:
+        return entry
+    invalid = None
+    for name in o.keymap:  # every effect of the joint refit must stay genuine
+        invalid = invalid or refit_validity(_effects.by_name(cands, name), o, W_test, freqs)
+    k_extra = 1 + len(cand.extra)
+    # the per-window initial effect states fitted on the held-out windows count too
+    k_pen = k_extra + cand.state_nuisance * W_test.n_windows
+    e_before = max(before.rss - noise_rss, 0.0)
+    e_prev = max(prev.rss - noise_rss, 0.0)
+    e_after = max(o.rss - noise_rss, 0.0)
+    leaves, _ = o.keymap[cand.name]
+    entry.update(
+        {
+            "explained_fraction": (e_before - e_after) / e_before if e_before > 0 else 0.0,
+            "share_of_excess": (e_prev - e_after) / e_before if e_before > 0 else 0.0,
+            "heldout_rss_ratio": o.rss / prev.rss,
+            "penalised_improvement": o.n * math.log(prev.rss / max(o.rss, 1e-300))
+            - k_pen * math.log(o.n),
+            # a drop the noise floor's error could make, or a sliver of the excess, is no
+            # evidence for naming one more effect
+            "margin_ok": bool(prev.rss - o.rss >= opts["step_margin"] * noise_rss)
+            and (e_before <= 0 or (e_prev - e_after) / e_before >= opts["min_effect_share"]),
+            "added_parameters": k_extra,
+            "penalised_parameters": k_pen,
+            "fitted": {lf.name: {"value": lf.physical(o.params[k]), "unit": lf.unit}
+                       for lf, k in leaves},
+            "baseline_refitted": {short_name(k): o.params[k] for k in spec.parameters},
+            "heldout_by_band_after": o.by_band,
+            "valid": invalid is None,
+            "invalid_because": invalid,
+        }
+    )
+    return entry
+
+
+def select_effect(ranking):
+    """The effect to add at one step of the sequential selection, or None: among the valid
+    refits whose held-out penalised improvement over the model before them is positive and
+    whose drop in held-out residual power clears the noise margin (`margin_ok`), the one
+    with the largest penalised improvement."""
+    good = [
+        e
+        for e in ranking
+        if e["refitted"] and e["valid"] and e["penalised_improvement"] > 0 and e["margin_ok"]
+    ]
+    return max(good, key=lambda e: e["penalised_improvement"]) if good else None
+
+
+def decide(noise_ok, any_sig, judged, gap_on_test, effects, explained_fraction):
+    """The verdict and the chosen effects.
+
+    Arguments:
+        noise_ok: every run-channel passed the noise tests.
+        any_sig: some candidate's score is significant.
+        judged: the held-out comparison ran; gap_on_test: it confirmed a gap.
+        effects: the effects added one after another (`select_effect` at each step), each
+            with `effect` and `explained_fraction`, the share of the baseline's excess
+            held-out power that it and those before it remove together.
+        explained_fraction: the share of the excess the combination must remove.
+    """
+    if (noise_ok and not any_sig) or (judged and not gap_on_test):
+        # white residuals and no score significant; or whatever the noise tests or the scores
+        # flagged, the held-out runs do not confirm it (their residual power is the noise
+        # model's): the held-out comparison is the arbiter of both screens
+        return "no_significant_gap", []
+    if effects and gap_on_test and effects[-1]["explained_fraction"] >= explained_fraction:
+        return "explained", [e["effect"] for e in effects]
+    return "unexplained", []
+
+
+def rescore(o, cands, W_all, noise, freqs, opts, log):
+    """The score test re-run at an augmented model `o` (fitted on the training runs) over
+    every window, for the candidates not yet in it; whitened by the baseline's noise model.
+    Returns (ranked families, projected columns)."""
+    ev = _evaluate(o.prob, o.u, W_all, _nuisance0(W_all, o.n_state), freqs)
+    W_score = _skip_start(W_all, opts["score_skip_fraction"])
+    r, A, B, E, ok, col_meta = score_candidates(cands, o.prob, o.u, ev.V, W_score, log)
+    bad = ~np.asarray(ok)
+    if bad.any():  # windows the augmented model cannot simulate drop out of the test
+        log(f"  {int(bad.sum())} windows could not be simulated; left out of the score test")
+        for x in (r, A, B, E):
+            x[bad] = 0.0
+    rw, Aw, Bw, Ew = whiten(W_score, noise, r, A, B, E)
+    n = int(W_score.mask[~bad].sum())
+    rt, Et, dof = project(rw, Aw, Bw, Ew, n)
+    cols, _ = column_stats(rt, Et, dof, col_meta, opts["alpha"])
+    return rank_families(cols, cands), Et
+
+
+def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
+    """Add effects one after another while the held-out runs confirm each (docs/diagnose.md).
+
+    `ctx` holds what every refit needs (model0, spec, prep, W_train, W_test, W_all, noise,
+    ds, opts, options, freqs). Returns (steps: the ranking entries of every step, effects:
+    the chosen effects in order, final: the outcome with all of them, or `before`)."""
+    opts = ctx["opts"]
+    spec = ctx["spec"]
+    steps, effects, parts, prev = [], [], [], before
+    for step in range(opts["max_effects"]):
+        if step > 0:
+            if max(prev.rss - noise_rss, 0.0) <= opts["min_excess_fraction"] * prev.rss:
+                break  # what is left is noise
+            left = [c for c in cands if c.name not in {p.cand.name for p in parts}]
+            names = ", ".join(e["effect"] for e in effects)
+            log(f"step {step + 1}: score test at the model with {names} ...")
+            ranked, Et = rescore(prev, left, ctx["W_all"], ctx["noise"], ctx["freqs"], opts, log)
+        outcomes = {}
+        base_vals = {k: prev.params[k] for k in spec.parameters} if step else ctx["base_values"]
+        for col in refit_order(ranked, Et, opts["top_k"]):
+            cand = _effects.by_name(cands, col["effect"])
+            try:
+                o = refit_joint(
+                    [*parts, part_from_column(cand, col)], ctx["model0"], spec.parameters,
+                    base_vals, spec, ctx["prep"], ctx["W_train"], ctx["W_test"], ctx["ds"],
+                    opts, ctx["options"], log, ctx["freqs"],
+                )
+            except FitFailed as e:
+                log(f"  {cand.name}: refit failed ({e})")
+                continue
+            outcomes[cand.name] = o
+        ranking = [
+            _entry(cands, _effects.by_name(cands, col["effect"]), col, outcomes.get(col["effect"]),
+                   prev, before, noise_rss, ctx["W_test"], ctx["freqs"], spec, opts)
+            for col in ranked
+        ]
+        steps.append(ranking)
+        best = select_effect(ranking)
+        if best is None:
+            break
+        o = outcomes[best["effect"]]
+        parts = [part_from_outcome(p, o) for p in parts]
+        parts.append(part_from_outcome(Part(_effects.by_name(cands, best["effect"]), ()), o))
+        effects.append(
+            {
+                "effect": best["effect"],
+                "title": best["title"],
+                "step": step + 1,
+                "score": best["score"],
+                "share_of_excess": best["share_of_excess"],
+                "explained_fraction": best["explained_fraction"],
+                "heldout_gap_after": o.gap,
+                "penalised_improvement": best["penalised_improvement"],
+                "fitted": {name: dict(_entry_fitted(lv, o)) for name, lv in o.keymap.items()},
+            }
+        )
+        prev = o
+    return steps, effects, prev
+
+
+def _entry_fitted(keymap_value, o):
+    leaves, _ = keymap_value
+    for lf, k in leaves:
+        yield lf.name, {"value": lf.physical(o.params[k]), "unit": lf.unit}
