@@ -4,7 +4,7 @@
                                   [--json FILE] [--keep DIR]
 
 Every case's dataset is written by `benchmarks/rigsim`, a rig simulator that shares no code
-with pantojax or the catalogue of `fit/_effects.py` (another coordinate, integrator and
+with pantojax or the catalogue of `fit/diagnose/effects.py` (another coordinate, integrator and
 formulation of each effect; see its docstring): 7 runs of 4.5 s at 250 samples/s (3 to 18
 Hz, 1.5 mm, a distorted ram off each nominal frequency), white sensor noise (ram 10 um or as
 the case says, head 15 um, frame 20 um). Each case is diagnosed by the command's own entry

@@ -11,11 +11,11 @@ import pytest
 import yaml
 
 import pantojax as pj
-from fit import _effects as E
 from fit.__main__ import main
 from fit._ram import noise_sigma
 from fit._spec import parse_fit_spec
 from fit._stats import chi2_sf
+from fit.diagnose import effects as E
 from fit.diagnose.baseline import fitted_values
 from fit.diagnose.diagnosis import diagnose
 from fit.diagnose.options import parse_options

@@ -1,6 +1,7 @@
-"""fit._effects: every candidate is exactly off at its off value (the same vector field bit for
-bit, the same trajectories to solver precision) and has a finite, nonzero first derivative
-of the sensor channels there (checked against central finite differences)."""
+"""fit.diagnose.effects: every candidate is exactly off at its off value (the same vector
+field bit for bit, the same trajectories to solver precision) and has a finite, nonzero
+first derivative of the sensor channels there (checked against central finite
+differences)."""
 
 import dataclasses
 
@@ -11,8 +12,8 @@ import numpy as np
 import pytest
 
 import pantojax as pj
-from fit import _effects as E
 from fit._loss import _resolve
+from fit.diagnose import effects as E
 from pantojax._config import model_leaf
 from pantojax._geometry import control_bar_height
 from pantojax._static import static_suspension_force
@@ -221,7 +222,8 @@ def test_sensor_lag_is_the_first_order_lag():
     t = np.arange(0.0, 1.0, 1 / rate)
     x = np.sin(w * t)
     lag = E.SensorLag(tau_s=tau, channel="frame_m")
-    y = np.asarray(lag.observe(None, {"frame_m": jnp.asarray(x)}, jnp.asarray(t)[:, None])["frame_m"])
+    y = lag.observe(None, {"frame_m": jnp.asarray(x)}, jnp.asarray(t)[:, None])["frame_m"]
+    y = np.asarray(y)
     exact = np.sin(w * t - np.arctan(w * tau)) / np.sqrt(1 + (w * tau) ** 2)
     # started from the first-order steady state e_0 = -tau x'(0), the rest of the start
     # transient is gone after a few tau

@@ -1,4 +1,4 @@
-"""fit._noise: the sensor noise's spectrum, mains lines and drift (recorder artefacts)."""
+"""fit.diagnose.noise: the sensor noise's spectrum, mains lines and drift (recorder artefacts)."""
 
 import math
 
@@ -7,8 +7,8 @@ import pytest
 from scipy import signal
 
 import pantojax as pj
-from fit import _noise as N
 from fit._windows import WindowSet
+from fit.diagnose import noise as N
 
 RATE = 250.0
 

@@ -16,9 +16,9 @@ import statistics
 import jax.numpy as jnp
 import numpy as np
 
-from .._effects import by_name, catalogue, mode_grid
 from .._loss import window_arrays
 from .._optimise import fit_nuisance
+from ..diagnose.effects import by_name, catalogue, mode_grid
 from ..diagnose.score import score_candidates
 from ..diagnose.stats import chi2_1_isf
 from ._information import profiled_by_group

@@ -10,9 +10,9 @@ import numpy as np
 
 from pantojax import InputError
 
-from .._effects import NAMES
 from .._ram import noise_sigma
 from ..diagnose.baseline import fitted_values
+from ..diagnose.effects import NAMES
 from ._candidates import RIG_F_MAX_HZ, RIG_F_MIN_HZ, Grid, check_rig
 from ._information import Point
 

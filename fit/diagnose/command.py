@@ -21,11 +21,11 @@ from pantojax import (
 )
 
 from .._checks import check_dataset
-from .._effects import NAMES
 from .._job import add_common_options
 from .._spec import parse_fit_spec
 from .baseline import fitted_values
 from .diagnosis import diagnose
+from .effects import NAMES
 from .figures import figures
 from .options import parse_options
 from .report import report_md, summary

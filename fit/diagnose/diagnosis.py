@@ -11,7 +11,7 @@ Stages (docs/diagnose.md gives the reasoning and every threshold):
    sensor noise plus the ram sensor's noise pushed through the fitted model); the residual
    whitened by it, with the fitted parameters and the nuisance projected out, is tested for
    whiteness (Ljung-Box) and for correlation with the ram.
-3. Which: every catalogue column (`fit._effects`) is scored at the fitted baseline by a
+3. Which: every catalogue column (`fit.diagnose.effects`) is scored at the fitted baseline by a
    score (Lagrange-multiplier) test; no refit. The leading significant candidates are then
    refitted with the baseline parameters on training runs and judged on held-out runs.
 4. How far: the held-out gap before and after, by band and channel.
@@ -27,7 +27,6 @@ import numpy as np
 
 from pantojax import InputError
 
-from .. import _effects
 from .._run import (
     band_gaps,
     prepare,
@@ -36,6 +35,7 @@ from .._run import (
     window_solver_options,
 )
 from .._spec import FitSpec
+from . import effects as _effects
 from .baseline import baseline_fit, fixed_model, refit_baseline
 from .noise_model import _noise_rss, noise_model, remove_drift, remove_lines, whiten
 from .options import DEFAULTS

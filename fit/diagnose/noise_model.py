@@ -10,13 +10,13 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from .. import _noise
 from .._loss import (
     window_arrays,
     window_channels,
 )
 from .._ram import noise_sigma
 from .._windows import WindowSet
+from . import noise as _noise
 
 
 @dataclasses.dataclass
@@ -26,7 +26,7 @@ class NoiseModel:
     sigma_out: sensor noise sd (difference-based estimate on the residual).
     gamma_ram: autocovariance (lags 0 .. n-1) of the ram noise's response, by Monte Carlo.
     sigma_ram_m: the ram sensor's noise, m (per run).
-    acov_out: autocovariance (lags 0 .. n-1) of the sensor noise (`fit._noise.sensor_acov`:
+    acov_out: autocovariance (lags 0 .. n-1) of the sensor noise (`fit.diagnose.noise.sensor_acov`:
         coloured by a recorder's filter, or sigma_out^2 at lag 0 only when white); None:
         white.
     """
@@ -146,7 +146,7 @@ def noise_model(prob, u, V, W: WindowSet, freqs, rate, opts, model_ch=None) -> N
 
 def _sensor_spectra(W: WindowSet, model_ch, scale, sigma_out, gamma):
     """Per channel, the sensor noise's autocovariance from the residual's robust spectrum
-    (`fit._noise.sensor_acov`; the same sensor in every run), or None when every channel's
+    (`fit.diagnose.noise.sensor_acov`; the same sensor in every run), or None when every channel's
     noise is white; the ram noise's response is taken off it."""
     R, C, n = len(W.run_ids), len(W.channels), W.t.shape[1]
     out = np.zeros((R, C, n))
@@ -214,7 +214,7 @@ def _noise_rss(W: WindowSet, noise: NoiseModel) -> float:
 
 
 def remove_lines(ds, spec, freqs, opts):
-    """Mains lines (`fit._noise.find_lines`) in the fitted channels and the ram: the `where`
+    """Mains lines (`fit.diagnose.noise.find_lines`) in the fitted channels and the ram: the `where`
     entries, and the dataset with them removed."""
     channels = [c for c in (*spec.channels, "ram_m") if all(c in r.channels for r in ds.runs)]
     entries, corr = _noise.find_lines(ds, freqs, channels=channels, alpha=opts["alpha_noise"])
@@ -222,7 +222,7 @@ def remove_lines(ds, spec, freqs, opts):
 
 
 def remove_drift(ds, W, model_ch, noise: NoiseModel, scale, opts):
-    """Slow drift (`fit._noise.residual_drift`) at the baseline: the `where` entries, and the
+    """Slow drift (`noise.residual_drift`) at the baseline: the `where` entries, and the
     dataset with it removed (unchanged when none)."""
     spans = {r.id: (float(r.t_s[0]), float(r.t_s[-1])) for r in ds.runs}
     sigma = {c: float(np.median(noise.sigma_out[:, ci])) / scale[ci]

@@ -53,7 +53,7 @@ DEFAULTS = {
     # the shipped benches' second effects (true stops) remove 1.9 % and 11 %
     "min_effect_share": 0.01,
     # the sensor noise's spectrum: "white" (difference-based variance per channel) or
-    # "estimated" (a coloured spectrum from the residual, `fit._noise.sensor_acov`). White
+    # "estimated" (a coloured spectrum from the residual, `fit.diagnose.noise.sensor_acov`). White
     # by default: on the independent benchmark the estimated spectrum took model error on
     # the held-out runs for sensor noise and hid planted effects (benchmarks/README_diagnose.md)
     "noise_spectrum": "white",

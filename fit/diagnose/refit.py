@@ -11,7 +11,6 @@ import numpy as np
 
 from pantojax import InputError
 
-from .. import _effects
 from .._loss import (
     residuals,
     window_arrays,
@@ -24,6 +23,7 @@ from .._run import (
     total_gap,
 )
 from .._windows import WindowSet
+from . import effects as _effects
 from .baseline import _inside, _problem
 
 

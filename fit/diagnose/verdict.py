@@ -6,11 +6,11 @@ import math
 
 import numpy as np
 
-from .. import _effects
 from .._optimise import FitFailed
 from .._run import (
     short_name,
 )
+from . import effects as _effects
 from .noise_model import whiten
 from .refit import (
     Part,

@@ -25,8 +25,8 @@ import math
 
 import numpy as np
 
-from ._ram import band_sigma, lsq
-from ._stats import chi2_sf
+from .._ram import band_sigma, lsq
+from .._stats import chi2_sf
 
 MAINS_HZ = (50.0, 60.0)
 LINE_SEARCH_HZ = 0.5  # mains frequency searched within +- this of 50 / 60 Hz
