@@ -48,6 +48,9 @@ def psd_pinv(M: np.ndarray, cond_max: float = COND_MAX):
     return np.einsum("...ij,...j,...kj->...ik", Q, winv, Q), null, Q
 
 
+NO_COVARIANCE = "the Jacobian at the end of the fit is not finite: no covariance"
+
+
 @dataclasses.dataclass
 class Covariance:
     """How far the final normal matrix of the globals can be inverted.
@@ -259,8 +262,7 @@ def _covariance(blocks, sigma2, K, finite):
     P = blocks[0].shape[1]
     if not finite:
         nan = np.full((P, P), np.nan)
-        why = "the Jacobian at the end of the fit is not finite: no covariance"
-        return nan, nan, Covariance(False, math.inf, list(range(P)), why)
+        return nan, nan, Covariance(False, math.inf, list(range(P)), NO_COVARIANCE)
     S0, _, Binv = _schur(blocks, 0.0)
     S0inv, null, Q = psd_pinv(S0)
     w = np.linalg.eigvalsh(0.5 * (S0 + S0.T))

@@ -6,7 +6,6 @@ reuses `prepare`, `run_lm` and `evaluate` with augmented models.
 
 import dataclasses
 import math
-import time
 
 import jax
 import jax.numpy as jnp
@@ -256,7 +255,3 @@ def total_gap(ev: Evaluation) -> float:
 def loss_per_sample(prob, u, V, W: WindowSet) -> float:
     r, ok = residuals(prob, jnp.asarray(u), jnp.asarray(V), window_arrays(W))
     return float(np.sum(np.asarray(r) ** 2) / max(W.mask.sum(), 1))
-
-
-def now() -> float:
-    return time.perf_counter()

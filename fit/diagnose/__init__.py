@@ -11,12 +11,15 @@ stage:
 - `score`: the score (Lagrange-multiplier) test of every catalogue column, ranking;
 - `refit`: refits of the leading candidates, judged on held-out runs;
 - `verdict`: sequential selection and the verdict (`decide`);
-- `diagnosis`: the whole pipeline (`diagnose`);
+- `diagnosis`: the whole pipeline, to a JSON document;
+- `api`, `result`: `diagnose(config, ...) -> Diagnosis`, whose `to_json` is diagnosis.json;
 - `report`, `figures`, `command`: report.md, the figures and the command line.
 """
 
+from .api import DiagnoseInputs as DiagnoseInputs
+from .api import diagnose as diagnose
 from .baseline import fitted_values as fitted_values
-from .diagnosis import diagnose as diagnose
 from .options import DEFAULTS as DEFAULTS
 from .options import parse_options as parse_options
+from .result import Diagnosis as Diagnosis
 from .verdict import decide as decide

@@ -3,31 +3,22 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
-import math
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from pantojax import (
-    InputError,
     atomic_write,
     check_output_dir,
     load_config,
-    load_dataset,
     made_dirs,
     remove_empty,
 )
 
-from .._checks import check_dataset
 from .._job import add_common_options
-from .._spec import parse_fit_spec
-from .baseline import fitted_values
-from .diagnosis import diagnose
-from .effects import NAMES
+from .api import DiagnoseInputs, check_only, diagnose
 from .figures import figures
-from .options import parse_options
 from .report import report_md, summary
 
 HELP = (
@@ -66,53 +57,27 @@ def _check_out(args, spec, cfg_path) -> Path:
     return d
 
 
-def clean(x):
-    """JSON-safe copy: numpy scalars to Python, non-finite floats to None."""
-    if isinstance(x, dict):
-        return {str(k): clean(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [clean(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return clean(x.tolist())
-    if isinstance(x, np.generic):
-        x = x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
-
-
 def run(args) -> int:
     log = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     cfg = load_config(args.config)
-    opts = parse_options(cfg)
-    spec = parse_fit_spec(cfg, dataset_override=args.data)
-    if args.fitted is not None and not Path(args.fitted).is_file():
-        raise InputError("no such file (expected a fitted.json)", where=args.fitted)
-    if args.fitted is not None:
-        fitted_values(args.fitted, spec)  # checked before any work
-    outdir = _check_out(args, spec, cfg.path)
-    only = None
-    if args.only:
-        names = [n.strip() for n in args.only.split(",") if n.strip()]
-        bad = [n for n in names if n not in NAMES]
-        if bad or not names:
-            raise InputError(
-                f"unknown candidate {bad[0] if bad else args.only!r} (expected names from:"
-                f" {', '.join(NAMES)})",
-                where="--only",
-            )
-        only = names
-    ds = load_dataset(spec.dataset)
-    check_dataset(cfg, spec, ds, lambda m: print(m, file=sys.stderr, flush=True))
+    only = check_only(args.only, where="--only") if args.only else None
+    inputs = DiagnoseInputs.load(
+        cfg,
+        dataset=args.data,
+        fitted=args.fitted,
+        only=only,
+        warn=lambda m: print(m, file=sys.stderr, flush=True),
+    )
+    outdir = _check_out(args, inputs.spec, cfg.path)
+    ds = inputs.dataset
     kind = "SYNTHETIC" if ds.synthetic else "measured/digitised"
     log(f"dataset {ds.name} ({kind}, {len(ds.runs)} runs) -> report in {outdir}")
-    doc = diagnose(cfg, spec, ds, fitted=args.fitted, log=log, opts=opts, only=only)
-    arrays = doc.pop("_arrays")
+    diag = diagnose(inputs, log=log)
     made = made_dirs(outdir)
     try:
         if not args.no_figures:
-            doc["figures"] = figures(outdir, doc, arrays)
-        doc = clean(doc)
+            diag = dataclasses.replace(diag, figures=figures(outdir, diag.to_json(), diag.arrays))
+        doc = diag.to_json()
         atomic_write(outdir / "diagnosis.json", json.dumps(doc, indent=2, allow_nan=False) + "\n")
         atomic_write(outdir / "report.md", report_md(doc))
     finally:
