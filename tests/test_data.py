@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import yaml
 
-from pantojax._data import (
+from pantojax._errors import InputError
+from pantojax.data import (
     Dataset,
     Run,
     append_run,
@@ -18,7 +19,6 @@ from pantojax._data import (
     read_trace_csv,
     write_dataset,
 )
-from pantojax._errors import InputError
 from pantojax.digitize import main as digitize_main
 
 HEADER = "t_s,ram_m,head_rel_m,frame_m"
@@ -553,7 +553,10 @@ def test_digitize_command_builds_and_appends(in_tmp, capsys):
             ["--run-id", "f02", "--operating-height", "2", "--channel", "frame_m=ram.csv"],
             r"error: run 'f02': no ram_m channel",
         ),
-        (["--run-id", "f02", "--frequency", "fast"], r"error: argument --frequency: invalid"),
+        (
+            ["--run-id", "f02", "--frequency", "fast"],
+            r"error: python -m pantojax.digitize: argument --frequency: invalid",
+        ),
         (["--run-id", "f02", "--channel", "ram_m"], r"error: --channel 'ram_m': expected NAME="),
         (
             ["--append", "--run-id", "f02", "--channel", "ram_m=ram.csv"],
