@@ -8,6 +8,7 @@ nav:
   - Datasets (pantojax.data): data.md
   - Studies (pantojax.studies): studies.md
   - Command line (pantojax.cli): cli.md
+  - Fit and diagnosis (fit): fit.md
 plugins:
   - search
   - mkdocstrings:

@@ -17,3 +17,13 @@ from ._result import ParameterEstimate as ParameterEstimate
 from .diagnose.api import DiagnoseInputs as DiagnoseInputs
 from .diagnose.api import diagnose as diagnose
 from .diagnose.result import Diagnosis as Diagnosis
+
+__all__ = [
+    "DiagnoseInputs",
+    "Diagnosis",
+    "FitInputs",
+    "FitResult",
+    "ParameterEstimate",
+    "diagnose",
+    "fit",
+]

@@ -4,7 +4,7 @@
 import argparse
 import sys
 
-from pantojax._cli import _Parser, guarded
+from pantojax.cli import Parser, guarded
 
 
 def main(argv=None) -> int:
@@ -14,18 +14,18 @@ def main(argv=None) -> int:
         if argv and argv[0] == "diagnose":
             from .diagnose import command as cmd
 
-            p = _Parser(prog="python -m fit diagnose", description=cmd.HELP)
+            p = Parser(prog="python -m fit diagnose", description=cmd.HELP)
             cmd.build(p)
             return cmd.run(p.parse_args(argv[1:]))
         if argv and argv[0] == "design":
             from .design import _cmd as cmd
 
-            p = _Parser(prog="python -m fit design", description=cmd.HELP)
+            p = Parser(prog="python -m fit design", description=cmd.HELP)
             cmd.build(p)
             return cmd.run(p.parse_args(argv[1:]))
         from . import _job as cmd
 
-        p = _Parser(
+        p = Parser(
             prog="python -m fit",
             description="Fit the configured parameters (default K_h, B_h, BRKWY, K_f, m_red) to"
             " a trace dataset and write a results folder. Also: `python -m fit diagnose --help`.",

@@ -168,15 +168,17 @@ def fit_figures(inputs: FitInputs, solved: Solved, outdir: Path) -> list[str]:
     `outdir`, like the thesis's Figs 3.8-3.27)."""
     spec, ds, prep = inputs.spec, inputs.dataset, inputs.prepared
     rate = spec.rate_hz or float(min(r.sample_rate_hz for r in ds.runs))
-    free = free_runs(solved.prob, solved.u, ds, [r.id for r in ds.runs], rate)
+    roles = _roles(prep)
+    # the free runs in the order of `roles` (fitted, then held out), as the spectra read them
+    free = free_runs(solved.prob, solved.u, ds, list(roles), rate)
     return figures(
         outdir,
-        ds,
-        {"fit": prep.W_fit, "heldout": prep.W_held},
-        {"fit": solved.ev_fit, "heldout": solved.ev_held},
-        _roles(prep),
-        free,
-        rate,
+        ds=ds,
+        windows={"fit": prep.W_fit, "heldout": prep.W_held},
+        evaluations={"fit": solved.ev_fit, "heldout": solved.ev_held},
+        roles=roles,
+        free=free,
+        rate_hz=rate,
     )
 
 

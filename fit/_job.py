@@ -3,16 +3,16 @@ print; the results folder, checkpoints and Ctrl-C are handled here)."""
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
 
-from pantojax import InputError, check_output_dir, remove_empty
+from pantojax import InputError, check_output_dir, remove_empty, write_json
+from pantojax.cli import emit_json
 
 from ._checkpoint import CHECKPOINT, fingerprint, read_checkpoint, write_checkpoint
 from ._fitting import FitInputs, fit_figures, fit_result, solve
-from ._report import make_results_dir, plan_results_dir, summary_lines, write_json
+from ._report import make_results_dir, plan_results_dir, summary_lines
 from ._result import FitResult
 
 
@@ -144,12 +144,11 @@ def _fit(args, log, t_start, setup: _Setup) -> int:
     result = fit_result(inputs, solved, figures=figs, wall_time_s=time.perf_counter() - t_start)
     _warn(result)
     doc = result.to_json()
-    write_json(out.path("fitted.json"), doc)
+    write_json(out.path("fitted.json"), doc, indent=2)
     outdir = out.dir
     (outdir / CHECKPOINT).unlink(missing_ok=True)
     if args.json:
-        json.dump(doc, sys.stdout, indent=2, allow_nan=False)
-        sys.stdout.write("\n")
+        emit_json(doc)
     else:
         print("\n".join(summary_lines(doc)))
         print(f"\nwrote {outdir / 'fitted.json'} ({doc['wall_time_s']:.0f} s)")

@@ -15,10 +15,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pantojax import RamLoad, SolverOptions, Trace, make_field, trace
-from pantojax._config import leaf_getter
-from pantojax._runtime import classic_cpu_runtime
-from pantojax._simulate import _solve_core, observe
+from pantojax import (
+    RamLoad,
+    SolverOptions,
+    Trace,
+    classic_cpu_runtime,
+    leaf_getter,
+    make_field,
+    observe,
+    solve_states,
+    trace,
+)
 
 from ._windows import WindowSet
 
@@ -147,7 +154,7 @@ def simulate_window(prob: Problem, u, v, win, options=None):
     y0 = field.state_from_positions(pos[0], pos[1], v[0], v[1])
     if v.shape[0] > 4:
         y0 = {"x": y0["x"], "a": y0["a"].at[: v.shape[0] - 4].set(v[4:])}
-    _, ys, result, _ = _solve_core(field, y0, t[0], t[-1], t, options or prob.options)
+    _, ys, result, _ = solve_states(field, y0, t[0], t[-1], t, options or prob.options)
     ch = observe(field, t, ys)
     ok = (result == 0) & jnp.all(jnp.isfinite(ys["x"]))
     return ch, ok
@@ -163,7 +170,8 @@ def window_residual(prob: Problem, u, v, win, options=None):
 
 
 CHUNK = 16  # windows per compiled call: one compilation serves every window set
-# Sequential map under the classic CPU runtime, lockstep vmap otherwise (see pantojax._runtime).
+# Sequential map under the classic CPU runtime, lockstep vmap otherwise
+# (see pantojax.classic_cpu_runtime).
 _MAP = os.environ.get("PANTOJAX_WINDOW_MAP") or ("map" if classic_cpu_runtime() else "vmap")
 
 

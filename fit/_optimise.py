@@ -187,18 +187,9 @@ def levenberg_marquardt(
     converged, reason = False, "max_iterations reached"
     try:
         while state.iteration < max_iterations:
-            blocks = _blocks(r, A, B)
-            accepted = False
-            for _ in range(12):
-                du, dV = _step(blocks, lam)
-                un, Vn = np.asarray(u) + du, np.asarray(V) + dV
-                rn, okn = residuals(prob, jnp.asarray(un), jnp.asarray(Vn), W)
-                rn, okn = np.asarray(rn), np.asarray(okn)
-                cn = 0.5 * float(np.sum(rn * rn)) if okn.all() else math.inf
-                if cn < cost:
-                    accepted = True
-                    break
-                lam *= 4.0
+            accepted, du, un, Vn, cn, lam = _damped_step(
+                prob, W, _blocks(r, A, B), u, V, cost=cost, lam=lam
+            )
             if not accepted:
                 converged, reason = True, "no further decrease (damping exhausted)"
                 break
@@ -231,6 +222,26 @@ def levenberg_marquardt(
         if checkpoint is not None:
             checkpoint(state.to_json())
         raise
+    return _result(prob, W, state, u, V, converged=converged, reason=reason, t0=t0)
+
+
+def _damped_step(prob, W, blocks, u, V, *, cost: float, lam: float):
+    """The Levenberg-Marquardt step from (u, V), the damping raised fourfold until the cost
+    falls (at most 12 tries): (accepted, du, u_new, V_new, cost_new, lam)."""
+    for _ in range(12):
+        du, dV = _step(blocks, lam)
+        un, Vn = np.asarray(u) + du, np.asarray(V) + dV
+        rn, okn = residuals(prob, jnp.asarray(un), jnp.asarray(Vn), W)
+        rn, okn = np.asarray(rn), np.asarray(okn)
+        cn = 0.5 * float(np.sum(rn * rn)) if okn.all() else math.inf
+        if cn < cost:
+            return True, du, un, Vn, cn, lam
+        lam *= 4.0
+    return False, du, un, Vn, cn, lam
+
+
+def _result(prob, W, state: LMState, u, V, *, converged: bool, reason: str, t0: float):
+    """The `LMResult` at the end: residual variance, covariances, how it ended."""
     r, A, B, ok = (np.asarray(x) for x in linearize(prob, u, V, W))
     n = int(np.sum(np.asarray(W["mask"])))
     K, P = V.shape[0], u.shape[0]

@@ -1,6 +1,5 @@
 """Results folder: fitted.json, figures like the thesis's Figs 3.8-3.27, a summary table."""
 
-import json
 import math
 from pathlib import Path
 
@@ -10,7 +9,6 @@ import numpy as np
 
 from pantojax import (
     RamLoad,
-    atomic_write,
     check_output_dir,
     made_dirs,
     make_field,
@@ -52,10 +50,6 @@ def make_results_dir(planned: Path, stem: str | None) -> list:
             return d, made + [d]
         except FileExistsError:
             d = _fresh(planned.parent, stem)
-
-
-def write_json(path: Path, doc) -> None:
-    atomic_write(path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
 
 
 def free_runs(prob, u, ds, ids, rate_hz: float):
@@ -103,42 +97,47 @@ def amplitude_spectrum(x, rate_hz):
     return np.fft.rfftfreq(len(x), 1.0 / rate_hz), np.abs(X)
 
 
-def figures(outdir: Path, ds, W, ev, roles, free, rate_hz) -> list[str]:
-    import matplotlib
+def _save(fig, outdir: Path, p: Path) -> str:
+    import matplotlib.pyplot as plt
 
-    matplotlib.use("Agg")
+    fig.tight_layout()
+    fig.savefig(p, dpi=80)
+    plt.close(fig)
+    return str(p.relative_to(outdir))
+
+
+def _run_figures(outdir: Path, ds, wset, evn, roles) -> list[str]:
+    """Data against model on each run's first window."""
     import matplotlib.pyplot as plt
 
     written = []
-    (outdir / "runs").mkdir(exist_ok=True)
-    (outdir / "spectra").mkdir(exist_ok=True)
-    grid, data, model_free, _ = free
-    free_ids = list(roles)
-    for wset, evn in ((W["fit"], ev["fit"]), (W["heldout"], ev["heldout"])):
-        if wset is None:
-            continue
-        for ri, rid in enumerate(wset.run_ids):
-            k = int(np.flatnonzero(wset.run == ri)[0])
-            t = wset.t[k] - wset.t[k][0]
-            fig, axs = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
-            axs[0].plot(t, wset.ram[k] * 1e3, "k-", lw=1)
-            axs[0].set_ylabel("ram (mm)")
-            for ax, c in zip(axs[1:], ("head_rel_m", "frame_m")):
-                if c in wset.channels:
-                    ci = wset.channels.index(c)
-                    ax.plot(t, wset.target[k, ci] * 1e3, "k-", lw=1, label="data")
-                    ax.plot(t, evn.model[c][k] * 1e3, "r--", lw=1, label="model")
-                ax.set_ylabel({"head_rel_m": "head rel. (mm)", "frame_m": "frame (mm)"}[c])
-            axs[1].legend(loc="upper right", fontsize=8)
-            axs[2].set_xlabel(f"time from {wset.t[k][0]:.2f} s (s)")
-            run = ds.run(rid)
-            fig.suptitle(f"{rid}: {run.frequency_hz:g} Hz ({roles[rid]}) - data vs model")
-            fig.tight_layout()
-            p = outdir / "runs" / f"{rid}.png"
-            fig.savefig(p, dpi=80)
-            plt.close(fig)
-            written.append(str(p.relative_to(outdir)))
-    for i, rid in enumerate(free_ids):
+    for ri, rid in enumerate(wset.run_ids):
+        k = int(np.flatnonzero(wset.run == ri)[0])
+        t = wset.t[k] - wset.t[k][0]
+        fig, axs = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
+        axs[0].plot(t, wset.ram[k] * 1e3, "k-", lw=1)
+        axs[0].set_ylabel("ram (mm)")
+        for ax, c in zip(axs[1:], ("head_rel_m", "frame_m")):
+            if c in wset.channels:
+                ci = wset.channels.index(c)
+                ax.plot(t, wset.target[k, ci] * 1e3, "k-", lw=1, label="data")
+                ax.plot(t, evn.model[c][k] * 1e3, "r--", lw=1, label="model")
+            ax.set_ylabel({"head_rel_m": "head rel. (mm)", "frame_m": "frame (mm)"}[c])
+        axs[1].legend(loc="upper right", fontsize=8)
+        axs[2].set_xlabel(f"time from {wset.t[k][0]:.2f} s (s)")
+        run = ds.run(rid)
+        fig.suptitle(f"{rid}: {run.frequency_hz:g} Hz ({roles[rid]}) - data vs model")
+        written.append(_save(fig, outdir, outdir / "runs" / f"{rid}.png"))
+    return written
+
+
+def _spectra_figures(outdir: Path, free, roles, rate_hz) -> list[str]:
+    """Frequency content of ram and frame, data against the free-running model."""
+    import matplotlib.pyplot as plt
+
+    _, data, model_free, _ = free
+    written = []
+    for i, rid in enumerate(roles):
         fig, axs = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
         for ax, c, lab in ((axs[0], "ram_m", "ram"), (axs[1], "frame_m", "frame")):
             f, a = amplitude_spectrum(data[i][c], rate_hz)
@@ -151,11 +150,14 @@ def figures(outdir: Path, ds, W, ev, roles, free, rate_hz) -> list[str]:
         axs[1].legend(fontsize=8)
         axs[1].set_xlabel("frequency (Hz)")
         fig.suptitle(f"{rid}: frequency content of ram and frame ({roles[rid]})")
-        fig.tight_layout()
-        p = outdir / "spectra" / f"{rid}.png"
-        fig.savefig(p, dpi=80)
-        plt.close(fig)
-        written.append(str(p.relative_to(outdir)))
+        written.append(_save(fig, outdir, outdir / "spectra" / f"{rid}.png"))
+    return written
+
+
+def _gap_figure(outdir: Path, ds, ev) -> str:
+    """The relative gap of every run and channel against its frequency."""
+    import matplotlib.pyplot as plt
+
     fig, ax = plt.subplots(figsize=(7, 4))
     for role, mk in (("fit", "o"), ("heldout", "s")):
         evn = ev.get(role)
@@ -179,11 +181,31 @@ def figures(outdir: Path, ds, W, ev, roles, free, rate_hz) -> list[str]:
     ax.set_ylabel("relative gap (residual RMS / signal RMS)")
     ax.set_yscale("log")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    p = outdir / "residual_by_frequency.png"
-    fig.savefig(p, dpi=80)
-    plt.close(fig)
-    written.append(p.name)
+    return _save(fig, outdir, outdir / "residual_by_frequency.png")
+
+
+def figures(outdir: Path, *, ds, windows, evaluations, roles, free, rate_hz) -> list[str]:
+    """The results folder's figures (file names relative to `outdir`): data against model
+    per run, spectra of the free runs, the gap by frequency.
+
+    Arguments:
+        windows, evaluations: {"fit": ..., "heldout": ...} window sets and their
+            `Evaluation`s (the held-out ones may be None).
+        roles: run id -> "fit" or "heldout", in the order of `free`'s runs.
+        free: `free_runs` of those runs; rate_hz: their common sample rate.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+
+    written = []
+    (outdir / "runs").mkdir(exist_ok=True)
+    (outdir / "spectra").mkdir(exist_ok=True)
+    for role in ("fit", "heldout"):
+        if windows[role] is not None:
+            written += _run_figures(outdir, ds, windows[role], evaluations[role], roles)
+    written += _spectra_figures(outdir, free, roles, rate_hz)
+    written.append(_gap_figure(outdir, ds, evaluations))
     return written
 
 

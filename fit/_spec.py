@@ -5,13 +5,11 @@ fitted and held-out, and how windows are cut for multiple shooting.
 """
 
 import dataclasses
-import difflib
 import math
 from pathlib import Path
 from typing import Any
 
-from pantojax import InputError
-from pantojax._config import Config, config_value_names, model_leaf
+from pantojax import Config, InputError, config_value_names, did_you_mean, model_leaf
 
 from ._ram import MODES as RAM_MODES
 
@@ -115,10 +113,9 @@ def _mapping(where, key, v, allowed):
         raise InputError(f"{key} must be a mapping, got {v!r}", where=where)
     for k in v:
         if k not in allowed:
-            close = difflib.get_close_matches(str(k), allowed, n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
             raise InputError(
-                f"unknown key {key}.{k}{hint} (expected one of: {', '.join(allowed)})",
+                f"unknown key {key}.{k}{did_you_mean(str(k), allowed)} (expected one of:"
+                f" {', '.join(allowed)})",
                 where=where,
             )
     return v
@@ -140,21 +137,40 @@ def _resolve_dataset(raw: str, config_path: str) -> Path:
     )
 
 
-def parse_fit_spec(cfg: Config, *, dataset_override: str | None = None) -> FitSpec:
-    """Check the config's `fit:` section (absent: defaults) into a FitSpec."""
-    where = cfg.path
-    raw: Any = cfg.sections.get("fit") or {}
-    _mapping(where, "fit", raw, list(_KEYS))
-    units = {
-        sec + "." + k: u for sec, keys in config_value_names().items() for k, u in keys.items()
-    }
-    ds = dataset_override or raw.get("dataset")
+def _dataset(cfg: Config, raw: dict, override: str | None) -> Path:
+    ds = override or raw.get("dataset")
     if ds is None:
-        raise InputError("missing key fit.dataset (or pass --data DIR)", where=where)
+        raise InputError("missing key fit.dataset (or pass --data DIR)", where=cfg.path)
     if not isinstance(ds, str):
-        raise InputError(f"fit.dataset must be a path, got {ds!r}", where=where)
-    dataset = _resolve_dataset(ds, where) if dataset_override is None else Path(ds)
+        raise InputError(f"fit.dataset must be a path, got {ds!r}", where=cfg.path)
+    return _resolve_dataset(ds, cfg.path) if override is None else Path(ds)
 
+
+def _bounds(where: str, key: str, body, value: float) -> tuple[float, float]:
+    body = _mapping(where, f"fit.parameters.{key}", body or {}, ["bounds"])
+    lo, hi = DEFAULT_PARAMETERS.get(key, (value / 10.0, value * 10.0))
+    if "bounds" in body:
+        b = body["bounds"]
+        if not (isinstance(b, list) and len(b) == 2):
+            raise InputError(
+                f"fit.parameters.{key}.bounds must be [lo, hi], got {b!r}", where=where
+            )
+        lo = _num(where, f"fit.parameters.{key}.bounds[0]", b[0])
+        hi = _num(where, f"fit.parameters.{key}.bounds[1]", b[1])
+    if not lo < hi:
+        raise InputError(f"fit.parameters.{key}.bounds: lo {lo} must be < hi {hi}", where=where)
+    if not lo < value < hi:
+        raise InputError(
+            f"fit.parameters.{key}: starting value {value} (from the config) lies outside"
+            f" its bounds [{lo}, {hi}]",
+            where=where,
+        )
+    return float(lo), float(hi)
+
+
+def _parameters(cfg: Config, raw: dict, units: dict) -> tuple[dict, dict, dict]:
+    """The fitted keys in order, each with its bounds and its start (the config's value)."""
+    where = cfg.path
     params = raw.get("parameters", list(DEFAULT_PARAMETERS))
     if isinstance(params, list):
         params = {k: {} for k in params}
@@ -164,31 +180,16 @@ def parse_fit_spec(cfg: Config, *, dataset_override: str | None = None) -> FitSp
     fittable = [k for k in units if not k.startswith(("smoothing.", "operating.", "environment."))]
     for key, body in params.items():
         if key not in fittable:
-            close = difflib.get_close_matches(str(key), fittable, n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise InputError(f"fit.parameters: unknown parameter {key!r}{hint}", where=where)
-        body = _mapping(where, f"fit.parameters.{key}", body or {}, ["bounds"])
-        value = float(model_leaf(cfg.model, key))
-        lo, hi = DEFAULT_PARAMETERS.get(key, (value / 10.0, value * 10.0))
-        if "bounds" in body:
-            b = body["bounds"]
-            if not (isinstance(b, list) and len(b) == 2):
-                raise InputError(
-                    f"fit.parameters.{key}.bounds must be [lo, hi], got {b!r}", where=where
-                )
-            lo = _num(where, f"fit.parameters.{key}.bounds[0]", b[0])
-            hi = _num(where, f"fit.parameters.{key}.bounds[1]", b[1])
-        if not lo < hi:
-            raise InputError(f"fit.parameters.{key}.bounds: lo {lo} must be < hi {hi}", where=where)
-        if not lo < value < hi:
             raise InputError(
-                f"fit.parameters.{key}: starting value {value} (from the config) lies outside"
-                f" its bounds [{lo}, {hi}]",
+                f"fit.parameters: unknown parameter {key!r}{did_you_mean(str(key), fittable)}",
                 where=where,
             )
-        bounds[key] = (float(lo), float(hi))
-        start[key] = value
+        start[key] = float(model_leaf(cfg.model, key))
+        bounds[key] = _bounds(where, key, body, start[key])
+    return params, bounds, start
 
+
+def _split_and_windows(where: str, raw: dict) -> dict:
     kw: dict[str, Any] = {}
     split = _mapping(where, "fit.split", raw.get("split", {}) or {}, list(_SPLIT_KEYS))
     if "heldout_hz" in split:
@@ -212,6 +213,11 @@ def parse_fit_spec(cfg: Config, *, dataset_override: str | None = None) -> FitSp
             )
     if "rate_hz" in win:
         kw["rate_hz"] = float(_num(where, "fit.windows.rate_hz", win["rate_hz"]))
+    return kw
+
+
+def _channels_and_bands(where: str, raw: dict) -> dict:
+    kw: dict[str, Any] = {}
     if "channels" in raw:
         ch = raw["channels"]
         if not isinstance(ch, list) or not ch or any(c not in _CHANNELS for c in ch):
@@ -224,6 +230,11 @@ def parse_fit_spec(cfg: Config, *, dataset_override: str | None = None) -> FitSp
         if not isinstance(b, list) or sorted(b) != b:
             raise InputError(f"fit.bands_hz must be an increasing list, got {b!r}", where=where)
         kw["bands_hz"] = tuple(float(_num(where, "fit.bands_hz[]", x)) for x in b)
+    return kw
+
+
+def _optimiser(where: str, raw: dict) -> dict:
+    kw: dict[str, Any] = {}
     opt = _mapping(where, "fit.optimiser", raw.get("optimiser", {}) or {}, list(_OPT_KEYS))
     if "max_iterations" in opt:
         kw["max_iterations"] = _num(
@@ -237,6 +248,11 @@ def parse_fit_spec(cfg: Config, *, dataset_override: str | None = None) -> FitSp
                 f" (0, 1), got {kw['tolerance']!r}",
                 where=where,
             )
+    return kw
+
+
+def _switches(where: str, raw: dict) -> dict:
+    kw: dict[str, Any] = {}
     if "output" in raw:
         if not isinstance(raw["output"], str):
             raise InputError(f"fit.output must be a path, got {raw['output']!r}", where=where)
@@ -253,11 +269,27 @@ def parse_fit_spec(cfg: Config, *, dataset_override: str | None = None) -> FitSp
         if not isinstance(v, bool):
             raise InputError(f"fit.start_offsets must be true or false, got {v!r}", where=where)
         kw["start_offsets"] = v
+    return kw
+
+
+def parse_fit_spec(cfg: Config, *, dataset_override: str | None = None) -> FitSpec:
+    """Check the config's `fit:` section (absent: defaults) into a FitSpec."""
+    where = cfg.path
+    raw: Any = cfg.sections.get("fit") or {}
+    _mapping(where, "fit", raw, list(_KEYS))
+    units = {
+        sec + "." + k: u for sec, keys in config_value_names().items() for k, u in keys.items()
+    }
+    dataset = _dataset(cfg, raw, dataset_override)
+    params, bounds, start = _parameters(cfg, raw, units)
     return FitSpec(
         dataset=dataset,
         parameters=tuple(params),
         bounds=bounds,
         start=start,
         units={k: units[k] for k in params},
-        **kw,
+        **_split_and_windows(where, raw),
+        **_channels_and_bands(where, raw),
+        **_optimiser(where, raw),
+        **_switches(where, raw),
     )

@@ -9,8 +9,8 @@ import pytest
 import yaml
 from conftest import one_error, refused, tree_files
 
+import fit._job as J
 import fit._optimise as O
-import fit._report as R
 from fit.__main__ import main as fit_main
 from pantojax.__main__ import main as pj_main
 from pantojax._output import atomic_target, atomic_write
@@ -88,10 +88,10 @@ def test_ctrl_c_during_compilation_claims_no_checkpoint(tiny, tmp_path, capsys, 
 
 
 def test_a_disk_fault_while_writing_results_is_one_line(tiny, tmp_path, capsys, monkeypatch):
-    def full(path, data):
+    def full(path, doc, **kw):
         raise OSError(errno.ENOSPC, "No space left on device", str(path))
 
-    monkeypatch.setattr(R, "atomic_write", full)
+    monkeypatch.setattr(J, "write_json", full)
     cfg = _cfg(tiny, tmp_path)
     rc = fit_main(["--config", str(cfg), "--quiet", "--no-figures", "--max-iterations", "0"])
     line = one_error(capsys.readouterr().err)

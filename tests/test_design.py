@@ -26,8 +26,7 @@ from fit.design._information import (
     to_log_params,
 )
 from fit.design._plan import exchange, logdet, relaxation
-from pantojax import load_config, load_dataset
-from pantojax._config import find_config
+from pantojax import find_config, load_config, load_dataset
 
 # ---- information: a linear-Gaussian toy against its closed form
 

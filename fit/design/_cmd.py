@@ -1,7 +1,6 @@
 """`python -m fit design`: the next rig runs to make, and the standard errors they give."""
 
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
@@ -9,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from pantojax import InputError, load_config, load_dataset
+from pantojax.cli import emit_json
 
 from .._run import prepare, short_name
 from .._spec import parse_fit_spec
@@ -251,8 +251,7 @@ def run(args) -> int:
 
     write_folder(out, plan=plan_doc, runs=runs, doc=doc, figure=fig, run_up_s=args.settle_s)
     if args.json:
-        json.dump(doc, sys.stdout, indent=2, allow_nan=False)
-        sys.stdout.write("\n")
+        emit_json(doc)
     else:
         print("\n".join(_summary(doc, st.names)))
         print(f"\nwrote {out}/plan.yaml, design.json, design.png ({doc['wall_time_s']:.0f} s)")

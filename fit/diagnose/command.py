@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from pathlib import Path
 
@@ -14,7 +13,9 @@ from pantojax import (
     load_config,
     made_dirs,
     remove_empty,
+    write_json,
 )
+from pantojax.cli import emit_json
 
 from .._job import add_common_options
 from .api import DiagnoseInputs, check_only, diagnose
@@ -78,13 +79,12 @@ def run(args) -> int:
         if not args.no_figures:
             diag = dataclasses.replace(diag, figures=figures(outdir, diag.to_json(), diag.arrays))
         doc = diag.to_json()
-        atomic_write(outdir / "diagnosis.json", json.dumps(doc, indent=2, allow_nan=False) + "\n")
+        write_json(outdir / "diagnosis.json", doc, indent=2)
         atomic_write(outdir / "report.md", report_md(doc))
     finally:
         remove_empty(made)
     if args.json:
-        json.dump(doc, sys.stdout, indent=2, allow_nan=False)
-        sys.stdout.write("\n")
+        emit_json(doc)
     else:
         print(summary(doc))
         print(f"\nwrote {outdir / 'report.md'} and diagnosis.json ({doc['wall_time_s']:.0f} s)")

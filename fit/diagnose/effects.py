@@ -46,11 +46,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pantojax import Effect, EffectTerms, static_suspension_force, suspension_force
-from pantojax._config import model_leaf
-from pantojax._frame import conservative_torque, inertia_terms, pivot_friction_torque
-from pantojax._geometry import delta3, theta1_from_height
-from pantojax._params import _f
+from pantojax import (
+    Effect,
+    EffectTerms,
+    conservative_torque,
+    delta3,
+    inertia_terms,
+    model_leaf,
+    pivot_friction_torque,
+    static_suspension_force,
+    suspension_force,
+    theta1_from_height,
+)
+from pantojax import as_float64 as _f
 
 NAMES = (
     "link_mode",

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pantojax._config import model_leaf
+from pantojax import model_leaf
 
 from .._loss import (
     _chunked,
