@@ -216,14 +216,14 @@ def run(args) -> int:
 
         doc["effects"] = detectability(
             effect_names(args.effects),
-            st.prob,
-            st.u,
-            st.sim,
-            plan.counts,
-            st.prep,
-            args.size,
-            st.rate,
-            log,
+            prob=st.prob,
+            u=st.u,
+            sim=st.sim,
+            counts=plan.counts,
+            prep=st.prep,
+            size=args.size,
+            rate=st.rate,
+            log=log,
         )
     runs = planned_runs(st.cands, st.sim.kept, plan.counts, st.spec)
     plan_doc = plan_document(

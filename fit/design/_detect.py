@@ -56,7 +56,7 @@ def _column_information(prob, u, V, W, cands, weights):
     return np.maximum(info, 0.0), col_meta
 
 
-def detectability(names, prob, u, sim, counts, prep, size, rate, log) -> dict:
+def detectability(names, *, prob, u, sim, counts, prep, size, rate, log) -> dict:
     """The smallest amplitude of each named effect that the score test would detect with
     power 0.8 at family-wise size `size`, for the plan and for the data in hand."""
 

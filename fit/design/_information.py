@@ -155,13 +155,10 @@ def scatter(S: np.ndarray, Q: np.ndarray) -> np.ndarray:
     return Si @ (S + Q) @ Si
 
 
-# --------------------------------------------------------------------------------------------
-# Candidate runs: simulated from rest at the parameters, windows cut as the fit cuts them
-
-
 @dataclasses.dataclass(frozen=True)
 class Simulated:
-    """Candidate runs simulated, as the fit would window them.
+    """Candidate runs simulated from rest at the parameters, windowed as the fit would cut
+    them.
 
     W: windows of every simulated candidate (target = the model itself, so r = 0).
     V: the windows' true initial rates.
