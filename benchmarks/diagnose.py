@@ -95,6 +95,8 @@ def _digest(doc) -> dict:
         verdict=doc["verdict"],
         named=named(doc),
         chosen=doc.get("chosen") or [],
+        aliases={e["effect"]: [a["effect"] for a in e.get("aliases") or []]
+                 for e in effects or []},
         effects_list=None if effects is None else [
             {k: e.get(k) for k in ("effect", "share_of_excess", "heldout_gap_after")}
             for e in effects
@@ -114,9 +116,20 @@ def _digest(doc) -> dict:
 
 
 def _found(r, names) -> bool:
-    """Whether the diagnosis named one of `names` ("a+b": both a and b)."""
-    got = r.get("named", [])
+    """Whether the diagnosis named one of `names` ("a+b": both a and b), counting an effect
+    listed as an alias of a named one (the held-out data could not tell them apart)."""
+    got = set(r.get("named", []))
+    for alts in (r.get("aliases") or {}).values():
+        got.update(alts)
     return any(all(p in got for p in n.split("+")) for n in names)
+
+
+def _first_ok(r) -> bool:
+    """Whether the first named effect is the planted one, or has it as an alias."""
+    if not r["named"]:
+        return False
+    first = [r["named"][0], *(r.get("aliases") or {}).get(r["named"][0], [])]
+    return any(n in r["expected"][0] for n in first)
 
 
 def _pct(k, n):
@@ -130,14 +143,14 @@ def summarise(results, truth) -> str:
          f" {sum(r['status'] == 'error' for r in results)}"]  # fmt: skip
     one = [r for r in ok if len(r["expected"]) == 1 and r["group"] != "lag_both"]
     det = [r for r in one if r["detectability"] >= DETECTABLE]
-    top1 = sum(bool(r["named"]) and r["named"][0] in r["expected"][0] for r in det)
+    top1 = sum(_first_ok(r) for r in det)
     rank1 = sum(r["top1"] in r["expected"][0] for r in det)
     L.append(f"single effects, D >= {DETECTABLE:g}: named first {_pct(top1, len(det))}"
              f" [target >= 95 %]; top of the ranking {_pct(rank1, len(det))}")  # fmt: skip
     for grp in ("single", "flex", "stop", "height"):
         g = [r for r in det if r["group"] == grp]
         if g:
-            k = sum(bool(r["named"]) and r["named"][0] in r["expected"][0] for r in g)
+            k = sum(_first_ok(r) for r in g)
             L.append(f"  {grp}: {_pct(k, len(g))}")
     spur = [r for r in one if any(n not in r["expected"][0] for n in r["named"])]
     L.append(f"single-effect cases with a spurious extra effect named: {_pct(len(spur), len(one))}"
@@ -194,6 +207,13 @@ def bias_lines(nulls, truth) -> list[str]:
     return L
 
 
+def _named_text(r) -> str:
+    """The named effects, each followed by its aliases as "(~a, ~b)"."""
+    al = r.get("aliases") or {}
+    return ", ".join(n + (" (" + ", ".join("~" + a for a in al[n]) + ")" if al.get(n) else "")
+                     for n in r["named"]) or "-"
+
+
 def table(results) -> str:
     L = ["| case | group | D | verdict | named | top of ranking | best refit | gap before"
          " -> after |",
@@ -211,7 +231,7 @@ def table(results) -> str:
         gb, ga = r["heldout_gap_before"], r["heldout_gap_after"]
         gap = "-" if gb is None else f"{gb:.4f} -> {ga:.4f}"
         L.append(f"| {r['name']} | {r['group']} | {D} | {r['verdict']} |"
-                 f" {', '.join(r['named']) or '-'} | {r['top1']} | {bf} | {gap} |")  # fmt: skip
+                 f" {_named_text(r)} | {r['top1']} | {bf} | {gap} |")  # fmt: skip
     return "\n".join(L)
 
 

@@ -34,7 +34,7 @@ import numpy as np
 from pantojax import InputError
 from pantojax._config import model_leaf
 
-from . import _effects, _noise
+from . import _alias, _effects, _noise, _starts
 from ._loss import (
     _chunked,
     _map,
@@ -115,6 +115,11 @@ DEFAULTS = {
     # by default: on the independent benchmark the estimated spectrum took model error on
     # the held-out runs for sensor noise and hid planted effects (benchmarks/README_diagnose.md)
     "noise_spectrum": "white",
+    # a valid refit of the same step whose penalised held-out improvement is within this of
+    # the chosen effect's (a BIC difference) and whose held-out prediction change has at
+    # least `alias_cosine` with the chosen one's is reported as its alias (`fit._alias`)
+    "alias_evidence": 10.0,
+    "alias_cosine": 0.9,
 }
 _CHOICES = {"noise_spectrum": ("white", "estimated")}
 _INT_KEYS = (
@@ -164,12 +169,13 @@ def parse_options(cfg) -> dict:
             "min_excess_fraction",
             "min_effect_share",
             "score_skip_fraction",
+            "alias_cosine",
         ) and not (0 <= v < 1 if k == "score_skip_fraction" else 0 < v < 1):
             raise InputError(f"diagnose.{k} must lie in (0, 1), got {v!r}", where=where)
         if k == "burn_in_s" and not v >= 0:
             raise InputError(f"diagnose.burn_in_s must be >= 0, got {v!r}", where=where)
-        if k == "step_margin" and not v >= 0:
-            raise InputError(f"diagnose.step_margin must be >= 0, got {v!r}", where=where)
+        if k in ("step_margin", "alias_evidence") and not v >= 0:
+            raise InputError(f"diagnose.{k} must be >= 0, got {v!r}", where=where)
         if k == "grid_ratio" and not v > 1.01:
             raise InputError(f"diagnose.grid_ratio must exceed 1.01, got {v!r}", where=where)
         out[k] = int(v) if k in _INT_KEYS else float(v)
@@ -1124,6 +1130,7 @@ class Part:
     cand: object
     leaves: tuple
     grid: float | None = None
+    alternatives: tuple = ()  # other starting leaf tuples (`Candidate.starts`)
 
 
 def part_from_column(c, col) -> Part:
@@ -1134,7 +1141,11 @@ def part_from_column(c, col) -> Part:
     for j, e in enumerate(c.extra):
         g = col["grid_value"] if (c.grid and j == 0) else e.off
         vals.append(_inside(g, e.lo, e.hi, 0.01))
-    return Part(c, tuple(vals), col["grid_value"])
+    leaves = (a, *c.extra)
+    alts = tuple(
+        tuple(_inside(v, lf.lo, lf.hi, 0.01) for v, lf in zip(alt, leaves)) for alt in c.starts
+    )
+    return Part(c, tuple(vals), col["grid_value"], alts)
 
 
 def part_from_outcome(part: Part, o: Outcome) -> Part:
@@ -1154,6 +1165,7 @@ def refit_joint(parts, base_model, base_keys, base_vals, spec, prep_like, W_trai
     bounds = [spec.bounds[k] for k in keys]
     start = [base_vals[k] for k in keys]
     effects, keymap, n_state = [], {}, 0
+    slots, alts = (), ()
     for p in sorted(parts, key=lambda q: 0 if q.cand.state_nuisance else 1):
         c = p.cand
         leaves = (c.amplitude, *c.extra)
@@ -1165,10 +1177,18 @@ def refit_joint(parts, base_model, base_keys, base_vals, spec, prep_like, W_trai
             ks = [lf.at(slot) for lf in leaves]
         keymap[c.name] = (tuple(zip(leaves, ks)), n_state if c.state_nuisance else None)
         n_state += c.state_nuisance
+        if p.alternatives:
+            slots, alts = tuple(range(len(start), len(start) + len(leaves))), p.alternatives
         keys += ks
         bounds += [(lf.lo, lf.hi) for lf in leaves]
         start += list(p.leaves)
     prob = _problem(base_model, tuple(effects), keys, bounds, prep_like, options)
+    if alts:  # a start from the data where the one-step estimate does not lead
+        V0 = _nuisance0(W_train, n_state)
+        V1 = np.array(V0)
+        V1[:, :2] = harmonic_rates(W_train, freqs) if freqs is not None else V0[:, :2]
+        start = _starts.pick_start(prob, _starts.variants(start, slots, alts), W_train,
+                                   [V0, V1], log)
     o = _fit_and_judge(
         " + ".join(p.cand.name for p in parts),
         prob,
@@ -1395,7 +1415,8 @@ def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
             ranked, Et = rescore(prev, left, ctx["W_all"], ctx["noise"], ctx["freqs"], opts, log)
         outcomes = {}
         base_vals = {k: prev.params[k] for k in spec.parameters} if step else ctx["base_values"]
-        for col in refit_order(ranked, Et, opts["top_k"]):
+        picked = refit_order(ranked, Et, opts["top_k"])
+        for col in picked + _alias.twins(ranked, Et, picked):
             cand = _effects.by_name(cands, col["effect"])
             try:
                 o = refit_joint(
@@ -1417,6 +1438,7 @@ def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
         if best is None:
             break
         o = outcomes[best["effect"]]
+        al = _alias.aliases(best, ranking, outcomes, prev, ctx["W_test"], ctx["prep"].scale, opts)
         parts = [part_from_outcome(p, o) for p in parts]
         parts.append(part_from_outcome(Part(_effects.by_name(cands, best["effect"]), ()), o))
         effects.append(
@@ -1430,6 +1452,7 @@ def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
                 "heldout_gap_after": o.gap,
                 "penalised_improvement": best["penalised_improvement"],
                 "fitted": {name: dict(_entry_fitted(lv, o)) for name, lv in o.keymap.items()},
+                "aliases": al,
             }
         )
         prev = o
@@ -1604,7 +1627,7 @@ def diagnose(
         "effects": [
             {k: e[k] for k in ("effect", "share_of_excess", "heldout_gap_after", "title",
                                "step", "score", "explained_fraction", "penalised_improvement",
-                               "fitted")}
+                               "fitted", "aliases")}
             for e in effects
         ],
         "steps": [

@@ -20,6 +20,7 @@ from pantojax import (
     remove_empty,
 )
 
+from . import _alias
 from . import _diagnose as D
 from ._checks import check_dataset
 from ._effects import NAMES
@@ -169,6 +170,9 @@ def verdict_text(doc) -> str:
                 f" ({100 * need:.0f} % needed); the rest may be a second effect or one outside"
                 " the catalogue"
             )
+    ev_max = (doc.get("thresholds") or {}).get("alias_evidence", _alias.ALIAS_EVIDENCE)
+    for e in doc.get("effects") or []:
+        text += _alias.alias_sentence(e, ev_max)
     b = doc.get("baseline") or {}
     if b.get("at_bounds") or b.get("ill_conditioned"):
         how = (f"ended at the bounds of {', '.join(b['at_bounds'])}" if b.get("at_bounds")

@@ -380,6 +380,9 @@ class Candidate:
         state_nuisance: initial values of the effect's first extra states that a refit
             treats as per-window nuisance parameters, like the rates (a mode's deflection and
             its rate, which no sensor sees).
+        starts: alternative starting leaf tuples (amplitude, extras...) for a refit besides
+            the one-step estimate; the refit starts from the one whose training residual is
+            lowest (`fit._starts`): for effects far from linear in their leaves.
     """
 
     name: str
@@ -390,6 +393,7 @@ class Candidate:
     grid: tuple = ()
     make: object = None
     state_nuisance: int = 0
+    starts: tuple = ()
 
     @property
     def is_model_leaf(self) -> bool:
@@ -550,7 +554,8 @@ def catalogue(
     for name, title, physics, lf, extra in model_cands:
         if lf.key in fitted_keys:
             continue
-        out.append(Candidate(name, title, physics, lf, extra))
+        starts = stop_starts(lf, extra) if name == "stop_element" else ()
+        out.append(Candidate(name, title, physics, lf, extra, starts=starts))
     out += [
         Candidate(
             "ram_delay",
@@ -599,6 +604,27 @@ def catalogue(
         ),
     ]
     return out
+
+
+# a true stop: 1-30 x stiffer than the stiffening spring, its transition 1-30 x narrower
+STOP_WIDTH_FACTORS = (1.0, 0.1, 0.03)
+STOP_STIFFNESS_FACTORS = (1.0, 10.0, 30.0)
+
+
+def stop_starts(w: Leaf, extra: tuple) -> tuple:
+    """Starting (w, K_hstf) pairs for the stop's refit: a real stop is an order of magnitude
+    stiffer and narrower than the configured law, where the one-step estimate of w at the
+    configured stiffness does not lead (the stiffness only shows once w is small)."""
+    if not extra or w.off <= 0:
+        return ()
+    k = extra[0]
+    out = []
+    for fw in STOP_WIDTH_FACTORS:
+        for fk in STOP_STIFFNESS_FACTORS:
+            if fw == 1.0 and fk == 1.0:
+                continue
+            out.append((min(max(w.off * fw, w.lo), w.hi), min(max(k.off * fk, k.lo), k.hi)))
+    return tuple(out)
 
 
 def by_name(cands, name: str) -> Candidate:

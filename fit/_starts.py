@@ -1,0 +1,53 @@
+"""Several starting points for a refit, the best by its training residual before any step.
+
+A candidate whose effect is far from linear in its parameters (a true stop: much stiffer
+than the stiffening spring and much narrower than its transition) is not reached by a
+Levenberg-Marquardt started from the one-step estimate at the configured stiffness: the
+first-order column sees only the width, and the stiffness's effect only shows once the
+width is small. Such a candidate lists alternative starts (`Candidate.starts`); each is
+simulated once on the training windows (a forward pass, no Jacobian) and the refit starts
+from the one with the lowest residual power.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from ._loss import residuals, window_arrays
+
+
+def start_cost(prob, start, W, nuisance) -> float:
+    """Residual power on the windows `W` at parameters `start`, each window from the better
+    of the starting nuisance sets in `nuisance` (inf where it cannot be simulated)."""
+    Wa = window_arrays(W)
+    u = prob.from_params(jnp.asarray(start))
+    best = None
+    for V in nuisance:
+        r, ok = residuals(prob, u, jnp.asarray(V), Wa)
+        c = np.where(np.asarray(ok), np.sum(np.asarray(r) ** 2, axis=1), np.inf)
+        best = c if best is None else np.minimum(best, c)
+    return float(np.sum(best))
+
+
+def pick_start(prob, starts, W, nuisance, log=None):
+    """The start vector (of `starts`, the first being the default) with the lowest
+    `start_cost`; the default when only one is given."""
+    if len(starts) == 1:
+        return np.asarray(starts[0])
+    costs = [start_cost(prob, s, W, nuisance) for s in starts]
+    i = int(np.argmin(costs))
+    if log is not None and i:
+        log(f"  start {i} of {len(starts)} (residual {costs[i]:.4g} against {costs[0]:.4g})")
+    return np.asarray(starts[i])
+
+
+def variants(start, slots, alternatives) -> list:
+    """The default start and, for each alternative leaf tuple, the start with the leaves at
+    `slots` replaced by it."""
+    out = [np.asarray(start, dtype=float)]
+    for alt in alternatives:
+        s = np.array(start, dtype=float)
+        s[list(slots)] = alt
+        out.append(s)
+    return out

@@ -1,0 +1,103 @@
+"""fit._alias (twins of a refitted candidate, aliases of a chosen effect) and fit._starts
+(several starts for a refit; the true stop's)."""
+
+from types import SimpleNamespace as NS
+
+import numpy as np
+import pytest
+
+import pantojax as pj
+from fit import _alias as A
+from fit import _effects as E
+from fit import _starts as S
+
+
+def _col(name, j, significant=True):
+    return {"effect": name, "column": j, "significant": significant}
+
+
+def test_twins_are_the_collinear_significant_candidates():
+    rng = np.random.default_rng(0)
+    base = rng.normal(size=(4, 50))
+    cols = np.stack(
+        [base, base + 1e-3 * rng.normal(size=base.shape), rng.normal(size=base.shape),
+         -base + 1e-3 * rng.normal(size=base.shape), base],
+        axis=-1,
+    )  # (K=4, m=50, 5 columns): 1 and 3 parallel to 0 (3 with the opposite sign), 2 not
+    ranked = [_col("ram_delay", 0), _col("other", 2), _col("lag", 1), _col("neg", 3),
+              _col("weak", 4, significant=False)]  # fmt: skip
+    picked = [ranked[0], ranked[1]]
+    got = [c["effect"] for c in A.twins(ranked, cols, picked)]
+    assert got == ["lag", "neg"]
+    assert [c["effect"] for c in A.twins(ranked, cols, picked, limit=1)] == ["lag"]
+    assert A.twins(ranked, cols, [ranked[1]]) == []
+
+
+def _outcome(change, rss):
+    t = np.linspace(0, 1, 40)
+    base = np.sin(7 * t)
+    return NS(model_ch={"frame_m": (base + change)[None], "head_rel_m": base[None] * 0.5},
+              rss=rss)
+
+
+def _entry(name, pi, **kw):
+    return dict(effect=name, refitted=True, valid=True, margin_ok=True,
+                penalised_improvement=pi, share_of_excess=0.5, fitted={}, **kw)
+
+
+def test_aliases_need_both_the_evidence_and_the_same_prediction_change():
+    t = np.linspace(0, 1, 40)
+    d = 0.1 * np.cos(7 * t)
+    W = NS(channels=("frame_m", "head_rel_m"), mask=np.ones((1, 2, 40)))
+    prev = _outcome(0 * t, 10.0)
+    outcomes = {
+        "ram_delay": _outcome(d, 5.0),
+        "sensor_lag_both": _outcome(1.02 * d + 1e-3 * t, 5.01),  # the same change
+        "time_base": _outcome(d, 6.0),  # the same change, but clearly worse on the data
+        "head_mode": _outcome(0.1 * np.sin(23 * t), 5.0),  # as good, another change
+    }
+    best = _entry("ram_delay", 500.0)
+    ranking = [best, _entry("sensor_lag_both", 496.0), _entry("time_base", 480.0),
+               _entry("head_mode", 499.0), _entry("link_mode", 499.5, )]  # fmt: skip
+    ranking[-1]["valid"] = False
+    got = A.aliases(best, ranking, outcomes, prev, W, np.ones(2), {})
+    assert [a["effect"] for a in got] == ["sensor_lag_both"]
+    assert got[0]["evidence"] == pytest.approx(4.0)
+    assert got[0]["cosine"] > 0.99
+    # a stricter evidence threshold keeps them apart
+    assert A.aliases(best, ranking, outcomes, prev, W, np.ones(2), {"alias_evidence": 3.0}) == []
+    text = A.alias_sentence({"effect": "ram_delay", "aliases": got})
+    assert text.startswith("; the held-out data cannot tell ram_delay from sensor_lag_both")
+    assert A.alias_sentence({"effect": "ram_delay", "aliases": []}) == ""
+
+
+def test_verdict_names_the_aliases():
+    from fit._diagnose_cmd import verdict_text
+
+    al = [{"effect": "sensor_lag_both", "evidence": 2.5, "cosine": 0.998}]
+    doc = {"verdict": "explained", "chosen": ["ram_delay"], "ranking": [],
+           "thresholds": {"alias_evidence": 10.0},
+           "effects": [{"effect": "ram_delay", "aliases": al}]}  # fmt: skip
+    text = verdict_text(doc)
+    assert text.startswith("the gap is explained by ram_delay; the held-out data cannot tell")
+    assert "sensor_lag_both (held-out evidence 2.5 < 10, prediction cosine 0.998)" in text
+
+
+def test_stop_starts_reach_a_stiff_narrow_stop():
+    model = pj.load_config("bs129.yaml").model
+    cands = E.catalogue(model, height=2.0, grid=(9.0, 14.0))
+    stop = E.by_name(cands, "stop_element")
+    w, k = stop.amplitude, stop.extra[0]
+    assert stop.starts and all(w.lo <= a <= w.hi and k.lo <= b <= k.hi for a, b in stop.starts)
+    # a stop 10-30 x stiffer and 10-30 x narrower than the configured law is among them
+    assert any(a <= 0.1 * w.off and b >= 10 * k.off for a, b in stop.starts)
+    assert (w.off, k.off) not in stop.starts  # the default start is not repeated
+    # with K_hstf fitted by the baseline, the width alone has nothing to start from
+    fixed = E.catalogue(model, height=2.0, grid=(9.0, 14.0), fitted_keys=("head.K_hstf",))
+    assert E.by_name(fixed, "stop_element").starts == ()
+    assert all(not c.starts for c in cands if c.name != "stop_element")
+
+
+def test_start_variants_replace_the_slots_only():
+    out = S.variants([1.0, 2.0, 3.0, 4.0], (2, 3), [(30.0, 40.0), (0.3, 0.4)])
+    assert [list(v) for v in out] == [[1, 2, 3, 4], [1, 2, 30, 40], [1, 2, 0.3, 0.4]]
