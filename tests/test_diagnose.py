@@ -388,3 +388,20 @@ def test_sequential_selection_finds_a_planted_pair(tmp_path):
     fitted = doc["effects"][-1]["fitted"]
     assert fitted["ram_delay"]["delay"]["value"] == pytest.approx(0.002, rel=0.25)
     assert fitted["link_mode"]["f_l"]["value"] == pytest.approx(14.0, rel=0.1)
+
+
+@pytest.mark.slow
+def test_common_sensor_lag_is_refitted_beside_the_ram_delay(tmp_path):
+    """A 4 ms lag on both response sensors: the score test ranks it below a ram delay (one
+    first-order column), so it is refitted as the delay's twin; the held-out runs then either
+    prefer the lag or report the two as aliases with their measured evidence."""
+    lag = E.SensorLag(0.004, ("frame_m", "head_rel_m"))
+    data = _dataset(tmp_path / "data", effects=(lag,), seed=7)
+    doc = _run_diagnose(_config(tmp_path, data))
+    refitted = {e["effect"] for e in doc["steps"][0] if e["refitted"]}
+    assert {"sensor_lag_both", "ram_delay"} <= refitted, refitted
+    first = doc["effects"][0]
+    named = [first["effect"], *(a["effect"] for a in first["aliases"])]
+    assert "sensor_lag_both" in named, doc["effects"]
+    for a in first["aliases"]:
+        assert 0 <= a["evidence"] < 10 and a["cosine"] >= 0.9
