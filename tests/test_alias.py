@@ -1,5 +1,5 @@
-"""fit._alias (twins of a refitted candidate, aliases of a chosen effect) and fit._starts
-(several starts for a refit; the true stop's)."""
+"""fit.diagnose.alias (twins of a refitted candidate, aliases of a chosen effect) and
+fit.diagnose.starts (several starts for a refit; the true stop's)."""
 
 from types import SimpleNamespace as NS
 
@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 import pantojax as pj
-from fit import _alias as A
-from fit import _effects as E
-from fit import _starts as S
+from fit.diagnose import alias as A
+from fit.diagnose import effects as E
+from fit.diagnose import starts as S
 
 
 def _col(name, j, significant=True):
@@ -72,7 +72,7 @@ def test_aliases_need_both_the_evidence_and_the_same_prediction_change():
 
 
 def test_verdict_names_the_aliases():
-    from fit._diagnose_cmd import verdict_text
+    from fit.diagnose.report import verdict_text
 
     al = [{"effect": "sensor_lag_both", "evidence": 2.5, "cosine": 0.998}]
     doc = {"verdict": "explained", "chosen": ["ram_delay"], "ranking": [],

@@ -382,7 +382,7 @@ class Candidate:
             its rate, which no sensor sees).
         starts: alternative starting leaf tuples (amplitude, extras...) for a refit besides
             the one-step estimate; the refit starts from the one whose training residual is
-            lowest (`fit._starts`): for effects far from linear in their leaves.
+            lowest (`fit.diagnose.starts`): for effects far from linear in their leaves.
     """
 
     name: str

@@ -14,7 +14,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from ._loss import residuals, window_arrays
+from .._loss import residuals, window_arrays
 
 
 def start_cost(prob, start, W, nuisance) -> float:
