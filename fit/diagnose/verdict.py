@@ -149,8 +149,13 @@ def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
     steps, effects, parts, prev = [], [], [], before
     for step in range(opts["max_effects"]):
         if step > 0:
-            if max(prev.rss - noise_rss, 0.0) <= opts["min_excess_fraction"] * prev.rss:
+            e_prev = max(prev.rss - noise_rss, 0.0)
+            if e_prev <= opts["min_excess_fraction"] * prev.rss:
                 break  # what is left is noise
+            if e_prev < opts["min_effect_share"] * max(before.rss - noise_rss, 0.0):
+                # no further effect can remove min_effect_share of the baseline's excess
+                # (it cannot remove more than is left): spare the score test and refits
+                break
             left = [c for c in cands if c.name not in {p.cand.name for p in parts}]
             names = ", ".join(e["effect"] for e in effects)
             log(f"step {step + 1}: score test at the model with {names} ...")
