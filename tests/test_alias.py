@@ -101,3 +101,43 @@ def test_stop_starts_reach_a_stiff_narrow_stop():
 def test_start_variants_replace_the_slots_only():
     out = S.variants([1.0, 2.0, 3.0, 4.0], (2, 3), [(30.0, 40.0), (0.3, 0.4)])
     assert [list(v) for v in out] == [[1, 2, 3, 4], [1, 2, 30, 40], [1, 2, 0.3, 0.4]]
+
+
+def test_selection_stops_when_no_further_effect_can_be_confirmed(monkeypatch):
+    """After an effect leaves less of the excess than min_effect_share of the baseline's, no
+    further effect can be confirmed: the score test is not re-run (a saving, not a change)."""
+    from fit.diagnose import verdict as V
+
+    leaf = E.Leaf("effects[{i}].x", "d", "s", 0.0, 1e-4, 1.0, True)
+    cand = E.Candidate("ram_delay", "t", "p", leaf, make=lambda x, _=None: None)
+    col = {"effect": "ram_delay", "column": 0, "significant": True, "score": 900.0,
+           "p_value": 1e-12, "critical": 10.0, "admissible": True, "grid_value": None,
+           "one_step_value": 0.1, "one_step_leaf": 0.1}  # fmt: skip
+    W = NS(n_windows=2, channels=("frame_m",), mask=np.ones((2, 1, 5)), run_ids=("a",),
+           run=np.zeros(2, int), target=np.ones((2, 1, 5)))  # fmt: skip
+    key = "effects[0].x"
+
+    def fake_refit(parts, *a, **k):
+        return NS(rss=15.0, gap=0.05, n=10_000, params={key: 0.1}, by_band={}, V=None,
+                  keymap={"ram_delay": (((leaf, key),), None)},
+                  model_ch={"frame_m": np.full((2, 5), 0.5)})  # fmt: skip
+
+    calls = []
+    monkeypatch.setattr(V, "refit_joint", fake_refit)
+    monkeypatch.setattr(V, "rescore", lambda *a: calls.append(a) or ([], np.ones((2, 5, 1))))
+    before = NS(rss=1000.0, gap=0.3, params={}, model_ch={"frame_m": np.zeros((2, 5))})
+    opts = {"max_effects": 4, "top_k": 4, "step_margin": 0.1, "min_effect_share": 0.01,
+            "min_excess_fraction": 0.25}  # fmt: skip
+    ctx = dict(model0=None, spec=NS(parameters=()), prep=NS(scale=np.ones(1)), W_train=W,
+               W_test=W, W_all=W, noise=None, ds=None, opts=opts, options=None,
+               freqs={"a": 5.0}, base_values={})  # fmt: skip
+    Et = np.ones((2, 5, 1))
+    # what is left (15 - 10 = 5) is above a quarter of the residual, but below 1 % of the
+    # baseline's excess (990): stop without a second score test
+    steps, effects, final = V.sequential(ctx, [col], Et, [cand], before, 10.0, lambda m: None)
+    assert [e["effect"] for e in effects] == ["ram_delay"] and not calls
+    assert effects[0]["aliases"] == [] and final.rss == 15.0
+    # with a smaller share required, the score test runs again at the augmented model
+    ctx["opts"] = {**opts, "min_effect_share": 0.001}
+    V.sequential(ctx, [col], Et, [cand], before, 10.0, lambda m: None)
+    assert len(calls) == 1

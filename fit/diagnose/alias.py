@@ -76,7 +76,7 @@ def aliases(best, ranking, outcomes, prev, W_test, scale, opts) -> list[dict]:
     `evidence` is best's penalised improvement less the alternative's (>= 0)."""
     ev_max = opts.get("alias_evidence", ALIAS_EVIDENCE)
     cos_min = opts.get("alias_cosine", ALIAS_COSINE)
-    d_best = prediction_change(outcomes[best["effect"]], prev, W_test, scale)
+    d_best = None
     out = []
     for e in ranking:
         if e["effect"] == best["effect"] or not e["refitted"] or e["effect"] not in outcomes:
@@ -86,6 +86,8 @@ def aliases(best, ranking, outcomes, prev, W_test, scale, opts) -> list[dict]:
         gap = best["penalised_improvement"] - e["penalised_improvement"]
         if gap >= ev_max:
             continue
+        if d_best is None:
+            d_best = prediction_change(outcomes[best["effect"]], prev, W_test, scale)
         cos = cosine(d_best, prediction_change(outcomes[e["effect"]], prev, W_test, scale))
         if cos < cos_min:
             continue
