@@ -209,7 +209,7 @@ def diagnose(
         "effects": [
             {k: e[k] for k in ("effect", "share_of_excess", "heldout_gap_after", "title",
                                "step", "score", "explained_fraction", "penalised_improvement",
-                               "fitted")}
+                               "fitted", "aliases")}
             for e in effects
         ],
         "steps": [

@@ -57,6 +57,11 @@ DEFAULTS = {
     # by default: on the independent benchmark the estimated spectrum took model error on
     # the held-out runs for sensor noise and hid planted effects (benchmarks/README_diagnose.md)
     "noise_spectrum": "white",
+    # a valid refit of the same step whose penalised held-out improvement is within this of
+    # the chosen effect's (a BIC difference) and whose held-out prediction change has at
+    # least `alias_cosine` with the chosen one's is reported as its alias (`alias.py`)
+    "alias_evidence": 10.0,
+    "alias_cosine": 0.9,
 }
 
 
@@ -110,12 +115,13 @@ def parse_options(cfg) -> dict:
             "min_excess_fraction",
             "min_effect_share",
             "score_skip_fraction",
+            "alias_cosine",
         ) and not (0 <= v < 1 if k == "score_skip_fraction" else 0 < v < 1):
             raise InputError(f"diagnose.{k} must lie in (0, 1), got {v!r}", where=where)
         if k == "burn_in_s" and not v >= 0:
             raise InputError(f"diagnose.burn_in_s must be >= 0, got {v!r}", where=where)
-        if k == "step_margin" and not v >= 0:
-            raise InputError(f"diagnose.step_margin must be >= 0, got {v!r}", where=where)
+        if k in ("step_margin", "alias_evidence") and not v >= 0:
+            raise InputError(f"diagnose.{k} must be >= 0, got {v!r}", where=where)
         if k == "grid_ratio" and not v > 1.01:
             raise InputError(f"diagnose.grid_ratio must exceed 1.01, got {v!r}", where=where)
         out[k] = int(v) if k in _INT_KEYS else float(v)

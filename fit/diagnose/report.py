@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from . import alias as _alias
+
 
 def _f(x, fmt=".3g"):
     if x is None:
@@ -46,6 +48,9 @@ def verdict_text(doc) -> str:
                 f" ({100 * need:.0f} % needed); the rest may be a second effect or one outside"
                 " the catalogue"
             )
+    ev_max = (doc.get("thresholds") or {}).get("alias_evidence", _alias.ALIAS_EVIDENCE)
+    for e in doc.get("effects") or []:
+        text += _alias.alias_sentence(e, ev_max)
     b = doc.get("baseline") or {}
     if b.get("at_bounds") or b.get("ill_conditioned"):
         how = (f"ended at the bounds of {', '.join(b['at_bounds'])}" if b.get("at_bounds")

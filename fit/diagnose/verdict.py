@@ -10,6 +10,7 @@ from .._optimise import FitFailed
 from .._run import (
     short_name,
 )
+from . import alias as _alias
 from . import effects as _effects
 from .noise_model import whiten
 from .refit import (
@@ -148,15 +149,21 @@ def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
     steps, effects, parts, prev = [], [], [], before
     for step in range(opts["max_effects"]):
         if step > 0:
-            if max(prev.rss - noise_rss, 0.0) <= opts["min_excess_fraction"] * prev.rss:
+            e_prev = max(prev.rss - noise_rss, 0.0)
+            if e_prev <= opts["min_excess_fraction"] * prev.rss:
                 break  # what is left is noise
+            if e_prev < opts["min_effect_share"] * max(before.rss - noise_rss, 0.0):
+                # no further effect can remove min_effect_share of the baseline's excess
+                # (it cannot remove more than is left): spare the score test and refits
+                break
             left = [c for c in cands if c.name not in {p.cand.name for p in parts}]
             names = ", ".join(e["effect"] for e in effects)
             log(f"step {step + 1}: score test at the model with {names} ...")
             ranked, Et = rescore(prev, left, ctx["W_all"], ctx["noise"], ctx["freqs"], opts, log)
         outcomes = {}
         base_vals = {k: prev.params[k] for k in spec.parameters} if step else ctx["base_values"]
-        for col in refit_order(ranked, Et, opts["top_k"]):
+        picked = refit_order(ranked, Et, opts["top_k"])
+        for col in picked + _alias.twins(ranked, Et, picked):
             cand = _effects.by_name(cands, col["effect"])
             try:
                 o = refit_joint(
@@ -178,6 +185,7 @@ def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
         if best is None:
             break
         o = outcomes[best["effect"]]
+        al = _alias.aliases(best, ranking, outcomes, prev, ctx["W_test"], ctx["prep"].scale, opts)
         parts = [part_from_outcome(p, o) for p in parts]
         parts.append(part_from_outcome(Part(_effects.by_name(cands, best["effect"]), ()), o))
         effects.append(
@@ -191,6 +199,7 @@ def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
                 "heldout_gap_after": o.gap,
                 "penalised_improvement": best["penalised_improvement"],
                 "fitted": {name: dict(_entry_fitted(lv, o)) for name, lv in o.keymap.items()},
+                "aliases": al,
             }
         )
         prev = o
