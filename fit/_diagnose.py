@@ -34,7 +34,7 @@ import numpy as np
 from pantojax import InputError
 from pantojax._config import model_leaf
 
-from . import _effects, _noise
+from . import _effects, _noise, _recorder
 from ._loss import (
     _chunked,
     _map,
@@ -114,9 +114,10 @@ DEFAULTS = {
     # "estimated" (a coloured spectrum from the residual, `fit._noise.sensor_acov`). White
     # by default: on the independent benchmark the estimated spectrum took model error on
     # the held-out runs for sensor noise and hid planted effects (benchmarks/README_diagnose.md)
-    "noise_spectrum": "white",
+    "noise_spectrum": "auto",
 }
-_CHOICES = {"noise_spectrum": ("white", "estimated")}
+_CHOICES = {"noise_spectrum": ("auto", "white", "estimated")}
+_RECORDER_LAGS = 30  # Parzen lag window of the recorder-coloured autocovariance
 _INT_KEYS = (
     "ljung_box_lags",
     "top_k",
@@ -432,8 +433,13 @@ def _ram_noise_draw(W: WindowSet, s_ram, rng):
     return out
 
 
-def noise_model(prob, u, V, W: WindowSet, freqs, rate, opts, model_ch=None) -> NoiseModel:
-    """Estimate the noise model on a window set at a fitted model (see `NoiseModel`)."""
+def noise_model(prob, u, V, W: WindowSet, freqs, rate, opts, model_ch=None, *,
+                recorder=None) -> NoiseModel:
+    """Estimate the noise model on a window set at a fitted model (see `NoiseModel`).
+
+    `recorder`: the recorder filter seen in the ram's noise (`fit._recorder.detect`); with
+    `noise_spectrum: auto` and a filter detected, the sensor noise is coloured by it and the
+    ram sensor's sigma is its passband level."""
     Wa = window_arrays(W)
     if model_ch is None:
         model_ch, _ = window_channels(prob, jnp.asarray(u), jnp.asarray(V), Wa)
@@ -451,6 +457,11 @@ def noise_model(prob, u, V, W: WindowSet, freqs, rate, opts, model_ch=None) -> N
                 est.append(noise_sigma((model_ch[c][k][m] - W.target[k, ci][m]) * scale[ci], order))
         sigma_out[:, ci] = float(np.median(est)) if est else 0.0
     s_ram = _ram_noise(W, freqs, rate, order)
+    filtered = (opts["noise_spectrum"] == "auto" and recorder is not None
+                and recorder.detected)
+    if filtered:
+        # the ram's noise where the rig responds, not the filter's tail
+        s_ram = np.full_like(s_ram, recorder.passband_sigma_m)
     gamma = np.zeros((R, C, n))
     counts = np.zeros((R, C))
     d_ram = np.zeros((R, C))  # what the difference estimator sees of the ram noise's response
@@ -480,6 +491,8 @@ def noise_model(prob, u, V, W: WindowSet, freqs, rate, opts, model_ch=None) -> N
     acov = None
     if opts["noise_spectrum"] == "estimated":
         acov = _sensor_spectra(W, model_ch, scale, sigma_out, gamma)
+    elif filtered:
+        acov = _recorder_spectra(W, model_ch, scale, sigma_out, recorder)
     if acov is not None:
         sigma_out = np.sqrt(acov[..., 0])
     return NoiseModel(sigma_out, gamma, s_ram, acov)
@@ -504,6 +517,23 @@ def _sensor_spectra(W: WindowSet, model_ch, scale, sigma_out, gamma):
         frac = max(1.0 - float(np.mean(gamma[:, ci, 0])) / g[0], 0.1)
         out[:, ci] = g * frac
     return out if coloured else None
+
+
+def _recorder_spectra(W: WindowSet, model_ch, scale, sigma_out, recorder):
+    """Per channel, the sensor noise's autocovariance coloured by the recorder's filter
+    (`fit._recorder.channel_spectrum`, from the residual's complete windows of every run);
+    a channel with too few windows keeps its white, difference-based sigma."""
+    R, C, n = len(W.run_ids), len(W.channels), W.t.shape[1]
+    out = np.zeros((R, C, n))
+    out[..., 0] = sigma_out**2
+    for ci, c in enumerate(W.channels):
+        full = [k for k in range(W.n_windows) if np.all(W.mask[k, ci] > 0)]
+        S = _recorder.channel_spectrum(
+            [(model_ch[c][k] - W.target[k, ci]) * scale[ci] for k in full], recorder
+        )
+        if S is not None:
+            out[:, ci] = _noise.acov_from_spectrum(S, n, max_lag=_RECORDER_LAGS)
+    return out
 
 
 def _whiteners(W: WindowSet, noise: NoiseModel):
@@ -1473,7 +1503,14 @@ def diagnose(
     log(f"nuisance rates and noise model on {W_all.n_windows} windows of {len(ds.runs)} runs ...")
     ev_all = _evaluate(base.prob, base.u, W_all, _nuisance0(W_all, 0), freqs)
     V_all = ev_all.V
-    noise = noise_model(base.prob, base.u, V_all, W_all, freqs, rate, opts, ev_all.model)
+    recorder = _recorder.detect(
+        [(ds.run(rid).channel("ram_m"), rf) for rid, rf in zip(W_all.run_ids, W_all.ram_fits)]
+    )
+    if recorder is not None and recorder.detected:
+        log(f"recorder filter in the ram's noise: power {recorder.top_gain2:.2g} of its"
+            f" passband at the top of the band; sensor noise coloured by it")
+    noise = noise_model(base.prob, base.u, V_all, W_all, freqs, rate, opts, ev_all.model,
+                        recorder=recorder)
     drift, ds_clean = remove_drift(ds, W_all, ev_all.model, noise, prep.scale, opts)
     if drift:
         # the drift removed, the baseline refitted from where it was, and looked at again
@@ -1485,7 +1522,8 @@ def diagnose(
         W_all = concat_windows(W_fit, _cut(spec, ds, prep.heldout_ids, rate, burn))
         ev_all = _evaluate(base.prob, base.u, W_all, _nuisance0(W_all, 0), freqs)
         V_all = ev_all.V
-        noise = noise_model(base.prob, base.u, V_all, W_all, freqs, rate, opts, ev_all.model)
+        noise = noise_model(base.prob, base.u, V_all, W_all, freqs, rate, opts, ev_all.model,
+                            recorder=recorder)
 
     # ---- which (score pass); its projected residual also feeds the noise tests
     model0, _ = fixed_model(base.prob, base.u)
@@ -1541,7 +1579,8 @@ def diagnose(
             freqs=freqs,
         )
         noise_test = noise_model(
-            before.prob, before.u, before.V, W_test, freqs, rate, opts, before.model_ch
+            before.prob, before.u, before.V, W_test, freqs, rate, opts, before.model_ch,
+            recorder=recorder,
         )
         noise_rss_test = _noise_rss(W_test, noise_test)
         ctx = dict(
@@ -1662,6 +1701,7 @@ def diagnose(
             "note": base.note,
             "by_band_all_runs": band_gaps(spec, ds, ev_all),
         },
+        "recorder_filter": recorder.summary() if recorder is not None else None,
         "thresholds": dict(opts),
         "dataset": {"path": str(spec.dataset), "name": ds.name, "synthetic": ds.synthetic},
         "config": cfg.path,

@@ -55,14 +55,14 @@ def robust_spectrum(series):
     if not P:
         return None, 0
     P = np.asarray(P)
-    S = np.median(P, axis=0) / _median_exp(len(P)) if len(P) >= 5 else np.mean(P, axis=0)
+    S = np.median(P, axis=0) / median_exp(len(P)) if len(P) >= 5 else np.mean(P, axis=0)
     # the mean and trend removal empties the lowest bins: they take their neighbour's value
     S[:3] = S[3]
     S = np.convolve(np.pad(S, 2, mode="edge"), np.ones(5) / 5, mode="valid")
     return S, len(P)
 
 
-def _median_exp(k):
+def median_exp(k):
     """Expected sample median of k unit exponentials (numpy's median: the mean of the two
     central order statistics when k is even; order statistic j has mean sum 1/i, i = k-j+1..k)."""
 

@@ -265,6 +265,8 @@ def fit_ram(t, x, hint_hz: float, *, mode: str = "auto", order: int = 3) -> RamF
 
 
 _MAX_HARMONICS = 100
+PASSBAND = (0.03, 0.12)  # x rate: below any anti-alias filter's corner (a fifth or higher)
+FILTER_DROP = 0.5  # noise power at the top of the band below this share of it: a filter
 
 
 def _max_harmonics(base, rate, n):
@@ -275,11 +277,26 @@ def _ram_sigma(t, x, ok, f, rate, order):
     """The ram sensor's noise: the smaller of two estimates robust to the signal: the
     difference estimator on what the richest periodic model leaves (right for a periodic
     ram, however distorted), and the median of the periodogram over the top of the band,
-    0.3-0.5 x the rate (right for any ram whose content lies lower: a chirp, a multi-sine)."""
+    0.3-0.5 x the rate (right for any ram whose content lies lower: a chirp, a multi-sine).
+    Both see the top of the band, where a recorder's anti-alias filter has taken most of
+    the noise away; when what the periodic model leaves shows one (see below), its level
+    in the passband instead (`fit._recorder`)."""
     X = _design(t, f / 2, _max_harmonics(f / 2, rate, int(ok.sum())))[ok]
     xx = x[ok]
-    a = noise_sigma(xx - X @ lsq(X, xx), order)
-    return float(min(a, band_sigma(np.interp(t, t[ok], xx), 0.3, 0.5)))
+    res = xx - X @ lsq(X, xx)
+    a = noise_sigma(res, order)
+    top = band_sigma(np.interp(t, t[ok], xx), 0.3, 0.5)
+    # a recorder's anti-alias filter: what the periodic model leaves is flat through the
+    # passband (0.03-0.18 x rate) and far below that at the top of the band, which both
+    # estimates above then see; the noise that reaches the model is the passband's
+    # passband (the harmonics of f / 2 up to 4 f fitted: the richest model's many columns
+    # would take noise out of most bins there)
+    Xl = _design(t, f / 2, 8)[ok]
+    low = np.interp(t, t[ok], xx - Xl @ lsq(Xl, xx))
+    pb, mid = band_sigma(low, *PASSBAND), band_sigma(low, 0.13, 0.18)
+    if top * top < FILTER_DROP * pb * pb and mid * mid > FILTER_DROP * pb * pb:
+        return float(pb)
+    return float(min(a, top))
 
 
 def band_sigma(x, lo, hi):

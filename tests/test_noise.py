@@ -45,7 +45,7 @@ def test_median_of_exponentials():
     rng = np.random.default_rng(2)
     for k in (5, 14, 15):
         m = np.median(rng.exponential(size=(40000, k)), axis=1).mean()
-        assert N._median_exp(k) == pytest.approx(m, rel=0.01)
+        assert N.median_exp(k) == pytest.approx(m, rel=0.01)
 
 
 def _runs(rng, *, line=None, drift=None, n_runs=4, duration=4.5):
@@ -168,7 +168,8 @@ def test_artefact_only_dataset_has_no_physical_attribution(tmp_path):
     """Nothing withheld, recorded through an anti-alias filter at a quarter of the rate, a
     14-bit A/D and 20 um of 50 Hz pickup on every channel (`benchmarks/recorder.py`): the
     pickup is reported as an artefact, the coloured noise passes the noise tests, and no
-    physical effect is named, with the estimated noise spectrum."""
+    physical effect is named, with the default noise spectrum (`auto`: the filter is seen
+    in the ram's noise and colours the sensor noise)."""
     from benchmarks.nullcase import config_for
     from benchmarks.recorder import CASES, make_recorded
     from fit import _diagnose as D
@@ -177,9 +178,9 @@ def test_artefact_only_dataset_has_no_physical_attribution(tmp_path):
     data = make_recorded(CASES["aaf0.25-14bit-mains50"], tmp_path / "data", 1)
     cfg = pj.load_config(config_for(data, tmp_path))
     spec = parse_fit_spec(cfg)
-    # the coloured spectrum is an option (white by default, docs/diagnose.md)
-    opts = {**D.parse_options(cfg), "noise_spectrum": "estimated"}
+    opts = D.parse_options(cfg)
     doc = D.diagnose(cfg, spec, pj.load_dataset(spec.dataset), opts=opts, log=lambda m: None)
+    assert doc["recorder_filter"]["detected"]
     assert doc["verdict"] == "no_significant_gap" and doc["chosen"] == []
     assert doc["noise"]["run_channels_with_model_error"] == 0
     lines = [e for e in doc["where"] if e["kind"] == "artefact"]
