@@ -4,7 +4,7 @@
                                   [--json FILE] [--keep DIR]
 
 Every case's dataset is written by `benchmarks/rigsim`, a rig simulator that shares no code
-with pantojax or the catalogue of `fit/_effects.py` (another coordinate, integrator and
+with pantojax or the catalogue of `fit/diagnose/effects.py` (another coordinate, integrator and
 formulation of each effect; see its docstring): 7 runs of 4.5 s at 250 samples/s (3 to 18
 Hz, 1.5 mm, a distorted ram off each nominal frequency), white sensor noise (ram 10 um or as
 the case says, head 15 um, frame 20 um). Each case is diagnosed by the command's own entry
@@ -81,7 +81,7 @@ def run_case(case, folder) -> dict:
             doc = json.loads((Path(tmp) / "d" / "diagnosis.json").read_text())
             out.update(status="ok", **_digest(doc))
             with contextlib.suppress(Exception):  # the verdict in the diagnosis's own words
-                from fit._diagnose_cmd import verdict_text
+                from fit.diagnose.report import verdict_text
 
                 out["why"] = verdict_text(doc)
     out["seconds"] = time.perf_counter() - t0

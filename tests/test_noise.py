@@ -1,4 +1,4 @@
-"""fit._noise: the sensor noise's spectrum, mains lines and drift (recorder artefacts)."""
+"""fit.diagnose.noise: the sensor noise's spectrum, mains lines and drift (recorder artefacts)."""
 
 import math
 
@@ -7,8 +7,8 @@ import pytest
 from scipy import signal
 
 import pantojax as pj
-from fit import _noise as N
 from fit._windows import WindowSet
+from fit.diagnose import noise as N
 
 RATE = 250.0
 
@@ -172,15 +172,16 @@ def test_artefact_only_dataset_has_no_physical_attribution(tmp_path):
     in the ram's noise and colours the sensor noise)."""
     from benchmarks.nullcase import config_for
     from benchmarks.recorder import CASES, make_recorded
-    from fit import _diagnose as D
     from fit._spec import parse_fit_spec
+    from fit.diagnose.diagnosis import diagnose
+    from fit.diagnose.options import parse_options
 
     data = make_recorded(CASES["aaf0.25-14bit-mains50"], tmp_path / "data", 1)
     cfg = pj.load_config(config_for(data, tmp_path))
     spec = parse_fit_spec(cfg)
-    opts = D.parse_options(cfg)
-    doc = D.diagnose(cfg, spec, pj.load_dataset(spec.dataset), opts=opts, log=lambda m: None)
-    assert doc["recorder_filter"]["detected"]
+    opts = parse_options(cfg)
+    doc = diagnose(cfg, spec, pj.load_dataset(spec.dataset), opts=opts, log=lambda m: None)
+    assert doc["noise"]["recorder_filter"]["detected"]
     assert doc["verdict"] == "no_significant_gap" and doc["chosen"] == []
     assert doc["noise"]["run_channels_with_model_error"] == 0
     lines = [e for e in doc["where"] if e["kind"] == "artefact"]

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from fit import _recorder as R
 from fit._ram import fit_ram
+from fit.diagnose import recorder as R
 
 RATE = 250.0
 

@@ -15,7 +15,7 @@ leaves is the ram sensor's noise alone, whatever the rig does. `detect`:
 - per run whose ram was smoothed as periodic, the Hann periodogram of the raw ram (mains
   lines already removed) less its smoothed ram; their median over runs at each frequency
   (so a bin a run's smoother could not fit leaves no trace), divided by ln 2 (the median of
-  exponential variables; `fit._noise.median_exp` for a few runs), is the ram noise's
+  exponential variables; `fit.diagnose.noise.median_exp` for a few runs), is the ram noise's
   spectrum;
 - its level in the passband, the median of every run's periodogram values over 0.03-0.12 x
   the rate (below any anti-alias filter's corner, at a fifth of the rate or higher), over
@@ -43,9 +43,9 @@ import math
 
 import numpy as np
 
-from ._noise import median_exp
-from ._ram import FILTER_DROP as DROP
-from ._ram import PASSBAND
+from .._ram import FILTER_DROP as DROP
+from .._ram import PASSBAND
+from .noise import median_exp
 
 TOP = (0.36, 0.5)  # x rate: where a filter shows
 LEVEL_FROM = 0.14  # x rate: a response channel's level from here up to G = 1/2
