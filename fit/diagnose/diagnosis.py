@@ -36,6 +36,7 @@ from .._run import (
 )
 from .._spec import FitSpec
 from . import effects as _effects
+from . import recorder as _recorder
 from .baseline import baseline_fit, fixed_model, refit_baseline
 from .noise_model import _noise_rss, noise_model, remove_drift, remove_lines, whiten
 from .options import DEFAULTS
@@ -78,7 +79,14 @@ def diagnose(
     log(f"nuisance rates and noise model on {W_all.n_windows} windows of {len(ds.runs)} runs ...")
     ev_all = _evaluate(base.prob, base.u, W_all, _nuisance0(W_all, 0), freqs)
     V_all = ev_all.V
-    noise = noise_model(base.prob, base.u, V_all, W_all, freqs, rate, opts, ev_all.model)
+    recorder = _recorder.detect(
+        [(ds.run(rid).channel("ram_m"), rf) for rid, rf in zip(W_all.run_ids, W_all.ram_fits)]
+    )
+    if recorder is not None and recorder.detected:
+        log(f"recorder filter in the ram's noise: power {recorder.top_gain2:.2g} of its"
+            f" passband at the top of the band; sensor noise coloured by it")
+    noise = noise_model(base.prob, base.u, V_all, W_all, freqs, rate, opts, ev_all.model,
+                        recorder=recorder)
     drift, ds_clean = remove_drift(ds, W_all, ev_all.model, noise, prep.scale, opts)
     if drift:
         # the drift removed, the baseline refitted from where it was, and looked at again
@@ -90,7 +98,8 @@ def diagnose(
         W_all = concat_windows(W_fit, _cut(spec, ds, prep.heldout_ids, rate, burn))
         ev_all = _evaluate(base.prob, base.u, W_all, _nuisance0(W_all, 0), freqs)
         V_all = ev_all.V
-        noise = noise_model(base.prob, base.u, V_all, W_all, freqs, rate, opts, ev_all.model)
+        noise = noise_model(base.prob, base.u, V_all, W_all, freqs, rate, opts, ev_all.model,
+                            recorder=recorder)
 
     # ---- which (score pass); its projected residual also feeds the noise tests
     model0, _ = fixed_model(base.prob, base.u)
@@ -146,7 +155,8 @@ def diagnose(
             freqs=freqs,
         )
         noise_test = noise_model(
-            before.prob, before.u, before.V, W_test, freqs, rate, opts, before.model_ch
+            before.prob, before.u, before.V, W_test, freqs, rate, opts, before.model_ch,
+            recorder=recorder,
         )
         noise_rss_test = _noise_rss(W_test, noise_test)
         ctx = dict(
@@ -245,6 +255,7 @@ def diagnose(
             "consistent_with_noise": noise_ok,
             "run_channels_with_model_error": sum(e["model_error"] for e in where_all),
             "run_channels": len(where_all),
+            "recorder_filter": recorder.summary() if recorder is not None else None,
         },
         "scores": {
             "columns": cols,

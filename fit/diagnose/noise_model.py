@@ -17,7 +17,9 @@ from .._loss import (
 from .._ram import noise_sigma
 from .._windows import WindowSet
 from . import noise as _noise
+from . import recorder as _recorder
 
+RECORDER_LAGS = 30  # Parzen lag window of the recorder-coloured autocovariance
 
 @dataclasses.dataclass
 class NoiseModel:
@@ -91,8 +93,13 @@ def _ram_noise_draw(W: WindowSet, s_ram, rng):
     return out
 
 
-def noise_model(prob, u, V, W: WindowSet, freqs, rate, opts, model_ch=None) -> NoiseModel:
-    """Estimate the noise model on a window set at a fitted model (see `NoiseModel`)."""
+def noise_model(prob, u, V, W: WindowSet, freqs, rate, opts, model_ch=None, *,
+                recorder=None) -> NoiseModel:
+    """Estimate the noise model on a window set at a fitted model (see `NoiseModel`).
+
+    `recorder`: the recorder filter seen in the ram's noise (`fit.diagnose.recorder.detect`);
+    with `noise_spectrum: auto` and a filter detected, the sensor noise is coloured by it and
+    the ram sensor's sigma is its passband level."""
     Wa = window_arrays(W)
     if model_ch is None:
         model_ch, _ = window_channels(prob, jnp.asarray(u), jnp.asarray(V), Wa)
@@ -110,6 +117,11 @@ def noise_model(prob, u, V, W: WindowSet, freqs, rate, opts, model_ch=None) -> N
                 est.append(noise_sigma((model_ch[c][k][m] - W.target[k, ci][m]) * scale[ci], order))
         sigma_out[:, ci] = float(np.median(est)) if est else 0.0
     s_ram = _ram_noise(W, freqs, rate, order)
+    filtered = (opts["noise_spectrum"] == "auto" and recorder is not None
+                and recorder.detected)
+    if filtered:
+        # the ram's noise where the rig responds, not the filter's tail
+        s_ram = np.full_like(s_ram, recorder.passband_sigma_m)
     gamma = np.zeros((R, C, n))
     counts = np.zeros((R, C))
     d_ram = np.zeros((R, C))  # what the difference estimator sees of the ram noise's response
@@ -139,6 +151,8 @@ def noise_model(prob, u, V, W: WindowSet, freqs, rate, opts, model_ch=None) -> N
     acov = None
     if opts["noise_spectrum"] == "estimated":
         acov = _sensor_spectra(W, model_ch, scale, sigma_out, gamma)
+    elif filtered:
+        acov = _recorder_spectra(W, model_ch, scale, sigma_out, recorder)
     if acov is not None:
         sigma_out = np.sqrt(acov[..., 0])
     return NoiseModel(sigma_out, gamma, s_ram, acov)
@@ -163,6 +177,23 @@ def _sensor_spectra(W: WindowSet, model_ch, scale, sigma_out, gamma):
         frac = max(1.0 - float(np.mean(gamma[:, ci, 0])) / g[0], 0.1)
         out[:, ci] = g * frac
     return out if coloured else None
+
+
+def _recorder_spectra(W: WindowSet, model_ch, scale, sigma_out, recorder):
+    """Per channel, the sensor noise's autocovariance coloured by the recorder's filter
+    (`fit.diagnose.recorder.channel_spectrum`, from the residual's complete windows of every
+    run); a channel with too few windows keeps its white, difference-based sigma."""
+    R, C, n = len(W.run_ids), len(W.channels), W.t.shape[1]
+    out = np.zeros((R, C, n))
+    out[..., 0] = sigma_out**2
+    for ci, c in enumerate(W.channels):
+        full = [k for k in range(W.n_windows) if np.all(W.mask[k, ci] > 0)]
+        S = _recorder.channel_spectrum(
+            [(model_ch[c][k] - W.target[k, ci]) * scale[ci] for k in full], recorder
+        )
+        if S is not None:
+            out[:, ci] = _noise.acov_from_spectrum(S, n, max_lag=RECORDER_LAGS)
+    return out
 
 
 def _whiteners(W: WindowSet, noise: NoiseModel):

@@ -52,11 +52,12 @@ DEFAULTS = {
     # mode removing 0.3 % and a ram delay removing 0.03 % of the excess, both spurious, while
     # the shipped benches' second effects (true stops) remove 1.9 % and 11 %
     "min_effect_share": 0.01,
-    # the sensor noise's spectrum: "white" (difference-based variance per channel) or
-    # "estimated" (a coloured spectrum from the residual, `fit.diagnose.noise.sensor_acov`). White
-    # by default: on the independent benchmark the estimated spectrum took model error on
-    # the held-out runs for sensor noise and hid planted effects (benchmarks/README_diagnose.md)
-    "noise_spectrum": "white",
+    # the sensor noise's spectrum: "auto" (white, unless the ram's noise shows a recorder's
+    # anti-alias filter: then coloured by it, `fit.diagnose.recorder`), "white"
+    # (difference-based variance per channel) or "estimated" (a coloured spectrum from the
+    # whole residual, `fit.diagnose.noise.sensor_acov`: on the independent benchmark it took
+    # model error for sensor noise and hid planted effects, benchmarks/README_diagnose.md)
+    "noise_spectrum": "auto",
     # a valid refit of the same step whose penalised held-out improvement is within this of
     # the chosen effect's (a BIC difference) and whose held-out prediction change has at
     # least `alias_cosine` with the chosen one's is reported as its alias (`alias.py`)
@@ -65,7 +66,7 @@ DEFAULTS = {
 }
 
 
-_CHOICES = {"noise_spectrum": ("white", "estimated")}
+_CHOICES = {"noise_spectrum": ("auto", "white", "estimated")}
 
 
 _INT_KEYS = (
