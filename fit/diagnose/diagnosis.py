@@ -48,6 +48,241 @@ from .where import where_analysis
 from .windows import _cut, _skip_start, concat_windows
 
 
+@dataclasses.dataclass
+class _Fitted:
+    """The baseline, fitted on the data with mains lines (and drift, if any) removed, and
+    evaluated with the noise model on every window."""
+
+    ds: object
+    prep: object
+    rate: float
+    burn: float
+    options: object
+    freqs: dict
+    artefacts: list
+    base: object
+    W_all: object
+    ev_all: object
+    recorder: object
+    noise: object
+
+
+def _fitted_baseline(cfg, spec: FitSpec, ds, opts, *, fitted, log) -> _Fitted:
+    burn = opts["burn_in_s"]
+    options = window_solver_options(spec.window_s + burn)
+    freqs = {r.id: estimate_frequency(r) for r in ds.runs}
+    # mains lines found on the recorded traces and removed first (drift: after the baseline)
+    artefacts, ds = remove_lines(ds, spec, freqs, opts)
+    prep = prepare(spec, ds)
+    rate = spec.rate_hz or float(min(r.sample_rate_hz for r in ds.runs))
+    W_fit = _cut(spec, ds, prep.fit_ids, rate, burn)
+    base = baseline_fit(cfg, prep, W_fit, options, fitted=fitted, log=log)
+    W_all = concat_windows(W_fit, _cut(spec, ds, prep.heldout_ids, rate, burn))
+    log(f"nuisance rates and noise model on {W_all.n_windows} windows of {len(ds.runs)} runs ...")
+    ev_all = _evaluate(base.prob, base.u, W_all, _nuisance0(W_all, 0), freqs)
+    recorder = _recorder.detect(
+        [(ds.run(rid).channel("ram_m"), rf) for rid, rf in zip(W_all.run_ids, W_all.ram_fits)]
+    )
+    if recorder is not None and recorder.detected:
+        log(f"recorder filter in the ram's noise: power {recorder.top_gain2:.2g} of its"
+            f" passband at the top of the band; sensor noise coloured by it")
+    noise = noise_model(base.prob, base.u, ev_all.V, W_all, freqs, rate, opts, ev_all.model,
+                        recorder=recorder)
+    drift, ds_clean = remove_drift(ds, W_all, ev_all.model, noise, prep.scale, opts)
+    if drift:
+        # the drift removed, the baseline refitted from where it was, and looked at again
+        log(f"drift in {len(drift)} run-channels removed; baseline refitted ...")
+        artefacts, ds = artefacts + drift, ds_clean
+        prep = dataclasses.replace(prepare(spec, ds), scale=prep.scale)  # the same units
+        W_fit = _cut(spec, ds, prep.fit_ids, rate, burn)
+        base = refit_baseline(base, W_fit, spec, log)
+        W_all = concat_windows(W_fit, _cut(spec, ds, prep.heldout_ids, rate, burn))
+        ev_all = _evaluate(base.prob, base.u, W_all, _nuisance0(W_all, 0), freqs)
+        noise = noise_model(base.prob, base.u, ev_all.V, W_all, freqs, rate, opts,
+                            ev_all.model, recorder=recorder)
+    return _Fitted(ds, prep, rate, burn, options, freqs, artefacts, base, W_all, ev_all,
+                   recorder, noise)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Scores:
+    """The score pass over the catalogue; its projected residual `rt` also feeds the noise
+    tests of `where`."""
+
+    model0: object
+    grid: tuple
+    cands: list
+    W_score: object
+    rt: np.ndarray
+    Et: np.ndarray
+    dof: int
+    cols: list
+    sigma2: float
+    ranked: list
+
+
+def _scores(b: _Fitted, spec: FitSpec, opts, only, log) -> _Scores:
+    model0, _ = fixed_model(b.base.prob, b.base.u)
+    freqs = b.freqs
+    grid = _effects.mode_grid(min(freqs.values()), max(freqs.values()), b.rate,
+                              opts["grid_ratio"])
+    cands = _effects.catalogue(
+        model0, height=b.prep.height, grid=grid, fitted_keys=spec.parameters, rate_hz=b.rate
+    )
+    if only is not None:
+        cands = [c for c in cands if c.name in only]
+    W_score = _skip_start(b.W_all, opts["score_skip_fraction"])
+    r, A, B, E, ok, col_meta = score_candidates(cands, b.base.prob, b.base.u, b.ev_all.V,
+                                                W_score, log)
+    if not np.all(ok):
+        bad = sorted({b.W_all.run_ids[b.W_all.run[k]] for k in np.flatnonzero(~ok)})
+        raise InputError(
+            f"the fitted model could not be simulated in {int(np.sum(~ok))} windows (runs"
+            f" {', '.join(bad)})",
+            where=str(b.ds.root or b.ds.name),
+        )
+    rw, Aw, Bw, Ew = whiten(W_score, b.noise, r, A, B, E)
+    rt, Et, dof = project(rw, Aw, Bw, Ew, int(W_score.mask.sum()))
+    cols, sigma2 = column_stats(rt, Et, dof, col_meta, opts["alpha"])
+    return _Scores(model0, grid, cands, W_score, rt, Et, dof, cols, sigma2,
+                   rank_families(cols, cands))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Refits:
+    """The refits on the training runs, judged on the test runs, one effect after another
+    (`before` None when nothing was refitted)."""
+
+    train_ids: tuple
+    test_ids: tuple
+    W_test: object
+    before: object = None
+    noise_rss_test: float | None = None
+    steps: list = dataclasses.field(default_factory=list)
+    effects: list = dataclasses.field(default_factory=list)
+    final: object = None
+
+
+def _refits(b: _Fitted, sc: _Scores, spec: FitSpec, opts, *, run: bool, log) -> _Refits:
+    ds, freqs = b.ds, b.freqs
+    train_ids, test_ids = split_test(b.prep, ds, opts)
+    W_train = _cut(spec, ds, train_ids, b.rate, b.burn)
+    W_test = _cut(spec, ds, test_ids, b.rate, b.burn)
+    if not run:
+        return _Refits(train_ids, test_ids, W_test)
+    log(f"refits on {len(train_ids)} runs, judged on held-out {', '.join(test_ids)} ...")
+    before = _fit_and_judge(
+        "baseline",
+        b.base.prob,
+        np.asarray([b.base.values[k] for k in spec.parameters]),
+        W_train,
+        W_test,
+        spec,
+        opts["refit_iterations"],
+        ds,
+        log,
+        freqs=freqs,
+    )
+    noise_test = noise_model(
+        before.prob, before.u, before.V, W_test, freqs, b.rate, opts, before.model_ch,
+        recorder=b.recorder,
+    )
+    noise_rss_test = _noise_rss(W_test, noise_test)
+    ctx = dict(
+        model0=sc.model0, spec=spec, prep=b.prep, W_train=W_train, W_test=W_test,
+        W_all=b.W_all, noise=b.noise, ds=ds, opts=opts, options=b.options, freqs=freqs,
+        base_values=b.base.values,
+    )
+    steps, effects, final = sequential(ctx, sc.ranked, sc.Et, sc.cands, before,
+                                       noise_rss_test, log)
+    return _Refits(train_ids, test_ids, W_test, before, noise_rss_test, steps, effects, final)
+
+
+def _ranking(sc: _Scores, rf: _Refits, spec: FitSpec, opts, freqs) -> list:
+    """The first step's ranking (every candidate by score when nothing was refitted); each
+    step's list sorted: refitted first (by penalised held-out improvement), then by score."""
+    if rf.steps:
+        ranking = rf.steps[0]
+    else:
+        ranking = [
+            _entry(sc.cands, _effects.by_name(sc.cands, col["effect"]), col, None, None, None,
+                   None, rf.W_test, freqs, spec, opts)
+            for col in sc.ranked
+        ]
+    for rk in rf.steps or [ranking]:
+        rk.sort(
+            key=lambda e: (
+                (0 if e["valid"] else 1, -e["penalised_improvement"])
+                if e["refitted"]
+                else (2, -e["score"])
+            )
+        )
+    return ranking
+
+
+def _where_doc(artefacts: list, where_all: list) -> list:
+    where_sig = sorted((e for e in where_all if e["model_error"]), key=lambda e: -e["excess_gap"])
+    return artefacts + [
+        {
+            "kind": "model_error",
+            "run": e["run"],
+            "frequency_hz": e["frequency_hz"],
+            "channel": e["channel"],
+            "gap": e["gap"],
+            "excess_gap": e["excess_gap"],
+            "noise_floor": e["noise_floor"],
+            "role": e["role"],
+            "dominant": max(e["components"], key=e["components"].get),
+        }
+        for e in where_sig
+    ]
+
+
+_EFFECT_KEYS = ("effect", "share_of_excess", "heldout_gap_after", "title", "step", "score",
+                "explained_fraction", "penalised_improvement", "fitted", "aliases")
+_STEP_KEYS = ("effect", "score", "significant", "refitted", "valid", "share_of_excess",
+              "explained_fraction", "heldout_gap_after", "penalised_improvement", "margin_ok",
+              "invalid_because")
+
+
+def _heldout_doc(rf: _Refits, after, excess_before, scale) -> dict:
+    before, noise_rss_test = rf.before, rf.noise_rss_test
+    return {
+        "runs": list(rf.test_ids),
+        "training_runs": list(rf.train_ids),
+        "noise_floor_gap": (
+            math.sqrt(noise_rss_test / max(_signal_power(rf.W_test, scale), 1e-300))
+            if noise_rss_test is not None
+            else None
+        ),
+        "excess_power_fraction_before": (
+            excess_before / before.rss if before is not None else None
+        ),
+        "by_band_before": before.by_band if before is not None else None,
+        "by_band_after": after.by_band if after is not None else None,
+        "per_run_before": before.per_run if before is not None else None,
+        "per_run_after": after.per_run if after is not None else None,
+    }
+
+
+def _baseline_doc(b: _Fitted, spec: FitSpec) -> dict:
+    base = b.base
+    return {
+        "source": base.source,
+        "parameters": {short_name(k): v for k, v in base.values.items()},
+        "iterations": base.iterations,
+        "seconds": base.seconds,
+        "fit_runs": list(b.prep.fit_ids),
+        "heldout_runs": list(b.prep.heldout_ids),
+        "gap_all_runs": total_gap(b.ev_all),
+        "gap_fit_runs": _pooled_gap(b.ev_all, b.prep.fit_ids),
+        "at_bounds": list(base.at_bounds),
+        "ill_conditioned": base.ill_conditioned,
+        "note": base.note,
+        "by_band_all_runs": band_gaps(spec, b.ds, b.ev_all),
+    }
+
+
 def diagnose(
     cfg, spec: FitSpec, ds, *, fitted=None, log=print, opts=None, only=None, refit=True
 ) -> dict:
@@ -65,231 +300,72 @@ def diagnose(
     """
     t_start = time.perf_counter()
     opts = dict(DEFAULTS if opts is None else opts)
-    burn = opts["burn_in_s"]
-    options = window_solver_options(spec.window_s + burn)
-    freqs = {r.id: estimate_frequency(r) for r in ds.runs}
-    # mains lines found on the recorded traces and removed first (drift: after the baseline)
-    artefacts, ds = remove_lines(ds, spec, freqs, opts)
-    prep = prepare(spec, ds)
-    rate = spec.rate_hz or float(min(r.sample_rate_hz for r in ds.runs))
-    roles = {r: "fit" for r in prep.fit_ids} | {r: "heldout" for r in prep.heldout_ids}
-    W_fit = _cut(spec, ds, prep.fit_ids, rate, burn)
-    base = baseline_fit(cfg, prep, W_fit, options, fitted=fitted, log=log)
-    W_all = concat_windows(W_fit, _cut(spec, ds, prep.heldout_ids, rate, burn))
-    log(f"nuisance rates and noise model on {W_all.n_windows} windows of {len(ds.runs)} runs ...")
-    ev_all = _evaluate(base.prob, base.u, W_all, _nuisance0(W_all, 0), freqs)
-    V_all = ev_all.V
-    recorder = _recorder.detect(
-        [(ds.run(rid).channel("ram_m"), rf) for rid, rf in zip(W_all.run_ids, W_all.ram_fits)]
-    )
-    if recorder is not None and recorder.detected:
-        log(f"recorder filter in the ram's noise: power {recorder.top_gain2:.2g} of its"
-            f" passband at the top of the band; sensor noise coloured by it")
-    noise = noise_model(base.prob, base.u, V_all, W_all, freqs, rate, opts, ev_all.model,
-                        recorder=recorder)
-    drift, ds_clean = remove_drift(ds, W_all, ev_all.model, noise, prep.scale, opts)
-    if drift:
-        # the drift removed, the baseline refitted from where it was, and looked at again
-        log(f"drift in {len(drift)} run-channels removed; baseline refitted ...")
-        artefacts, ds = artefacts + drift, ds_clean
-        prep = dataclasses.replace(prepare(spec, ds), scale=prep.scale)  # the same units
-        W_fit = _cut(spec, ds, prep.fit_ids, rate, burn)
-        base = refit_baseline(base, W_fit, spec, log)
-        W_all = concat_windows(W_fit, _cut(spec, ds, prep.heldout_ids, rate, burn))
-        ev_all = _evaluate(base.prob, base.u, W_all, _nuisance0(W_all, 0), freqs)
-        V_all = ev_all.V
-        noise = noise_model(base.prob, base.u, V_all, W_all, freqs, rate, opts, ev_all.model,
-                            recorder=recorder)
-
-    # ---- which (score pass); its projected residual also feeds the noise tests
-    model0, _ = fixed_model(base.prob, base.u)
-    grid = _effects.mode_grid(min(freqs.values()), max(freqs.values()), rate, opts["grid_ratio"])
-    cands = _effects.catalogue(
-        model0, height=prep.height, grid=grid, fitted_keys=spec.parameters, rate_hz=rate
-    )
-    if only is not None:
-        cands = [c for c in cands if c.name in only]
-    W_score = _skip_start(W_all, opts["score_skip_fraction"])
-    r, A, B, E, ok, col_meta = score_candidates(cands, base.prob, base.u, V_all, W_score, log)
-    if not np.all(ok):
-        bad = sorted({W_all.run_ids[W_all.run[k]] for k in np.flatnonzero(~ok)})
-        raise InputError(
-            f"the fitted model could not be simulated in {int(np.sum(~ok))} windows (runs"
-            f" {', '.join(bad)})",
-            where=str(ds.root or ds.name),
-        )
-    rw, Aw, Bw, Ew = whiten(W_score, noise, r, A, B, E)
-    rt, Et, dof = project(rw, Aw, Bw, Ew, int(W_score.mask.sum()))
-    cols, sigma2 = column_stats(rt, Et, dof, col_meta, opts["alpha"])
-    ranked = rank_families(cols, cands)
-
-    # ---- where
-    scale = np.asarray(prep.scale)
-    fit_gap = _pooled_gap(ev_all, prep.fit_ids)
-    where_all = where_analysis(
-        W_all, W_score, ev_all.model, rt, noise, scale, ds, spec, freqs, opts, rate, roles
-    )
+    b = _fitted_baseline(cfg, spec, ds, opts, fitted=fitted, log=log)
+    sc = _scores(b, spec, opts, only, log)
+    scale = np.asarray(b.prep.scale)
+    roles = {r: "fit" for r in b.prep.fit_ids} | {r: "heldout" for r in b.prep.heldout_ids}
+    where_all = where_analysis(b.W_all, sc.W_score, sc.rt, model_ch=b.ev_all.model,
+                               noise=b.noise, scale=scale, ds=b.ds, spec=spec, freqs=b.freqs,
+                               opts=opts, rate=b.rate, roles=roles)
     noise_ok = all(not e["model_error"] for e in where_all)
-    any_sig = any(c["significant"] for c in ranked)
-
-    # ---- which: refits on the training runs, judged on the test runs, one effect after
-    # another
-    train_ids, test_ids = split_test(prep, ds, opts)
-    W_train = _cut(spec, ds, train_ids, rate, burn)
-    W_test = _cut(spec, ds, test_ids, rate, burn)
-    before = None
-    noise_rss_test = None
-    steps, effects, final = [], [], None
-    if refit and (not noise_ok or any_sig):
-        log(f"refits on {len(train_ids)} runs, judged on held-out {', '.join(test_ids)} ...")
-        before = _fit_and_judge(
-            "baseline",
-            base.prob,
-            np.asarray([base.values[k] for k in spec.parameters]),
-            W_train,
-            W_test,
-            spec,
-            opts["refit_iterations"],
-            ds,
-            log,
-            freqs=freqs,
-        )
-        noise_test = noise_model(
-            before.prob, before.u, before.V, W_test, freqs, rate, opts, before.model_ch,
-            recorder=recorder,
-        )
-        noise_rss_test = _noise_rss(W_test, noise_test)
-        ctx = dict(
-            model0=model0, spec=spec, prep=prep, W_train=W_train, W_test=W_test, W_all=W_all,
-            noise=noise, ds=ds, opts=opts, options=options, freqs=freqs,
-            base_values=base.values,
-        )
-        steps, effects, final = sequential(ctx, ranked, Et, cands, before, noise_rss_test, log)
-
-    # ---- judge
-    excess_before = max(before.rss - noise_rss_test, 0.0) if before is not None else None
-    if steps:
-        ranking = steps[0]
-    else:
-        ranking = [
-            _entry(cands, _effects.by_name(cands, col["effect"]), col, None, None, None, None,
-                   W_test, freqs, spec, opts)
-            for col in ranked
-        ]
+    any_sig = any(c["significant"] for c in sc.ranked)
+    rf = _refits(b, sc, spec, opts, run=refit and (not noise_ok or any_sig), log=log)
+    before = rf.before
+    excess_before = max(before.rss - rf.noise_rss_test, 0.0) if before is not None else None
+    ranking = _ranking(sc, rf, spec, opts, b.freqs)
     gap_on_test = (
         before is not None and excess_before > opts["min_excess_fraction"] * before.rss
     )
     verdict, chosen = decide(
-        noise_ok, any_sig, before is not None, gap_on_test, effects, opts["explained_fraction"]
+        noise_ok, any_sig, before is not None, gap_on_test, rf.effects,
+        opts["explained_fraction"]
     )
-    for rk in steps or [ranking]:
-        # refitted first (by penalised held-out improvement), then the rest by score
-        rk.sort(
-            key=lambda e: (
-                (0 if e["valid"] else 1, -e["penalised_improvement"])
-                if e["refitted"]
-                else (2, -e["score"])
-            )
-        )
-    after = final if effects else None
-    where_sig = sorted((e for e in where_all if e["model_error"]), key=lambda e: -e["excess_gap"])
-    for e in artefacts:
+    after = rf.final if rf.effects else None
+    for e in b.artefacts:
         log(f"  artefact: {e['what']} in {e['channel']}"
             + (f" at {e['frequency_hz']:g} Hz" if e["frequency_hz"] else f" (run {e['run']})")
             + f", {e['amplitude_m'] * 1e6:.1f} um")
     doc = {
         "format": "pantojax-diagnose/1",
         "verdict": verdict,
-        "where": artefacts + [
-            {
-                "kind": "model_error",
-                "run": e["run"],
-                "frequency_hz": e["frequency_hz"],
-                "channel": e["channel"],
-                "gap": e["gap"],
-                "excess_gap": e["excess_gap"],
-                "noise_floor": e["noise_floor"],
-                "role": e["role"],
-                "dominant": max(e["components"], key=e["components"].get),
-            }
-            for e in where_sig
-        ],
+        "where": _where_doc(b.artefacts, where_all),
         "ranking": ranking,
         "chosen": chosen,
-        "effects": [
-            {k: e[k] for k in ("effect", "share_of_excess", "heldout_gap_after", "title",
-                               "step", "score", "explained_fraction", "penalised_improvement",
-                               "fitted", "aliases")}
-            for e in effects
-        ],
+        "effects": [{k: e[k] for k in _EFFECT_KEYS} for e in rf.effects],
         "steps": [
-            [
-                {k: e.get(k) for k in ("effect", "score", "significant", "refitted", "valid",
-                                       "share_of_excess", "explained_fraction",
-                                       "heldout_gap_after", "penalised_improvement",
-                                       "margin_ok", "invalid_because")}
-                for e in rk if e["significant"] or e["refitted"]
-            ]
-            for rk in steps
+            [{k: e.get(k) for k in _STEP_KEYS} for e in rk if e["significant"] or e["refitted"]]
+            for rk in rf.steps
         ],
         "heldout_gap_before": before.gap if before is not None else None,
         "heldout_gap_after": (after or before).gap if before is not None else None,
-        "heldout": {
-            "runs": list(test_ids),
-            "training_runs": list(train_ids),
-            "noise_floor_gap": (
-                math.sqrt(noise_rss_test / max(_signal_power(W_test, scale), 1e-300))
-                if noise_rss_test is not None
-                else None
-            ),
-            "excess_power_fraction_before": (
-                excess_before / before.rss if before is not None else None
-            ),
-            "by_band_before": before.by_band if before is not None else None,
-            "by_band_after": after.by_band if after is not None else None,
-            "per_run_before": before.per_run if before is not None else None,
-            "per_run_after": after.per_run if after is not None else None,
-        },
+        "heldout": _heldout_doc(rf, after, excess_before, scale),
         "gap_map": where_all,
         "noise": {
             "consistent_with_noise": noise_ok,
             "run_channels_with_model_error": sum(e["model_error"] for e in where_all),
             "run_channels": len(where_all),
-            "recorder_filter": recorder.summary() if recorder is not None else None,
+            "recorder_filter": b.recorder.summary() if b.recorder is not None else None,
         },
         "scores": {
-            "columns": cols,
-            "n_columns": len(cols),
-            "residual_variance_ratio": sigma2,
-            "dof": dof,
-            "mode_grid_hz": list(grid),
+            "columns": sc.cols,
+            "n_columns": len(sc.cols),
+            "residual_variance_ratio": sc.sigma2,
+            "dof": sc.dof,
+            "mode_grid_hz": list(sc.grid),
         },
-        "baseline": {
-            "source": base.source,
-            "parameters": {short_name(k): v for k, v in base.values.items()},
-            "iterations": base.iterations,
-            "seconds": base.seconds,
-            "fit_runs": list(prep.fit_ids),
-            "heldout_runs": list(prep.heldout_ids),
-            "gap_all_runs": total_gap(ev_all),
-            "gap_fit_runs": fit_gap,
-            "at_bounds": list(base.at_bounds),
-            "ill_conditioned": base.ill_conditioned,
-            "note": base.note,
-            "by_band_all_runs": band_gaps(spec, ds, ev_all),
-        },
+        "baseline": _baseline_doc(b, spec),
         "thresholds": dict(opts),
-        "dataset": {"path": str(spec.dataset), "name": ds.name, "synthetic": ds.synthetic},
+        "dataset": {"path": str(spec.dataset), "name": b.ds.name, "synthetic": b.ds.synthetic},
         "config": cfg.path,
         "wall_time_s": time.perf_counter() - t_start,
     }
     doc["_arrays"] = {
-        "W_all": W_all,
-        "model_all": ev_all.model,
-        "W_test": W_test,
+        "W_all": b.W_all,
+        "model_all": b.ev_all.model,
+        "W_test": rf.W_test,
         "before": before,
         "after": after,
-        "freqs": freqs,
+        "freqs": b.freqs,
     }
     return doc
 

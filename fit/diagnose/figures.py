@@ -7,14 +7,19 @@ from pathlib import Path
 import numpy as np
 
 
-def figures(outdir: Path, doc, arrays) -> list[str]:
-    import matplotlib
-
-    matplotlib.use("Agg")
+def _save(fig, outdir: Path, name: str) -> str:
     import matplotlib.pyplot as plt
 
-    written = []
-    gm = doc["gap_map"]
+    fig.tight_layout()
+    fig.savefig(outdir / name, dpi=80)
+    plt.close(fig)
+    return name
+
+
+def _gap_map(outdir: Path, gm) -> str:
+    """Excess gap by frequency and channel; gap against noise floor."""
+    import matplotlib.pyplot as plt
+
     chans = sorted({e["channel"] for e in gm})
     runs = sorted({(e["frequency_hz"], e["run"]) for e in gm})
     # gap map: frequency x channel
@@ -41,11 +46,14 @@ def figures(outdir: Path, doc, arrays) -> list[str]:
     axs[1].set_ylabel("relative gap")
     axs[1].legend(fontsize=7)
     axs[1].set_title("gap and noise floor (x: model error)")
-    fig.tight_layout()
-    fig.savefig(outdir / "gap_map.png", dpi=80)
-    plt.close(fig)
-    written.append("gap_map.png")
-    # harmonics: stacked shares per run, per channel
+    return _save(fig, outdir, "gap_map.png")
+
+
+def _harmonics(outdir: Path, gm) -> str:
+    """Stacked shares of the gap per run, per channel."""
+    import matplotlib.pyplot as plt
+
+    chans = sorted({e["channel"] for e in gm})
     fig, axs = plt.subplots(len(chans), 1, figsize=(8, 2.6 * len(chans)), squeeze=False)
     parts = ("subharmonic", "fundamental", "higher_harmonics", "broadband")
     for ax, c in zip(axs[:, 0], chans):
@@ -58,12 +66,13 @@ def figures(outdir: Path, doc, arrays) -> list[str]:
         ax.set_xticks(range(len(es)), [f"{e['run']}" for e in es], fontsize=7)
         ax.set_ylabel(f"{c}\ngap (by share)")
     axs[0, 0].legend(fontsize=7, ncol=4)
-    fig.tight_layout()
-    fig.savefig(outdir / "harmonics.png", dpi=80)
-    plt.close(fig)
-    written.append("harmonics.png")
-    # scores
-    cols = doc["scores"]["columns"]
+    return _save(fig, outdir, "harmonics.png")
+
+
+def _scores(outdir: Path, cols) -> str:
+    """Every column's score against the Bonferroni critical value."""
+    import matplotlib.pyplot as plt
+
     fig, ax = plt.subplots(figsize=(8, 3.5))
     names = sorted({c["effect"] for c in cols}, key=lambda n: [c["effect"] for c in cols].index(n))
     for i, n in enumerate(names):
@@ -74,42 +83,57 @@ def figures(outdir: Path, doc, arrays) -> list[str]:
     ax.set_xticks(range(len(names)), names, rotation=30, ha="right", fontsize=8)
     ax.set_ylabel("score (chi2_1)")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(outdir / "scores.png", dpi=80)
-    plt.close(fig)
-    written.append("scores.png")
+    return _save(fig, outdir, "scores.png")
+
+
+def _before_after(outdir: Path, before, after, W) -> str:
+    """Held-out gap per run before and after; one window of the worst run."""
+    import matplotlib.pyplot as plt
+
+    per_b = before.per_run
+    per_a = after.per_run if after is not None else None
+    fig, axs = plt.subplots(1, 2, figsize=(10, 3.6))
+    rids = list(per_b)
+    for c, col in zip(W.channels, ("C0", "C1")):
+        axs[0].plot(rids, [per_b[r][c]["gap"] for r in rids], "o-", color=col, label=f"{c}")
+        if per_a is not None:
+            axs[0].plot(rids, [per_a[r][c]["gap"] for r in rids], "s--", color=col,
+                        label=f"{c} after")
+    axs[0].set_yscale("log")
+    axs[0].set_ylabel("held-out relative gap")
+    axs[0].legend(fontsize=7)
+    # one window of the worst held-out run: data, before, after
+    worst = max(rids, key=lambda r: max(per_b[r][c]["gap"] for c in W.channels))
+    ri = W.run_ids.index(worst)
+    k = int(np.flatnonzero(W.run == ri)[-1])
+    ci = W.channels.index("frame_m") if "frame_m" in W.channels else 0
+    m = W.mask[k, ci] > 0
+    t = W.t[k][m] - W.t[k][0]
+    axs[1].plot(t, W.target[k, ci][m] * 1e3, "k-", lw=1, label="data")
+    axs[1].plot(t, before.model_ch[W.channels[ci]][k][m] * 1e3, "r--", lw=1, label="before")
+    if after is not None:
+        axs[1].plot(t, after.model_ch[W.channels[ci]][k][m] * 1e3, "b:", lw=1.5,
+                    label="after")
+    axs[1].set_xlabel("time in window (s)")
+    axs[1].set_ylabel(f"{W.channels[ci]} (mm)")
+    axs[1].set_title(f"{worst}")
+    axs[1].legend(fontsize=7)
+    return _save(fig, outdir, "before_after.png")
+
+
+def figures(outdir: Path, doc, arrays) -> list[str]:
+    """gap_map.png, harmonics.png, scores.png and (after refits) before_after.png."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+
+    gm = doc["gap_map"]
+    written = [
+        _gap_map(outdir, gm),
+        _harmonics(outdir, gm),
+        _scores(outdir, doc["scores"]["columns"]),
+    ]
     before, after, W = arrays["before"], arrays["after"], arrays["W_test"]
     if before is not None and W is not None:
-        per_b = before.per_run
-        per_a = after.per_run if after is not None else None
-        fig, axs = plt.subplots(1, 2, figsize=(10, 3.6))
-        rids = list(per_b)
-        for c, col in zip(W.channels, ("C0", "C1")):
-            axs[0].plot(rids, [per_b[r][c]["gap"] for r in rids], "o-", color=col, label=f"{c}")
-            if per_a is not None:
-                axs[0].plot(rids, [per_a[r][c]["gap"] for r in rids], "s--", color=col,
-                            label=f"{c} after")
-        axs[0].set_yscale("log")
-        axs[0].set_ylabel("held-out relative gap")
-        axs[0].legend(fontsize=7)
-        # one window of the worst held-out run: data, before, after
-        worst = max(rids, key=lambda r: max(per_b[r][c]["gap"] for c in W.channels))
-        ri = W.run_ids.index(worst)
-        k = int(np.flatnonzero(W.run == ri)[-1])
-        ci = W.channels.index("frame_m") if "frame_m" in W.channels else 0
-        m = W.mask[k, ci] > 0
-        t = W.t[k][m] - W.t[k][0]
-        axs[1].plot(t, W.target[k, ci][m] * 1e3, "k-", lw=1, label="data")
-        axs[1].plot(t, before.model_ch[W.channels[ci]][k][m] * 1e3, "r--", lw=1, label="before")
-        if after is not None:
-            axs[1].plot(t, after.model_ch[W.channels[ci]][k][m] * 1e3, "b:", lw=1.5,
-                        label="after")
-        axs[1].set_xlabel("time in window (s)")
-        axs[1].set_ylabel(f"{W.channels[ci]} (mm)")
-        axs[1].set_title(f"{worst}")
-        axs[1].legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(outdir / "before_after.png", dpi=80)
-        plt.close(fig)
-        written.append("before_after.png")
+        written.append(_before_after(outdir, before, after, W))
     return written

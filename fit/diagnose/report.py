@@ -95,9 +95,9 @@ def summary(doc) -> str:
     return "\n".join(lines)
 
 
-def report_md(doc) -> str:
+def _header_md(doc) -> list[str]:
+    """Title, verdict and the held-out gap in one line."""
     v = doc["verdict"]
-    th = doc["thresholds"]
     L = [f"# Sim-to-real gap diagnosis: {doc['dataset']['name']}", ""]
     if doc["dataset"]["synthetic"]:
         L += ["**This dataset is SYNTHETIC** (its manifest says so): not measurements.", ""]
@@ -115,8 +115,12 @@ def report_md(doc) -> str:
             f" {_f(doc['heldout']['noise_floor_gap'], '.4f')}.",
             "",
         ]
+    return L
+
+
+def _baseline_md(doc) -> list[str]:
     b = doc["baseline"]
-    L += [
+    L = [
         "## Baseline",
         "",
         f"{b['source']} ({b['iterations']} iterations); fitted on {', '.join(b['fit_runs'])};"
@@ -128,7 +132,12 @@ def report_md(doc) -> str:
     L += [f"| {k} | {val:.6g} |" for k, val in b["parameters"].items()]
     L += ["", f"Gap over all runs: {b['gap_all_runs']:.4f}. By band:", ""]
     L += _band_table(b["by_band_all_runs"])
-    L += [
+    return L
+
+
+def _where_md(doc) -> list[str]:
+    th = doc["thresholds"]
+    L = [
         "",
         "## Where: the gap by run, channel, harmonic and phase",
         "",
@@ -175,7 +184,12 @@ def report_md(doc) -> str:
             f"| {e['run']} | {e['channel']} | {ph['on_stops']['share']:.2f} |"
             f" {ph['broken_away']['share']:.2f} | {ph['contact_mismatch']['share']:.2f} |"
         )
-    L += [
+    return L
+
+
+def _which_md(doc) -> list[str]:
+    th = doc["thresholds"]
+    L = [
         "",
         "## Which: catalogue ranking",
         "",
@@ -206,6 +220,11 @@ def report_md(doc) -> str:
             f" | {_f(e.get('explained_fraction'), '.2f')}"
             f" | {_f(e.get('penalised_improvement'), '.0f')} | {fitted or '-'} |"
         )
+    return L
+
+
+def _effects_md(doc) -> list[str]:
+    L = []
     if doc.get("effects"):
         L += [
             "",
@@ -228,7 +247,11 @@ def report_md(doc) -> str:
                 f"| {e['step']} | {e['effect']} | {e['share_of_excess']:.2f}"
                 f" | {e['explained_fraction']:.2f} | {e['heldout_gap_after']:.4f} | {fitted} |"
             )
-    L += ["", "## How far: the held-out gap before and after", ""]
+    return L
+
+
+def _how_far_md(doc) -> list[str]:
+    L = ["", "## How far: the held-out gap before and after", ""]
     h = doc["heldout"]
     if h["by_band_before"] is None:
         L += ["No refit was needed (no significant gap).", ""]
@@ -246,33 +269,49 @@ def report_md(doc) -> str:
                 L.append(f"| {rid} | {c} | {s['gap']:.4f} | {_f(after, '.4f')} |")
         if "figures" in doc:
             L += ["", "![before and after](before_after.png)", ""]
-    L += [
+    return L
+
+
+_MEANING = {
+    "alpha": "family-wise level of the score tests (Bonferroni over columns)",
+    "alpha_noise": "family-wise level of the noise tests (Bonferroni over run-channels)",
+    "ljung_box_lags": "Ljung-Box lags per window",
+    "top_k": "significant candidates refitted",
+    "explained_fraction": "share of the excess held-out residual power the best candidate"
+    " must remove for 'explained'",
+    "min_excess_fraction": "excess power (over the noise model) the held-out runs must carry"
+    " for a refit to be judged",
+    "refit_iterations": "Levenberg-Marquardt iterations per refit",
+    "burn_in_s": "unscored lead of each window (s), for unobserved states to settle",
+    "grid_ratio": "spacing of the mode-frequency grid",
+    "noise_difference_order": "difference order of the noise estimator",
+    "noise_realisations": "Monte Carlo realisations of the ram noise",
+    "test_hz": "held-out runs of the refit comparison (default: every second held-out run)",
+}
+
+
+def _thresholds_md(doc) -> list[str]:
+    th = doc["thresholds"]
+    L = [
         "",
         "## Thresholds",
         "",
         "| name | value | meaning |",
         "| --- | --- | --- |",
     ]
-    meaning = {
-        "alpha": "family-wise level of the score tests (Bonferroni over columns)",
-        "alpha_noise": "family-wise level of the noise tests (Bonferroni over run-channels)",
-        "ljung_box_lags": "Ljung-Box lags per window",
-        "top_k": "significant candidates refitted",
-        "explained_fraction": "share of the excess held-out residual power the best candidate"
-        " must remove for 'explained'",
-        "min_excess_fraction": "excess power (over the noise model) the held-out runs must carry"
-        " for a refit to be judged",
-        "refit_iterations": "Levenberg-Marquardt iterations per refit",
-        "burn_in_s": "unscored lead of each window (s), for unobserved states to settle",
-        "grid_ratio": "spacing of the mode-frequency grid",
-        "noise_difference_order": "difference order of the noise estimator",
-        "noise_realisations": "Monte Carlo realisations of the ram noise",
-        "test_hz": "held-out runs of the refit comparison (default: every second held-out run)",
-    }
     for k, val in th.items():
-        L.append(f"| {k} | {_f(val, 'g')} | {meaning.get(k, '')} |")
+        L.append(f"| {k} | {_f(val, 'g')} | {_MEANING.get(k, '')} |")
+    return L
+
+
+def report_md(doc) -> str:
+    """report.md: the verdict, then the baseline, where, which, how far, the thresholds."""
+    L = _header_md(doc) + _baseline_md(doc) + _where_md(doc) + _which_md(doc)
+    L += _effects_md(doc) + _how_far_md(doc) + _thresholds_md(doc)
     L += ["", "Every field of diagnosis.json is described in docs/diagnose.md.", ""]
     return "\n".join(L)
+
+
 
 
 def _band_table(bands):
