@@ -48,6 +48,9 @@ def psd_pinv(M: np.ndarray, cond_max: float = COND_MAX):
     return np.einsum("...ij,...j,...kj->...ik", Q, winv, Q), null, Q
 
 
+NO_COVARIANCE = "the Jacobian at the end of the fit is not finite: no covariance"
+
+
 @dataclasses.dataclass
 class Covariance:
     """How far the final normal matrix of the globals can be inverted.
@@ -184,18 +187,9 @@ def levenberg_marquardt(
     converged, reason = False, "max_iterations reached"
     try:
         while state.iteration < max_iterations:
-            blocks = _blocks(r, A, B)
-            accepted = False
-            for _ in range(12):
-                du, dV = _step(blocks, lam)
-                un, Vn = np.asarray(u) + du, np.asarray(V) + dV
-                rn, okn = residuals(prob, jnp.asarray(un), jnp.asarray(Vn), W)
-                rn, okn = np.asarray(rn), np.asarray(okn)
-                cn = 0.5 * float(np.sum(rn * rn)) if okn.all() else math.inf
-                if cn < cost:
-                    accepted = True
-                    break
-                lam *= 4.0
+            accepted, du, un, Vn, cn, lam = _damped_step(
+                prob, W, _blocks(r, A, B), u, V, cost=cost, lam=lam
+            )
             if not accepted:
                 converged, reason = True, "no further decrease (damping exhausted)"
                 break
@@ -228,6 +222,26 @@ def levenberg_marquardt(
         if checkpoint is not None:
             checkpoint(state.to_json())
         raise
+    return _result(prob, W, state, u, V, converged=converged, reason=reason, t0=t0)
+
+
+def _damped_step(prob, W, blocks, u, V, *, cost: float, lam: float):
+    """The Levenberg-Marquardt step from (u, V), the damping raised fourfold until the cost
+    falls (at most 12 tries): (accepted, du, u_new, V_new, cost_new, lam)."""
+    for _ in range(12):
+        du, dV = _step(blocks, lam)
+        un, Vn = np.asarray(u) + du, np.asarray(V) + dV
+        rn, okn = residuals(prob, jnp.asarray(un), jnp.asarray(Vn), W)
+        rn, okn = np.asarray(rn), np.asarray(okn)
+        cn = 0.5 * float(np.sum(rn * rn)) if okn.all() else math.inf
+        if cn < cost:
+            return True, du, un, Vn, cn, lam
+        lam *= 4.0
+    return False, du, un, Vn, cn, lam
+
+
+def _result(prob, W, state: LMState, u, V, *, converged: bool, reason: str, t0: float):
+    """The `LMResult` at the end: residual variance, covariances, how it ended."""
     r, A, B, ok = (np.asarray(x) for x in linearize(prob, u, V, W))
     n = int(np.sum(np.asarray(W["mask"])))
     K, P = V.shape[0], u.shape[0]
@@ -259,8 +273,7 @@ def _covariance(blocks, sigma2, K, finite):
     P = blocks[0].shape[1]
     if not finite:
         nan = np.full((P, P), np.nan)
-        why = "the Jacobian at the end of the fit is not finite: no covariance"
-        return nan, nan, Covariance(False, math.inf, list(range(P)), why)
+        return nan, nan, Covariance(False, math.inf, list(range(P)), NO_COVARIANCE)
     S0, _, Binv = _schur(blocks, 0.0)
     S0inv, null, Q = psd_pinv(S0)
     w = np.linalg.eigvalsh(0.5 * (S0 + S0.T))

@@ -68,6 +68,9 @@ from ._rig import Equilibrium as Equilibrium  # noqa: E402
 from ._rig import PantographField as PantographField  # noqa: E402
 from ._rig import equilibrium as equilibrium  # noqa: E402
 from ._rig import make_field as make_field  # noqa: E402
+from ._parallel import can_spread as can_spread  # noqa: E402
+from ._parallel import cpu_devices as cpu_devices  # noqa: E402
+from ._parallel import map_spread as map_spread  # noqa: E402
 from ._runtime import classic_cpu_runtime as classic_cpu_runtime  # noqa: E402
 from ._simulate import Simulation as Simulation  # noqa: E402
 from ._simulate import SimulationError as SimulationError  # noqa: E402
@@ -164,6 +167,9 @@ __all__ = [
     "simulate",
     "simulate_batch",
     "solve_states",
+    "can_spread",
+    "cpu_devices",
+    "map_spread",
     "sweep",
     "smooth_ramp",
     "smooth_sign",

@@ -16,10 +16,11 @@ import statistics
 import jax.numpy as jnp
 import numpy as np
 
-from .._diagnose import chi2_1_isf, score_candidates
-from .._effects import by_name, catalogue, mode_grid
 from .._loss import window_arrays
 from .._optimise import fit_nuisance
+from ..diagnose.effects import by_name, catalogue, mode_grid
+from ..diagnose.score import score_candidates
+from ..diagnose.stats import chi2_1_isf
 from ._information import profiled_by_group
 
 POWER = 0.8
@@ -55,7 +56,7 @@ def _column_information(prob, u, V, W, cands, weights):
     return np.maximum(info, 0.0), col_meta
 
 
-def detectability(names, prob, u, sim, counts, prep, size, rate, log) -> dict:
+def detectability(names, *, prob, u, sim, counts, prep, size, rate, log) -> dict:
     """The smallest amplitude of each named effect that the score test would detect with
     power 0.8 at family-wise size `size`, for the plan and for the data in hand."""
 
