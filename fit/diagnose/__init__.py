@@ -11,6 +11,8 @@ stage:
 - `score`: the score (Lagrange-multiplier) test of every catalogue column, ranking;
 - `refit`: refits of the leading candidates, judged on held-out runs;
 - `verdict`: sequential selection and the verdict (`decide`);
+- `alias`: twins of a refitted candidate, aliases of a chosen effect;
+- `starts`: several starting points for a refit (the true stop's);
 - `diagnosis`: the whole pipeline, to a JSON document;
 - `api`, `result`: `diagnose(config, ...) -> Diagnosis`, whose `to_json` is diagnosis.json;
 - `report`, `figures`, `command`: report.md, the figures and the command line.

@@ -24,6 +24,7 @@ from .._run import (
 )
 from .._windows import WindowSet
 from . import effects as _effects
+from . import starts as _starts
 from .baseline import _inside, _problem
 
 
@@ -160,6 +161,7 @@ class Part:
     cand: object
     leaves: tuple
     grid: float | None = None
+    alternatives: tuple = ()  # other starting leaf tuples (`Candidate.starts`)
 
 
 def part_from_column(c, col) -> Part:
@@ -170,7 +172,11 @@ def part_from_column(c, col) -> Part:
     for j, e in enumerate(c.extra):
         g = col["grid_value"] if (c.grid and j == 0) else e.off
         vals.append(_inside(g, e.lo, e.hi, 0.01))
-    return Part(c, tuple(vals), col["grid_value"])
+    leaves = (a, *c.extra)
+    alts = tuple(
+        tuple(_inside(v, lf.lo, lf.hi, 0.01) for v, lf in zip(alt, leaves)) for alt in c.starts
+    )
+    return Part(c, tuple(vals), col["grid_value"], alts)
 
 
 def part_from_outcome(part: Part, o: Outcome) -> Part:
@@ -190,6 +196,7 @@ def refit_joint(parts, base_model, base_keys, base_vals, spec, prep_like, W_trai
     bounds = [spec.bounds[k] for k in keys]
     start = [base_vals[k] for k in keys]
     effects, keymap, n_state = [], {}, 0
+    slots, alts = (), ()
     for p in sorted(parts, key=lambda q: 0 if q.cand.state_nuisance else 1):
         c = p.cand
         leaves = (c.amplitude, *c.extra)
@@ -201,10 +208,18 @@ def refit_joint(parts, base_model, base_keys, base_vals, spec, prep_like, W_trai
             ks = [lf.at(slot) for lf in leaves]
         keymap[c.name] = (tuple(zip(leaves, ks)), n_state if c.state_nuisance else None)
         n_state += c.state_nuisance
+        if p.alternatives:
+            slots, alts = tuple(range(len(start), len(start) + len(leaves))), p.alternatives
         keys += ks
         bounds += [(lf.lo, lf.hi) for lf in leaves]
         start += list(p.leaves)
     prob = _problem(base_model, tuple(effects), keys, bounds, prep_like, options)
+    if alts:  # a start from the data where the one-step estimate does not lead
+        V0 = _nuisance0(W_train, n_state)
+        V1 = np.array(V0)
+        V1[:, :2] = harmonic_rates(W_train, freqs) if freqs is not None else V0[:, :2]
+        start = _starts.pick_start(prob, _starts.variants(start, slots, alts), W_train,
+                                   [V0, V1], log)
     o = _fit_and_judge(
         " + ".join(p.cand.name for p in parts),
         prob,
