@@ -56,6 +56,9 @@ from ._output import check_output_dir as check_output_dir  # noqa: E402
 from ._output import made_dirs as made_dirs  # noqa: E402
 from ._output import remove_empty as remove_empty  # noqa: E402
 from ._output import write_json as write_json  # noqa: E402
+from ._parallel import can_spread as can_spread  # noqa: E402
+from ._parallel import cpu_devices as cpu_devices  # noqa: E402
+from ._parallel import map_spread as map_spread  # noqa: E402
 from ._params import Frame as Frame  # noqa: E402
 from ._params import Head as Head  # noqa: E402
 from ._params import Pantograph as Pantograph  # noqa: E402
@@ -68,9 +71,6 @@ from ._rig import Equilibrium as Equilibrium  # noqa: E402
 from ._rig import PantographField as PantographField  # noqa: E402
 from ._rig import equilibrium as equilibrium  # noqa: E402
 from ._rig import make_field as make_field  # noqa: E402
-from ._parallel import can_spread as can_spread  # noqa: E402
-from ._parallel import cpu_devices as cpu_devices  # noqa: E402
-from ._parallel import map_spread as map_spread  # noqa: E402
 from ._runtime import classic_cpu_runtime as classic_cpu_runtime  # noqa: E402
 from ._simulate import Simulation as Simulation  # noqa: E402
 from ._simulate import SimulationError as SimulationError  # noqa: E402
