@@ -17,9 +17,6 @@ from typing import Any
 from ._errors import InputError, did_you_mean
 from ._geometry import height_range
 from ._keys import ANGLE, MODULES, NONNEG, POS, SCHEMA
-from ._keys import config_value_names as config_value_names  # noqa: F401 (older imports)
-from ._keys import leaf_getter as leaf_getter  # noqa: F401
-from ._keys import model_leaf as model_leaf  # noqa: F401
 from ._params import Pantograph
 from ._static import calibrate_preten, uplift
 from ._yaml import parse_yaml, read_text_utf8

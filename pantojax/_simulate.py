@@ -381,7 +381,7 @@ def sweep(
     Returns:
         A `Simulation` with a leading batch axis.
     """
-    from ._config import leaf_getter
+    from ._keys import leaf_getter
 
     params = dict(params or {})
     arrays = [np.atleast_1d(np.asarray(v, dtype=float)) for v in (frequencies, amplitudes, phases)]

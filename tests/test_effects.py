@@ -14,7 +14,7 @@ import pytest
 import pantojax as pj
 from fit._loss import _resolve
 from fit.diagnose import effects as E
-from pantojax._config import model_leaf
+from pantojax import model_leaf
 from pantojax._geometry import control_bar_height
 from pantojax._static import static_suspension_force
 
