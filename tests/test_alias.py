@@ -1,6 +1,7 @@
 """fit.diagnose.alias (twins of a refitted candidate, aliases of a chosen effect) and
 fit.diagnose.starts (several starts for a refit; the true stop's)."""
 
+import dataclasses
 from types import SimpleNamespace as NS
 
 import numpy as np
@@ -10,6 +11,7 @@ import pantojax as pj
 from fit.diagnose import alias as A
 from fit.diagnose import effects as E
 from fit.diagnose import starts as S
+from fit.diagnose.options import DiagnoseOptions
 
 
 def _col(name, j, significant=True):
@@ -60,12 +62,13 @@ def test_aliases_need_both_the_evidence_and_the_same_prediction_change():
     ranking = [best, _entry("sensor_lag_both", 496.0), _entry("time_base", 480.0),
                _entry("head_mode", 499.0), _entry("link_mode", 499.5, )]  # fmt: skip
     ranking[-1]["valid"] = False
-    got = A.aliases(best, ranking, outcomes, prev, W, np.ones(2), {})
+    got = A.aliases(best, ranking, outcomes, prev, W, np.ones(2), DiagnoseOptions())
     assert [a["effect"] for a in got] == ["sensor_lag_both"]
     assert got[0]["evidence"] == pytest.approx(4.0)
     assert got[0]["cosine"] > 0.99
     # a stricter evidence threshold keeps them apart
-    assert A.aliases(best, ranking, outcomes, prev, W, np.ones(2), {"alias_evidence": 3.0}) == []
+    opts = DiagnoseOptions(alias_evidence=3.0)
+    assert A.aliases(best, ranking, outcomes, prev, W, np.ones(2), opts) == []
     text = A.alias_sentence({"effect": "ram_delay", "aliases": got})
     assert text.startswith("; the held-out data cannot tell ram_delay from sensor_lag_both")
     assert A.alias_sentence({"effect": "ram_delay", "aliases": []}) == ""
@@ -126,8 +129,8 @@ def test_selection_stops_when_no_further_effect_can_be_confirmed(monkeypatch):
     monkeypatch.setattr(V, "refit_joint", fake_refit)
     monkeypatch.setattr(V, "rescore", lambda *a: calls.append(a) or ([], np.ones((2, 5, 1))))
     before = NS(rss=1000.0, gap=0.3, params={}, model_ch={"frame_m": np.zeros((2, 5))})
-    opts = {"max_effects": 4, "top_k": 4, "step_margin": 0.1, "min_effect_share": 0.01,
-            "min_excess_fraction": 0.25}  # fmt: skip
+    opts = DiagnoseOptions(max_effects=4, top_k=4, step_margin=0.1, min_effect_share=0.01,
+                           min_excess_fraction=0.25)  # fmt: skip
     ctx = dict(model0=None, spec=NS(parameters=()), prep=NS(scale=np.ones(1)), W_train=W,
                W_test=W, W_all=W, noise=None, ds=None, opts=opts, options=None,
                freqs={"a": 5.0}, base_values={})  # fmt: skip
@@ -138,6 +141,6 @@ def test_selection_stops_when_no_further_effect_can_be_confirmed(monkeypatch):
     assert [e["effect"] for e in effects] == ["ram_delay"] and not calls
     assert effects[0]["aliases"] == [] and final.rss == 15.0
     # with a smaller share required, the score test runs again at the augmented model
-    ctx["opts"] = {**opts, "min_effect_share": 0.001}
+    ctx["opts"] = dataclasses.replace(opts, min_effect_share=0.001)
     V.sequential(ctx, [col], Et, [cand], before, 10.0, lambda m: None)
     assert len(calls) == 1

@@ -2,6 +2,7 @@
 dataset is consistent with noise, the command's JSON and report, bad input."""
 
 import copy
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -18,7 +19,7 @@ from fit._stats import chi2_sf
 from fit.diagnose import effects as E
 from fit.diagnose.baseline import fitted_values
 from fit.diagnose.diagnosis import diagnose
-from fit.diagnose.options import parse_options
+from fit.diagnose.options import DiagnoseOptions, parse_options
 from fit.diagnose.stats import chi2_1_isf, ljung_box
 from fit.diagnose.verdict import _entry, decide, select_effect
 
@@ -284,7 +285,7 @@ def test_step_entry_shares_and_margin():
     o = NS(rss=110.0, gap=0.1, n=1000, params={key: 0.5}, keymap={
         "ram_delay": (((cand.amplitude, key),), None)}, by_band={}, V=None)
     spec = NS(parameters=())
-    opts = {"step_margin": 0.1, "min_effect_share": 0.01}
+    opts = DiagnoseOptions(step_margin=0.1, min_effect_share=0.01)
     e = _entry([cand], cand, col, o, prev, before, 100.0, W, {"a": 5.0}, spec, opts)
     assert e["explained_fraction"] == pytest.approx((200 - 10) / 200)
     assert e["share_of_excess"] == pytest.approx((50 - 10) / 200)
@@ -297,7 +298,7 @@ def test_step_entry_shares_and_margin():
                         opts)["margin_ok"]
     # nor is a sliver of the baseline's excess: here the step removes 40 / 200 = 20 %
     assert not _entry([cand], cand, col, o, prev, before, 100.0, W, {"a": 5.0}, spec,
-                        {**opts, "min_effect_share": 0.25})["margin_ok"]
+                        dataclasses.replace(opts, min_effect_share=0.25))["margin_ok"]
 
 
 def test_unexplained_verdict_says_how_far_the_best_refit_got():

@@ -23,6 +23,7 @@ from .api import DiagnoseInputs as DiagnoseInputs
 from .api import diagnose as diagnose
 from .baseline import fitted_values as fitted_values
 from .options import DEFAULTS as DEFAULTS
+from .options import DiagnoseOptions as DiagnoseOptions
 from .options import parse_options as parse_options
 from .result import Diagnosis as Diagnosis
 from .verdict import decide as decide

@@ -74,8 +74,8 @@ def aliases(best, ranking, outcomes, prev, W_test, scale, opts) -> list[dict]:
     """The refits of one step that the held-out runs cannot tell from the chosen `best`
     (module docstring): each as {effect, evidence, cosine, share_of_excess, fitted}, where
     `evidence` is best's penalised improvement less the alternative's (>= 0)."""
-    ev_max = opts.get("alias_evidence", ALIAS_EVIDENCE)
-    cos_min = opts.get("alias_cosine", ALIAS_COSINE)
+    ev_max = opts.alias_evidence
+    cos_min = opts.alias_cosine
     d_best = None
     out = []
     for e in ranking:

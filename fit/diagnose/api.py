@@ -16,7 +16,7 @@ from .._spec import FitSpec, parse_fit_spec
 from . import diagnosis
 from .baseline import fitted_values
 from .effects import NAMES
-from .options import parse_options
+from .options import DiagnoseOptions, parse_options
 from .result import Diagnosis
 
 
@@ -48,7 +48,7 @@ class DiagnoseInputs:
     config: Config
     spec: FitSpec
     dataset: Dataset
-    options: dict
+    options: DiagnoseOptions
     fitted: str | None = None
     only: tuple[str, ...] | None = None
 

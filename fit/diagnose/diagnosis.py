@@ -39,7 +39,7 @@ from . import effects as _effects
 from . import recorder as _recorder
 from .baseline import baseline_fit, fixed_model, refit_baseline
 from .noise_model import _noise_rss, noise_model, remove_drift, remove_lines, whiten
-from .options import DEFAULTS
+from .options import DEFAULTS, DiagnoseOptions
 from .refit import _evaluate, _fit_and_judge, _nuisance0, split_test
 from .score import column_stats, project, rank_families, score_candidates
 from .stats import estimate_frequency
@@ -68,7 +68,7 @@ class _Fitted:
 
 
 def _fitted_baseline(cfg, spec: FitSpec, ds, opts, *, fitted, log) -> _Fitted:
-    burn = opts["burn_in_s"]
+    burn = opts.burn_in_s
     options = window_solver_options(spec.window_s + burn)
     freqs = {r.id: estimate_frequency(r) for r in ds.runs}
     # mains lines found on the recorded traces and removed first (drift: after the baseline)
@@ -125,13 +125,13 @@ def _scores(b: _Fitted, spec: FitSpec, opts, only, log) -> _Scores:
     model0, _ = fixed_model(b.base.prob, b.base.u)
     freqs = b.freqs
     grid = _effects.mode_grid(min(freqs.values()), max(freqs.values()), b.rate,
-                              opts["grid_ratio"])
+                              opts.grid_ratio)
     cands = _effects.catalogue(
         model0, height=b.prep.height, grid=grid, fitted_keys=spec.parameters, rate_hz=b.rate
     )
     if only is not None:
         cands = [c for c in cands if c.name in only]
-    W_score = _skip_start(b.W_all, opts["score_skip_fraction"])
+    W_score = _skip_start(b.W_all, opts.score_skip_fraction)
     r, A, B, E, ok, col_meta = score_candidates(cands, b.base.prob, b.base.u, b.ev_all.V,
                                                 W_score, log)
     if not np.all(ok):
@@ -143,7 +143,7 @@ def _scores(b: _Fitted, spec: FitSpec, opts, only, log) -> _Scores:
         )
     rw, Aw, Bw, Ew = whiten(W_score, b.noise, r, A, B, E)
     rt, Et, dof = project(rw, Aw, Bw, Ew, int(W_score.mask.sum()))
-    cols, sigma2 = column_stats(rt, Et, dof, col_meta, opts["alpha"])
+    cols, sigma2 = column_stats(rt, Et, dof, col_meta, opts.alpha)
     return _Scores(model0, grid, cands, W_score, rt, Et, dof, cols, sigma2,
                    rank_families(cols, cands))
 
@@ -178,7 +178,7 @@ def _refits(b: _Fitted, sc: _Scores, spec: FitSpec, opts, *, run: bool, log) -> 
         W_train,
         W_test,
         spec,
-        opts["refit_iterations"],
+        opts.refit_iterations,
         ds,
         log,
         freqs=freqs,
@@ -299,7 +299,7 @@ def diagnose(
             reported as "unexplained").
     """
     t_start = time.perf_counter()
-    opts = dict(DEFAULTS if opts is None else opts)
+    opts = DEFAULTS if opts is None else DiagnoseOptions.from_mapping(opts)
     b = _fitted_baseline(cfg, spec, ds, opts, fitted=fitted, log=log)
     sc = _scores(b, spec, opts, only, log)
     scale = np.asarray(b.prep.scale)
@@ -314,11 +314,11 @@ def diagnose(
     excess_before = max(before.rss - rf.noise_rss_test, 0.0) if before is not None else None
     ranking = _ranking(sc, rf, spec, opts, b.freqs)
     gap_on_test = (
-        before is not None and excess_before > opts["min_excess_fraction"] * before.rss
+        before is not None and excess_before > opts.min_excess_fraction * before.rss
     )
     verdict, chosen = decide(
         noise_ok, any_sig, before is not None, gap_on_test, rf.effects,
-        opts["explained_fraction"]
+        opts.explained_fraction
     )
     after = rf.final if rf.effects else None
     for e in b.artefacts:
@@ -354,7 +354,7 @@ def diagnose(
             "mode_grid_hz": list(sc.grid),
         },
         "baseline": _baseline_doc(b, spec),
-        "thresholds": dict(opts),
+        "thresholds": opts.to_json(),
         "dataset": {"path": str(spec.dataset), "name": b.ds.name, "synthetic": b.ds.synthetic},
         "config": cfg.path,
         "wall_time_s": time.perf_counter() - t_start,

@@ -105,7 +105,7 @@ def noise_model(prob, u, V, W: WindowSet, freqs, rate, opts, model_ch=None, *,
         model_ch, _ = window_channels(prob, jnp.asarray(u), jnp.asarray(V), Wa)
         model_ch = {k: np.asarray(v) for k, v in model_ch.items()}
     scale = np.asarray(prob.scale)
-    order = opts["noise_difference_order"]
+    order = opts.noise_difference_order
     R, C, n = len(W.run_ids), len(W.channels), W.t.shape[1]
     # a sensor's noise is the sensor's, the same in every run: pooled over all windows
     sigma_out = np.zeros((R, C))
@@ -117,7 +117,7 @@ def noise_model(prob, u, V, W: WindowSet, freqs, rate, opts, model_ch=None, *,
                 est.append(noise_sigma((model_ch[c][k][m] - W.target[k, ci][m]) * scale[ci], order))
         sigma_out[:, ci] = float(np.median(est)) if est else 0.0
     s_ram = _ram_noise(W, freqs, rate, order)
-    filtered = (opts["noise_spectrum"] == "auto" and recorder is not None
+    filtered = (opts.noise_spectrum == "auto" and recorder is not None
                 and recorder.detected)
     if filtered:
         # the ram's noise where the rig responds, not the filter's tail
@@ -125,9 +125,9 @@ def noise_model(prob, u, V, W: WindowSet, freqs, rate, opts, model_ch=None, *,
     gamma = np.zeros((R, C, n))
     counts = np.zeros((R, C))
     d_ram = np.zeros((R, C))  # what the difference estimator sees of the ram noise's response
-    rng = np.random.default_rng(opts.get("seed", 0))
+    rng = np.random.default_rng(0)  # fixed: the noise floor is reproducible
     if np.any(s_ram > 0):
-        for _ in range(int(opts["noise_realisations"])):
+        for _ in range(int(opts.noise_realisations)):
             e = _ram_noise_draw(W, s_ram, rng)
             Wp = dict(Wa, ram=jnp.asarray(W.ram + e))
             if "ram_rate" in Wa:
@@ -149,7 +149,7 @@ def noise_model(prob, u, V, W: WindowSet, freqs, rate, opts, model_ch=None, *,
     # the residual's difference-based variance counts the ram noise's response too
     sigma_out = np.sqrt(np.maximum(sigma_out**2 - d_ram, 0.1 * sigma_out**2))
     acov = None
-    if opts["noise_spectrum"] == "estimated":
+    if opts.noise_spectrum == "estimated":
         acov = _sensor_spectra(W, model_ch, scale, sigma_out, gamma)
     elif filtered:
         acov = _recorder_spectra(W, model_ch, scale, sigma_out, recorder)
@@ -248,7 +248,7 @@ def remove_lines(ds, spec, freqs, opts):
     """Mains lines (`fit.diagnose.noise.find_lines`) in the fitted channels and the ram: the `where`
     entries, and the dataset with them removed."""
     channels = [c for c in (*spec.channels, "ram_m") if all(c in r.channels for r in ds.runs)]
-    entries, corr = _noise.find_lines(ds, freqs, channels=channels, alpha=opts["alpha_noise"])
+    entries, corr = _noise.find_lines(ds, freqs, channels=channels, alpha=opts.alpha_noise)
     return entries, _noise.clean_dataset(ds, corr)
 
 
@@ -259,5 +259,5 @@ def remove_drift(ds, W, model_ch, noise: NoiseModel, scale, opts):
     sigma = {c: float(np.median(noise.sigma_out[:, ci])) / scale[ci]
              for ci, c in enumerate(W.channels)}
     entries, corr = _noise.residual_drift(W, model_ch, spans, sigma_m=sigma,
-                                          alpha=opts["alpha_noise"])
+                                          alpha=opts.alpha_noise)
     return entries, _noise.clean_dataset(ds, _noise.drift_series(ds, corr))

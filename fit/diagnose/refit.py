@@ -227,7 +227,7 @@ def refit_joint(parts, base_model, base_keys, base_vals, spec, prep_like, W_trai
         W_train,
         W_test,
         spec,
-        opts["refit_iterations"],
+        opts.refit_iterations,
         ds,
         log,
         n_state=n_state,
@@ -273,12 +273,12 @@ def split_test(prep, ds, opts):
     all runs. Training: every other run (the config's fitted runs among them).
     """
     freq = {r.id: r.frequency_hz for r in ds.runs}
-    if opts.get("test_hz"):
+    if opts.test_hz:
         test = [r.id for r in ds.runs if any(abs(r.frequency_hz - h) < 1e-6 for h in
-                                             opts["test_hz"])]
+                                             opts.test_hz)]
         if not test:
             raise InputError(
-                f"diagnose.test_hz {opts['test_hz']} names no run (runs are at "
+                f"diagnose.test_hz {list(opts.test_hz)} names no run (runs are at "
                 f"{sorted(set(freq.values()))} Hz)",
                 where="diagnose.test_hz",
             )

@@ -69,8 +69,8 @@ def _entry(cands, cand, col, o, prev, before, noise_rss, W_test, freqs, spec, op
             - k_pen * math.log(o.n),
             # a drop the noise floor's error could make, or a sliver of the excess, is no
             # evidence for naming one more effect
-            "margin_ok": bool(prev.rss - o.rss >= opts["step_margin"] * noise_rss)
-            and (e_before <= 0 or (e_prev - e_after) / e_before >= opts["min_effect_share"]),
+            "margin_ok": bool(prev.rss - o.rss >= opts.step_margin * noise_rss)
+            and (e_before <= 0 or (e_prev - e_after) / e_before >= opts.min_effect_share),
             "added_parameters": k_extra,
             "penalised_parameters": k_pen,
             "fitted": {lf.name: {"value": lf.physical(o.params[k]), "unit": lf.unit}
@@ -124,7 +124,7 @@ def rescore(o, cands, W_all, noise, freqs, opts, log):
     every window, for the candidates not yet in it; whitened by the baseline's noise model.
     Returns (ranked families, projected columns)."""
     ev = _evaluate(o.prob, o.u, W_all, _nuisance0(W_all, o.n_state), freqs)
-    W_score = _skip_start(W_all, opts["score_skip_fraction"])
+    W_score = _skip_start(W_all, opts.score_skip_fraction)
     r, A, B, E, ok, col_meta = score_candidates(cands, o.prob, o.u, ev.V, W_score, log)
     bad = ~np.asarray(ok)
     if bad.any():  # windows the augmented model cannot simulate drop out of the test
@@ -134,7 +134,7 @@ def rescore(o, cands, W_all, noise, freqs, opts, log):
     rw, Aw, Bw, Ew = whiten(W_score, noise, r, A, B, E)
     n = int(W_score.mask[~bad].sum())
     rt, Et, dof = project(rw, Aw, Bw, Ew, n)
-    cols, _ = column_stats(rt, Et, dof, col_meta, opts["alpha"])
+    cols, _ = column_stats(rt, Et, dof, col_meta, opts.alpha)
     return rank_families(cols, cands), Et
 
 
@@ -147,12 +147,12 @@ def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
     opts = ctx["opts"]
     spec = ctx["spec"]
     steps, effects, parts, prev = [], [], [], before
-    for step in range(opts["max_effects"]):
+    for step in range(opts.max_effects):
         if step > 0:
             e_prev = max(prev.rss - noise_rss, 0.0)
-            if e_prev <= opts["min_excess_fraction"] * prev.rss:
+            if e_prev <= opts.min_excess_fraction * prev.rss:
                 break  # what is left is noise
-            if e_prev < opts["min_effect_share"] * max(before.rss - noise_rss, 0.0):
+            if e_prev < opts.min_effect_share * max(before.rss - noise_rss, 0.0):
                 # no further effect can remove min_effect_share of the baseline's excess
                 # (it cannot remove more than is left): spare the score test and refits
                 break
@@ -162,7 +162,7 @@ def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
             ranked, Et = rescore(prev, left, ctx["W_all"], ctx["noise"], ctx["freqs"], opts, log)
         outcomes = {}
         base_vals = {k: prev.params[k] for k in spec.parameters} if step else ctx["base_values"]
-        picked = refit_order(ranked, Et, opts["top_k"])
+        picked = refit_order(ranked, Et, opts.top_k)
         for col in picked + _alias.twins(ranked, Et, picked):
             cand = _effects.by_name(cands, col["effect"])
             try:

@@ -183,7 +183,7 @@ def where_analysis(W, W_noise, rt, *, model_ch, noise: NoiseModel, scale, ds, sp
         f = freqs[rid]
         for ci, c in enumerate(W.channels):
             acc = _sums(W, W_noise, model_ch, rt, noise, scale, ri=ri, ci=ci, f=f,
-                        lags=opts["ljung_box_lags"], rate=rate)
+                        lags=opts.ljung_box_lags, rate=rate)
             if not acc.res:
                 continue
             head = {
@@ -198,7 +198,7 @@ def where_analysis(W, W_noise, rt, *, model_ch, noise: NoiseModel, scale, ds, sp
                                      n_windows=int(np.sum(W.run == ri)),
                                      has_head="head_rel_m" in W.channels))
     n_tests = max(len(out), 1)
-    alpha = opts["alpha_noise"]
+    alpha = opts.alpha_noise
     for e in out:
         e["white"] = bool(e["ljung_box"]["p"] > alpha / n_tests)
         e["uncorrelated_with_ram"] = bool(e["ram_xcorr"]["p"] > alpha / n_tests)
