@@ -286,7 +286,8 @@ def test_step_entry_shares_and_margin():
         "ram_delay": (((cand.amplitude, key),), None)}, by_band={}, V=None)
     spec = NS(parameters=())
     opts = DiagnoseOptions(step_margin=0.1, min_effect_share=0.01)
-    e = _entry([cand], cand, col, o, prev, before, 100.0, W, {"a": 5.0}, spec, opts)
+    kw = dict(prev=prev, before=before, noise_rss=100.0, W_test=W, freqs={"a": 5.0}, spec=spec)
+    e = _entry([cand], cand, col, o, **kw, opts=opts)
     assert e["explained_fraction"] == pytest.approx((200 - 10) / 200)
     assert e["share_of_excess"] == pytest.approx((50 - 10) / 200)
     assert e["penalised_improvement"] == pytest.approx(1000 * math.log(150 / 110)
@@ -294,11 +295,10 @@ def test_step_entry_shares_and_margin():
     assert e["margin_ok"] and e["valid"]
     # a drop below a tenth of the noise power is no evidence
     o2 = NS(**{**vars(o), "rss": 145.0})
-    assert not _entry([cand], cand, col, o2, prev, before, 100.0, W, {"a": 5.0}, spec,
-                        opts)["margin_ok"]
+    assert not _entry([cand], cand, col, o2, **kw, opts=opts)["margin_ok"]
     # nor is a sliver of the baseline's excess: here the step removes 40 / 200 = 20 %
-    assert not _entry([cand], cand, col, o, prev, before, 100.0, W, {"a": 5.0}, spec,
-                        dataclasses.replace(opts, min_effect_share=0.25))["margin_ok"]
+    share = dataclasses.replace(opts, min_effect_share=0.25)
+    assert not _entry([cand], cand, col, o, **kw, opts=share)["margin_ok"]
 
 
 def test_unexplained_verdict_says_how_far_the_best_refit_got():

@@ -175,12 +175,12 @@ def _refits(b: _Fitted, sc: _Scores, spec: FitSpec, opts, *, run: bool, log) -> 
         "baseline",
         b.base.prob,
         np.asarray([b.base.values[k] for k in spec.parameters]),
-        W_train,
-        W_test,
-        spec,
-        opts.refit_iterations,
-        ds,
-        log,
+        W_train=W_train,
+        W_test=W_test,
+        spec=spec,
+        iterations=opts.refit_iterations,
+        ds=ds,
+        log=log,
         freqs=freqs,
     )
     noise_test = noise_model(
@@ -205,8 +205,9 @@ def _ranking(sc: _Scores, rf: _Refits, spec: FitSpec, opts, freqs) -> list:
         ranking = rf.steps[0]
     else:
         ranking = [
-            _entry(sc.cands, _effects.by_name(sc.cands, col["effect"]), col, None, None, None,
-                   None, rf.W_test, freqs, spec, opts)
+            _entry(sc.cands, _effects.by_name(sc.cands, col["effect"]), col, None, prev=None,
+                   before=None, noise_rss=None, W_test=rf.W_test, freqs=freqs, spec=spec,
+                   opts=opts)
             for col in sc.ranked
         ]
     for rk in rf.steps or [ranking]:

@@ -114,7 +114,7 @@ def _nuisance0(W: WindowSet, n_state: int) -> np.ndarray:
 
 
 def _fit_and_judge(
-    name, prob, start, W_train, W_test, spec, iterations, ds, log, n_state=0, freqs=None
+    name, prob, start, *, W_train, W_test, spec, iterations, ds, log, n_state=0, freqs=None
 ):
     t0 = time.perf_counter()
     sp = dataclasses.replace(spec, max_iterations=iterations)
@@ -187,7 +187,7 @@ def part_from_outcome(part: Part, o: Outcome) -> Part:
     return Part(part.cand, vals, grid)
 
 
-def refit_joint(parts, base_model, base_keys, base_vals, spec, prep_like, W_train, W_test,
+def refit_joint(parts, *, base_model, base_keys, base_vals, spec, prep_like, W_train, W_test,
                 ds, opts, options, log, freqs=None):
     """Refit the baseline parameters together with every effect of `parts` on W_train
     (effects with per-window state nuisance first, so their states lead the nuisance);
@@ -224,12 +224,12 @@ def refit_joint(parts, base_model, base_keys, base_vals, spec, prep_like, W_trai
         " + ".join(p.cand.name for p in parts),
         prob,
         np.asarray(start),
-        W_train,
-        W_test,
-        spec,
-        opts.refit_iterations,
-        ds,
-        log,
+        W_train=W_train,
+        W_test=W_test,
+        spec=spec,
+        iterations=opts.refit_iterations,
+        ds=ds,
+        log=log,
         n_state=n_state,
         freqs=freqs,
     )

@@ -26,7 +26,7 @@ from .score import column_stats, project, rank_families, refit_order, score_cand
 from .windows import _skip_start
 
 
-def _entry(cands, cand, col, o, prev, before, noise_rss, W_test, freqs, spec, opts):
+def _entry(cands, cand, col, o, *, prev, before, noise_rss, W_test, freqs, spec, opts):
     """One ranking entry: the candidate's score and, when refitted (outcome `o`, with the
     effects chosen before it), how far it got against the model before it (`prev`) and
     against the baseline (`before`)."""
@@ -167,9 +167,11 @@ def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
             cand = _effects.by_name(cands, col["effect"])
             try:
                 o = refit_joint(
-                    [*parts, part_from_column(cand, col)], ctx["model0"], spec.parameters,
-                    base_vals, spec, ctx["prep"], ctx["W_train"], ctx["W_test"], ctx["ds"],
-                    opts, ctx["options"], log, ctx["freqs"],
+                    [*parts, part_from_column(cand, col)], base_model=ctx["model0"],
+                    base_keys=spec.parameters, base_vals=base_vals, spec=spec,
+                    prep_like=ctx["prep"], W_train=ctx["W_train"], W_test=ctx["W_test"],
+                    ds=ctx["ds"], opts=opts, options=ctx["options"], log=log,
+                    freqs=ctx["freqs"],
                 )
             except FitFailed as e:
                 log(f"  {cand.name}: refit failed ({e})")
@@ -177,7 +179,8 @@ def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
             outcomes[cand.name] = o
         ranking = [
             _entry(cands, _effects.by_name(cands, col["effect"]), col, outcomes.get(col["effect"]),
-                   prev, before, noise_rss, ctx["W_test"], ctx["freqs"], spec, opts)
+                   prev=prev, before=before, noise_rss=noise_rss, W_test=ctx["W_test"],
+                   freqs=ctx["freqs"], spec=spec, opts=opts)
             for col in ranked
         ]
         steps.append(ranking)
