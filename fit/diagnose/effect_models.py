@@ -283,7 +283,3 @@ class SensorLag(Effect):
 
         _, es = jax.lax.scan(step, e0, (r, dx, ok))
         return x + jnp.concatenate([e0[None], es])
-
-
-# --------------------------------------------------------------------------------------------
-# The catalogue

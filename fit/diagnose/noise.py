@@ -35,10 +35,6 @@ MIN_LINE_TO_NOISE = 0.2  # a line smaller than this share of the noise sd is not
 _NEAR_HZ = 10.0  # harmonics of the run within this of a line enter its regression
 
 
-# --------------------------------------------------------------------------------------------
-# The sensor noise's spectrum
-
-
 def robust_spectrum(series):
     """Median periodogram (Hann taper; white noise of variance s^2 -> s^2) over equal-length
     series, each with its mean and linear trend removed, smoothed over 5 bins. The median
@@ -104,10 +100,6 @@ def sensor_acov(series, n):
     if np.all(np.abs(g[1:4] / g[0]) < 4.0 / math.sqrt(total)):
         return None
     return g
-
-
-# --------------------------------------------------------------------------------------------
-# Mains lines and drift on the recorded traces
 
 
 def _legendre(t, degree):
