@@ -412,3 +412,15 @@ def test_common_sensor_lag_is_refitted_beside_the_ram_delay(tmp_path):
     assert "sensor_lag_both" in named, doc["effects"]
     for a in first["aliases"]:
         assert 0 <= a["evidence"] < 10 and a["cosine"] >= 0.9
+
+
+def test_a_value_inside_its_bounds_is_not_reported_at_a_bound():
+    # exp(log(x)) does not give every x back exactly (9165.765385762397 comes back as
+    # 9165.7653857624): an equality test against the clipped value called it "at a bound"
+    from fit.diagnose.baseline import _inside, near_bound
+
+    x = 9165.765385762397
+    assert _inside(x, 1000.0, 1e5, 0.01) != x  # the round trip that misled the old test
+    assert not near_bound(x, 1000.0, 1e5, 0.01)
+    assert near_bound(1001.0, 1000.0, 1e5, 0.01) and near_bound(99_900.0, 1000.0, 1e5, 0.01)
+    assert not near_bound(1100.0, 1000.0, 1e5, 0.01)

@@ -129,7 +129,7 @@ def baseline_fit(cfg, prep, W_fit, options, *, fitted=None, log=print) -> Baseli
     at_bounds = tuple(
         short_name(k)
         for k in keys
-        if _inside(vals[k], *spec.bounds[k], 0.01) != vals[k]
+        if near_bound(vals[k], *spec.bounds[k], 0.01)
     )
     secs = time.perf_counter() - t0
     log(f"  {reason} after {iterations} iterations ({secs:.0f} s)")
@@ -165,6 +165,12 @@ def refit_baseline(base: Baseline, W_fit, spec: FitSpec, log=print) -> Baseline:
 def fixed_model(prob, u):
     """The (model, effects) base with the fitted leaves of `u` written in."""
     return prob.build(jnp.asarray(u))
+
+
+def near_bound(x, lo, hi, margin) -> bool:
+    """Whether x lies within `margin` of the log-range of a bound (compared, not tested for
+    equality with its clipped value: exp(log(x)) need not give x back)."""
+    return float(x) <= _inside(lo, lo, hi, margin) or float(x) >= _inside(hi, lo, hi, margin)
 
 
 def _inside(x, lo, hi, margin):
