@@ -25,8 +25,12 @@ import math
 
 import numpy as np
 
-ALIAS_EVIDENCE = 10.0  # BIC-scale difference below which two refits are not told apart
-ALIAS_COSINE = 0.9  # and their held-out prediction changes must be this parallel
+from .options import DEFAULTS
+
+# the defaults of the options (a BIC-scale difference below which two refits are not told
+# apart; how parallel their held-out prediction changes must be), for documents without them
+ALIAS_EVIDENCE = DEFAULTS.alias_evidence
+ALIAS_COSINE = DEFAULTS.alias_cosine
 
 
 def collinear(X, norm, j, k, cos_max) -> bool:

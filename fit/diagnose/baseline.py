@@ -167,10 +167,20 @@ def fixed_model(prob, u):
     return prob.build(jnp.asarray(u))
 
 
+def bound_side(x, lo, hi, margin) -> str | None:
+    """"lower" or "upper" when x lies within `margin` of the log-range of that bound, else
+    None (compared, not tested for equality with its clipped value: exp(log(x)) need not give
+    x back)."""
+    if float(x) <= _inside(lo, lo, hi, margin):
+        return "lower"
+    if float(x) >= _inside(hi, lo, hi, margin):
+        return "upper"
+    return None
+
+
 def near_bound(x, lo, hi, margin) -> bool:
-    """Whether x lies within `margin` of the log-range of a bound (compared, not tested for
-    equality with its clipped value: exp(log(x)) need not give x back)."""
-    return float(x) <= _inside(lo, lo, hi, margin) or float(x) >= _inside(hi, lo, hi, margin)
+    """Whether x lies within `margin` of the log-range of either bound (`bound_side`)."""
+    return bound_side(x, lo, hi, margin) is not None
 
 
 def _inside(x, lo, hi, margin):

@@ -25,7 +25,7 @@ from .._run import (
 from .._windows import WindowSet
 from . import effects as _effects
 from . import starts as _starts
-from .baseline import _inside, _problem
+from .baseline import _inside, _problem, bound_side
 
 
 @dataclasses.dataclass
@@ -248,9 +248,8 @@ def refit_validity(c, o: Outcome, W_test: WindowSet, freqs) -> str | None:
     leaves, s0 = o.keymap[c.name]
     a, akey = leaves[0]
     leaf = o.params[akey]
-    if leaf <= _inside(a.lo, a.lo, a.hi, 0.01) or (
-        leaf >= _inside(a.hi, a.lo, a.hi, 0.01) and not a.hi_is_physical
-    ):
+    side = bound_side(leaf, a.lo, a.hi, 0.01)
+    if side == "lower" or (side == "upper" and not a.hi_is_physical):
         return f"{a.name} ended at its bound"
     if s0 is not None:
         w = 2 * np.pi * o.params[leaves[1][1]]
