@@ -5,4 +5,9 @@ import sys
 from .cli import main
 
 if __name__ == "__main__":
+    import jax
+
+    from pantojax._runtime import command_runtime
+
+    command_runtime(jax)  # a command's own process: the persistent compilation cache
     sys.exit(main())

@@ -95,3 +95,55 @@ def use_all_cores(jax) -> int | None:
     except RuntimeError:  # the backend is already running: its devices stay as they are
         return None
     return n
+
+
+ENV_CACHE = "PANTOJAX_COMPILATION_CACHE"
+
+
+def cache_dir() -> str | None:
+    """Where a command keeps compiled programs: `PANTOJAX_COMPILATION_CACHE` (a folder; `0`
+    or `off` turns the cache off), else `$XDG_CACHE_HOME/pantojax/xla` (default
+    `~/.cache/pantojax/xla`)."""
+    raw = os.environ.get(ENV_CACHE, "").strip()
+    if raw.lower() in ("0", "off", "no", "false"):
+        return None
+    if raw:
+        return os.path.expanduser(raw)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "pantojax", "xla")
+
+
+def command_runtime(jax) -> str | None:
+    """Settings for a command-line process (`python -m fit`, `python -m pantojax`), which
+    owns its runtime; a library user's process is left alone.
+
+    * A persistent compilation cache, so that a second run of a command (another dataset,
+      the same programs) skips XLA's compile. Left alone where the user set one
+      (`jax_compilation_cache_dir` / `JAX_COMPILATION_CACHE_DIR`); skipped where the folder
+      cannot be made.
+    * Equinox's runtime checks (diffrax's checks of its save times and interval) as NaN
+      selects instead of host callbacks, unless `EQX_ON_ERROR` is set: JAX does not cache a
+      program that holds a callback. The commands build their save times themselves, and a
+      failed solve is reported from diffrax's result code either way, so no error report is
+      lost.
+
+    Returns the cache folder in use (None: none set here)."""
+    if "EQX_ON_ERROR" not in os.environ:
+        try:
+            from equinox import _errors
+
+            if getattr(_errors, "EQX_ON_ERROR", None) == "raise":
+                _errors.EQX_ON_ERROR = "nan"
+        except ImportError:  # pragma: no cover - another equinox layout: keep its default
+            pass
+    if jax.config.jax_compilation_cache_dir or os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return None
+    d = cache_dir()
+    if d is None:
+        return None
+    try:
+        os.makedirs(d, exist_ok=True)
+    except OSError:
+        return None
+    jax.config.update("jax_compilation_cache_dir", d)
+    return d

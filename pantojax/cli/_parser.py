@@ -2,6 +2,7 @@
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Callable, Sequence
 
@@ -44,8 +45,10 @@ class Parser(argparse.ArgumentParser):
 
 
 def guarded(fn: Callable[[], int | None]) -> int:
-    """Run a command body: InputError -> one `error: ...` line on stderr and status 2;
-    Ctrl-C -> status 130; a file-system fault (OSError) -> one `error:` line and status 1."""
+    """Run a command body: InputError -> one `error: ...` line on stderr and status 2; Ctrl-C ->
+    status 130; a file-system fault (OSError) -> one `error:` line and status 1; any other
+    exception (a defect, or a numerical failure no check caught) -> one `error: internal
+    error ...` line and status 1, its traceback only with PANTOJAX_TRACEBACK=1."""
     try:
         return int(fn() or 0)
     except InputError as e:
@@ -58,6 +61,33 @@ def guarded(fn: Callable[[], int | None]) -> int:
         name = f"{e.filename}: " if e.filename else ""
         print(f"error: {name}{e.strerror or e}", file=sys.stderr)
         return 1
+    except Exception as e:
+        if os.environ.get("PANTOJAX_TRACEBACK"):
+            raise
+        where = _innermost_project_frame(e)
+        text = (str(e).strip().splitlines() or [""])[0][:300]
+        print(
+            f"error: internal error: {type(e).__name__}: {text}{where} (a defect, not your input:"
+            " please report it; PANTOJAX_TRACEBACK=1 shows the traceback)",
+            file=sys.stderr,
+        )
+        return 1
+
+
+def _innermost_project_frame(e: BaseException) -> str:
+    """' at module.py:line' of the innermost frame in pantojax or fit, or ''."""
+    import traceback
+
+    here = ""
+    for fr in traceback.extract_tb(e.__traceback__):
+        parts = fr.filename.replace("\\", "/").split("/")
+        if "site-packages" in parts or "dist-packages" in parts:
+            continue
+        for pkg in ("pantojax", "fit"):
+            if pkg in parts[:-1]:
+                i = len(parts) - 1 - parts[::-1].index(pkg)
+                here = f" at {'/'.join(parts[i:])}:{fr.lineno}"
+    return here
 
 
 def run_main(
