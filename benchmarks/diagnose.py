@@ -59,8 +59,12 @@ def named(doc) -> list[str]:
 
 def run_case(case, folder) -> dict:
     """Diagnose one written case with `python -m fit diagnose`; never raises."""
-    from fit.__main__ import main as fit_main
+    import jax
 
+    from fit.__main__ import main as fit_main
+    from pantojax._runtime import command_runtime
+
+    command_runtime(jax)  # the worker is a command's process: the persistent compilation cache
     t0 = time.perf_counter()
     out = dict(name=case["name"], group=case["group"], effects=case["effects"],
                expected=expected(case), seed=case["seed"], height=case.get("height", 2.0),
@@ -76,7 +80,10 @@ def run_case(case, folder) -> dict:
             out.update(status="traceback", error=traceback.format_exc(limit=6))
             rc = None
         if rc is not None and rc != 0:
-            out.update(status="error", error=err.getvalue().strip()[-500:])
+            # a defect ends in one 'error: internal error' line (status 1): a crash all the same
+            crashed = "error: internal error" in err.getvalue()
+            out.update(status="traceback" if crashed else "error",
+                       error=err.getvalue().strip()[-500:])  # fmt: skip
         elif rc == 0:
             doc = json.loads((Path(tmp) / "d" / "diagnosis.json").read_text())
             out.update(status="ok", **_digest(doc))

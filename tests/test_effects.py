@@ -232,3 +232,25 @@ def test_sensor_lag_is_the_first_order_lag():
     off = E.SensorLag(tau_s=0.0, channel="frame_m")
     y0 = off.observe(None, {"frame_m": jnp.asarray(x)}, jnp.asarray(t)[:, None])["frame_m"]
     assert np.array_equal(np.asarray(y0), x)
+
+
+def test_score_groups_number_every_column_once_in_catalogue_order(model):
+    from fit.diagnose.score import SCORE_GROUP, _groups
+
+    grid = tuple(2.0 * 1.2**k for k in range(2 * SCORE_GROUP + 1))  # two chunks and one over
+    cands = E.catalogue(model, height=HEIGHT, grid=grid, rate_hz=60.0)
+    groups = _groups(cands)
+    cols = [c for _, cs in groups for c in cs if c is not None]
+    assert sorted(j for j, _ in cols) == list(range(len(cols)))  # each column once
+    # the order of the single solve: candidates in catalogue order, grid values in order
+    assert [(cand.name, g) for _, (cand, g) in sorted(cols, key=lambda jc: jc[0])] == [
+        (c.name, g) for c in cands for g in (c.grid or (None,))
+    ]
+    plain, *banked = groups
+    assert all(not c.grid for c in plain[0])
+    for group, cs in banked:  # one family a solve, every chunk of one shape
+        (c,) = group
+        assert len(c.grid) == len(cs) == SCORE_GROUP
+        real = [x for x in cs if x is not None]
+        assert tuple(g for _, (_, g) in real) == c.grid[: len(real)]
+        assert all(g == c.grid[len(real) - 1] for g in c.grid[len(real):])  # padding repeats

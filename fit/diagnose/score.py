@@ -22,6 +22,7 @@ from .._loss import (
     window_residual,
 )
 from .._stats import chi2_sf
+from .._threads import thread_map
 from .._windows import WindowSet
 from .baseline import fixed_model
 from .stats import chi2_1_isf
@@ -101,37 +102,88 @@ def project(r, A, B, E, n_samples):
     return rf.reshape(K, m), Ef.reshape(K, m, -1), max(dof, 1)
 
 
-def score_candidates(cands, base_prob, u, V, W, log=print):
-    """One forward-mode pass over every window at the fitted baseline: the residual and its
-    Jacobians w.r.t. the baseline's fitted leaves (A), the windows' nuisance (B: rates and
-    start-position offsets) and every candidate column (E, each amplitude leaf at its off
-    value).
+# Grid columns of one banked candidate per solve. The score pass's cost per step grows with
+# the states times the tangents, and its step count with the most demanding effect in it:
+# on 16 windows of the shipped sweep one solve of all 63 columns took 54 s, the same columns
+# in solves of four grid values each (and one of the candidates without a grid) 8.0 s
+# (benchmarks/README_diagnose.md, "Cost").
+SCORE_GROUP = 4
 
-    Returns:
-        r, A, B, E, ok (see `score_jacobians`) and one (candidate, grid value) per column.
-    """
-    model, effects0 = fixed_model(base_prob, u)
+
+def _groups(cands):
+    """The solves of the score pass: every candidate without a frequency grid together, then
+    each banked candidate in chunks of SCORE_GROUP neighbouring grid values (the last chunk
+    padded by repeating its last value, so that every chunk of a family has one shape and
+    one compilation). Returns [(candidates, [(column, (candidate, grid value)) or None for a
+    padding column, ...]), ...] with the columns numbered in catalogue order."""
+    plain, banked, col = [], [], 0
+    plain_cols = []
+    for c in cands:
+        if c.is_model_leaf or not c.grid:
+            plain.append(c)
+            plain_cols.append((col, (c, None)))
+            col += 1
+            continue
+        grid = tuple(c.grid)
+        for i in range(0, len(grid), SCORE_GROUP):
+            chunk = grid[i : i + SCORE_GROUP]
+            pad = (chunk[-1],) * (min(SCORE_GROUP, len(grid)) - len(chunk))
+            cols = [(col + j, (c, g)) for j, g in enumerate(chunk)] + [None] * len(pad)
+            banked.append(([dataclasses.replace(c, grid=chunk + pad)], cols))
+            col += len(chunk)
+    groups = ([(plain, plain_cols)] if plain else []) + banked
+    return groups or [([], [])]
+
+
+def _bank_setters(cands, model, effects0):
     effects = list(effects0)
-    setters, col_meta = [], []
+    setters = []
     for c in cands:
         if c.is_model_leaf:
-            off = float(model_leaf(model, c.amplitude.key))
-            setters.append((c.amplitude.key, (), off))
-            col_meta.append((c, None))
+            setters.append((c.amplitude.key, (), float(model_leaf(model, c.amplitude.key))))
         else:
             slot = len(effects)
             eff = c.bank()
             effects.append(eff)
             shape = tuple(jnp.shape(getattr(eff, c.amplitude.key.split(".")[-1])))
             setters.append((c.amplitude.at(slot), shape, c.amplitude.off))
-            for g in c.grid or (None,):
-                col_meta.append((c, g))
-    prob = eqx.tree_at(lambda p: p.base, base_prob, (model, tuple(effects)))
+    return setters, tuple(effects)
+
+
+def score_candidates(cands, base_prob, u, V, W, log=print):
+    """Forward-mode passes over every window at the fitted baseline: the residual and its
+    Jacobians w.r.t. the baseline's fitted leaves (A), the windows' nuisance (B: rates and
+    start-position offsets) and every candidate column (E, each amplitude leaf at its off
+    value), in the solves of `_groups` (r, A, B from the first).
+
+    Returns:
+        r, A, B, E, ok (see `score_jacobians`) and one (candidate, grid value) per column.
+    """
+    model, effects0 = fixed_model(base_prob, u)
+    groups = _groups(cands)
+    n_cols = sum(c is not None for _, cols in groups for c in cols)
+    col_meta = [None] * n_cols
     t0 = time.perf_counter()
-    log(f"score test: {len(col_meta)} columns over {W.n_windows} windows ...")
-    out = score_jacobians(prob, u, V, W, setters)
+    log(f"score test: {n_cols} columns over {W.n_windows} windows in {len(groups)} solves ...")
+    def solve(group):
+        setters, effects = _bank_setters(group, model, effects0)
+        prob = eqx.tree_at(lambda p: p.base, base_prob, (model, effects))
+        return score_jacobians(prob, u, V, W, setters)
+
+    solved = thread_map(solve, [g for g, _ in groups])
+    r = A = B = E = ok = None
+    for (_, cols), (rg, Ag, Bg, Eg, okg) in zip(groups, solved):
+        if r is None:
+            r, A, B, ok = rg, Ag, Bg, np.asarray(okg).copy()
+            E = np.zeros(Eg.shape[:2] + (n_cols,))
+        else:
+            ok &= np.asarray(okg)
+        for j, c in enumerate(cols):
+            if c is not None:
+                E[:, :, c[0]] = Eg[:, :, j]
+                col_meta[c[0]] = c[1]
     log(f"  done in {time.perf_counter() - t0:.0f} s")
-    return (*out, col_meta)
+    return r, A, B, E, ok, col_meta
 
 
 def column_stats(rt, Et, dof, col_meta, alpha):

@@ -10,6 +10,7 @@ from .._optimise import FitFailed
 from .._run import (
     short_name,
 )
+from .._threads import thread_map
 from . import alias as _alias
 from . import effects as _effects
 from .noise_model import whiten
@@ -138,6 +139,41 @@ def rescore(o, cands, W_all, noise, freqs, opts, log):
     return rank_families(cols, cands), Et
 
 
+def refit_all(todo, parts, ctx, base_vals, log) -> dict:
+    """The refits of one step, each (candidate, score column) of `todo` joined to the effects
+    chosen so far (`parts`), run in a thread per core: a refit spends most of its time tracing and
+    compiling its own programs (one Python thread each) while the others' solves run on the
+    host devices. Each refit is independent, so the outcomes are those of running them one
+    after another; their log lines come in `todo` order. Returns name -> `Outcome` (failed
+    refits left out)."""
+    spec = ctx["spec"]
+
+    def one(item):
+        cand, col = item
+        lines = []
+        try:
+            o = refit_joint(
+                [*parts, part_from_column(cand, col)], base_model=ctx["model0"],
+                base_keys=spec.parameters, base_vals=base_vals, spec=spec,
+                prep_like=ctx["prep"], W_train=ctx["W_train"], W_test=ctx["W_test"],
+                ds=ctx["ds"], opts=ctx["opts"], options=ctx["options"], log=lines.append,
+                freqs=ctx["freqs"],
+            )
+        except FitFailed as e:
+            lines.append(f"  {cand.name}: refit failed ({e})")
+            o = None
+        return o, lines
+
+    results = thread_map(one, todo)
+    outcomes = {}
+    for (cand, _), (o, lines) in zip(todo, results):
+        for line in lines:
+            log(line)
+        if o is not None:
+            outcomes[cand.name] = o
+    return outcomes
+
+
 def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
     """Add effects one after another while the held-out runs confirm each (docs/diagnose.md).
 
@@ -160,23 +196,11 @@ def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
             names = ", ".join(e["effect"] for e in effects)
             log(f"step {step + 1}: score test at the model with {names} ...")
             ranked, Et = rescore(prev, left, ctx["W_all"], ctx["noise"], ctx["freqs"], opts, log)
-        outcomes = {}
         base_vals = {k: prev.params[k] for k in spec.parameters} if step else ctx["base_values"]
         picked = refit_order(ranked, Et, opts.top_k)
-        for col in picked + _alias.twins(ranked, Et, picked):
-            cand = _effects.by_name(cands, col["effect"])
-            try:
-                o = refit_joint(
-                    [*parts, part_from_column(cand, col)], base_model=ctx["model0"],
-                    base_keys=spec.parameters, base_vals=base_vals, spec=spec,
-                    prep_like=ctx["prep"], W_train=ctx["W_train"], W_test=ctx["W_test"],
-                    ds=ctx["ds"], opts=opts, options=ctx["options"], log=log,
-                    freqs=ctx["freqs"],
-                )
-            except FitFailed as e:
-                log(f"  {cand.name}: refit failed ({e})")
-                continue
-            outcomes[cand.name] = o
+        todo = [(_effects.by_name(cands, col["effect"]), col)
+                for col in picked + _alias.twins(ranked, Et, picked)]
+        outcomes = refit_all(todo, parts, ctx, base_vals, log)
         ranking = [
             _entry(cands, _effects.by_name(cands, col["effect"]), col, outcomes.get(col["effect"]),
                    prev=prev, before=before, noise_rss=noise_rss, W_test=ctx["W_test"],
