@@ -16,6 +16,7 @@ from ._windows import snapped_samples
 
 DEAD_PTP_M = 1e-9  # a channel whose samples span less than this is constant (dead sensor)
 MIN_WINDOW_SAMPLES = 8
+MIN_CHANNEL_SAMPLES = MIN_WINDOW_SAMPLES  # a channel with fewer fills no window
 MAX_WINDOWS = 5000
 
 
@@ -56,17 +57,32 @@ def check_runs(spec, ds) -> None:
         where = str(r.file) if r.file is not None else _where(ds)
         fs = r.sample_rate_hz
         if not r.frequency_hz < fs / 2:
+            hint = ""
+            if fs <= 5.0 and r.frequency_hz < 1000.0 * fs / 2:
+                # steps of a second or more between samples of a vibration test: t_s was
+                # written in milliseconds (the format wants seconds)
+                hint = (
+                    f"; t_s steps by {1.0 / fs:g} between samples: if it is in milliseconds,"
+                    " divide it by 1000 (t_s is in seconds)"
+                )
             raise InputError(
                 f"run {r.id!r}: frequency_hz = {r.frequency_hz:g} Hz is at or above the Nyquist"
-                f" frequency of its samples ({fs:g} Hz sampling: expected below {fs / 2:g} Hz)",
+                f" frequency of its samples ({fs:g} Hz sampling: expected below {fs / 2:g} Hz)"
+                + hint,
                 where=where,
             )
         for c in ("ram_m", *spec.channels):
             x = r.channel(c)
             x = x[np.isfinite(x)]
-            if x.size == 0:
+            if x.size < MIN_CHANNEL_SAMPLES:
+                got = (
+                    "no samples (every cell empty or NaN)"
+                    if x.size == 0
+                    else f"only {x.size} of {r.n_samples} samples (the rest empty or NaN)"
+                )
                 raise InputError(
-                    f"run {r.id!r}: channel {c} has no samples; it is fitted (fit.channels)",
+                    f"run {r.id!r}: channel {c} has {got}; it is"
+                    f" {'the drive' if c == 'ram_m' else 'fitted (fit.channels)'}",
                     where=where,
                 )
             if float(np.ptp(x)) < DEAD_PTP_M:

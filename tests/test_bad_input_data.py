@@ -184,6 +184,55 @@ def test_only_held_out_runs_is_refused(tiny, ds, tmp_path, capsys):
     _fit(capsys, tiny, ds, tmp_path, "no run is left to fit")
 
 
+def _times(ds, fn):
+    """Rewrite the t_s column of every run through fn(t) -> t."""
+    for p in sorted(ds.glob("*.csv")):
+        t, ch = pj.read_trace_csv(p)
+        head = [s for s in p.read_text().splitlines() if s.startswith("#")]
+        t = fn(t)
+        rows = [",".join([f"{t[i]:.12g}"] + [f"{ch[c][i]:.9g}" for c in ch]) for i in range(len(t))]
+        p.write_text("\n".join([*head, ",".join(["t_s", *ch]), *rows]) + "\n")
+
+
+def test_t_s_in_milliseconds_is_named_as_the_likely_cause(tiny, ds, tmp_path, capsys):
+    """A recorder that writes milliseconds got only 'frequency above the Nyquist frequency'."""
+    _times(ds, lambda t: t * 1000.0)
+    _fit(capsys, tiny, ds, tmp_path, "Nyquist", "milliseconds", "divide it by 1000")
+
+
+def test_a_nyquist_refusal_in_seconds_does_not_blame_milliseconds(tiny, ds, tmp_path, capsys):
+    _manifest(ds, lambda d: d["runs"][1].update(frequency_hz=1.0e6))
+    line = _fit(capsys, tiny, ds, tmp_path, "Nyquist")
+    assert "milliseconds" not in line
+
+
+@pytest.mark.parametrize("sep, what", [(";", "semicolons"), ("\t", "tabs")])
+def test_a_csv_separated_by_semicolons_or_tabs_says_so(tiny, ds, tmp_path, capsys, sep, what):
+    """It was 'not a trace CSV: the header row names none of t_s, ...'."""
+    p = ds / "f06.csv"
+    lines = p.read_text().splitlines()
+    p.write_text("\n".join(s if s.startswith("#") else s.replace(",", sep) for s in lines))
+    _fit(capsys, tiny, ds, tmp_path, "f06.csv", f"separated by {what}", "commas")
+
+
+def test_a_fitted_channel_with_a_single_sample_is_refused_as_such(tiny, ds, tmp_path, capsys):
+    """It was called 'constant (... m throughout): a dead sensor'."""
+    _column(ds, "f04", "frame_m", lambda t, x: np.where(np.arange(x.size) == 3, x, np.nan))
+    line = _fit(capsys, tiny, ds, tmp_path, "run 'f04'", "frame_m has only 1 of", "samples")
+    assert "constant" not in line
+
+
+@pytest.mark.parametrize("test_hz, cause", [([99.0], "names no run"),
+                                            ([4.0, 6.0, 7.0], "names every run")])
+def test_diagnose_test_hz_is_checked_before_any_work(tiny, tmp_path, capsys, test_hz, cause):
+    """A test_hz naming no run of the dataset was refused only after the baseline fit."""
+    doc = dict(tiny["doc"], diagnose={"test_hz": test_hz})
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(yaml.safe_dump(doc))
+    refused(capsys, fit_main, ["diagnose", "--config", cfg, "--quiet", "--out", tmp_path / "o"],
+            "cfg.yaml", "diagnose.test_hz", cause, roots=[tmp_path, tiny["root"]])
+
+
 # --- valid data that were refused ----------------------------------------------------------
 
 

@@ -84,7 +84,30 @@ class DiagnoseInputs:
         only = None if only is None else check_only(only)
         ds = load_dataset(spec.dataset)
         check_dataset(cfg, spec, ds, warn)
+        _check_test_runs(opts, ds, cfg.path)
         return cls(cfg, spec, ds, opts, fitted, only)
+
+
+def _check_test_runs(opts: DiagnoseOptions, ds: Dataset, where: str) -> None:
+    """`diagnose.test_hz` must name runs of this dataset and leave one to train on (the
+    refits are judged on those runs; checked here, before the baseline fit)."""
+    if not opts.test_hz:
+        return
+    freqs = sorted({r.frequency_hz for r in ds.runs})
+    named = [r for r in ds.runs if any(abs(r.frequency_hz - h) < 1e-6 for h in opts.test_hz)]
+    if not named:
+        raise InputError(
+            f"diagnose.test_hz = {list(opts.test_hz)} Hz names no run of the dataset (its runs"
+            f" are at {', '.join(f'{f:g}' for f in freqs)} Hz); name some of those, or leave"
+            " test_hz out (every second held-out run)",
+            where=where,
+        )
+    if len(named) == len(ds.runs):
+        raise InputError(
+            f"diagnose.test_hz = {list(opts.test_hz)} Hz names every run of the dataset; the"
+            " refits need at least one run outside it to train on",
+            where=where,
+        )
 
 
 def diagnose(
