@@ -233,6 +233,17 @@ def test_diagnose_test_hz_is_checked_before_any_work(tiny, tmp_path, capsys, tes
             "cfg.yaml", "diagnose.test_hz", cause, roots=[tmp_path, tiny["root"]])
 
 
+def test_diagnose_of_a_single_run_is_refused_before_any_work(tiny, ds, tmp_path, capsys):
+    """With one run there is nothing to judge the refits on (the split left no test run)."""
+    _manifest(ds, lambda d: d.update(runs=d["runs"][:1]))
+    for p in ds.glob("*.csv"):
+        if p.stem != "f04":
+            p.unlink()
+    refused(capsys, fit_main, ["diagnose", "--config", tiny["config"], "--data", ds, "--quiet",
+                               "--out", tmp_path / "o"],
+            "manifest.yaml", "has 1 run", "needs at least 2", roots=[tmp_path, tiny["root"]])
+
+
 # --- valid data that were refused ----------------------------------------------------------
 
 

@@ -8,15 +8,18 @@ import dataclasses
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from types import SimpleNamespace
 
 from pantojax import Config, Dataset, InputError, load_config, load_dataset
 
 from .._checks import check_dataset
+from .._run import split_runs
 from .._spec import FitSpec, parse_fit_spec
 from . import diagnosis
 from .baseline import fitted_values
 from .effects import NAMES
 from .options import DiagnoseOptions, parse_options
+from .refit import split_test
 from .result import Diagnosis
 
 
@@ -84,29 +87,38 @@ class DiagnoseInputs:
         only = None if only is None else check_only(only)
         ds = load_dataset(spec.dataset)
         check_dataset(cfg, spec, ds, warn)
-        _check_test_runs(opts, ds, cfg.path)
+        _check_test_runs(opts, spec, ds, cfg.path)
         return cls(cfg, spec, ds, opts, fitted, only)
 
 
-def _check_test_runs(opts: DiagnoseOptions, ds: Dataset, where: str) -> None:
-    """`diagnose.test_hz` must name runs of this dataset and leave one to train on (the
-    refits are judged on those runs; checked here, before the baseline fit)."""
-    if not opts.test_hz:
+def _check_test_runs(opts: DiagnoseOptions, spec: FitSpec, ds: Dataset, where: str) -> None:
+    """The refits are judged on runs they were not fitted to (`refit.split_test`): the
+    split must leave runs on both sides (checked here, before the baseline fit)."""
+    freqs = ", ".join(f"{f:g}" for f in sorted({r.frequency_hz for r in ds.runs}))
+    if opts.test_hz:
+        named = [r for r in ds.runs if any(abs(r.frequency_hz - h) < 1e-6 for h in opts.test_hz)]
+        if not named:
+            raise InputError(
+                f"diagnose.test_hz = {list(opts.test_hz)} Hz names no run of the dataset (its"
+                f" runs are at {freqs} Hz); name some of those, or leave test_hz out (every"
+                " second held-out run)",
+                where=where,
+            )
+        if len(named) == len(ds.runs):
+            raise InputError(
+                f"diagnose.test_hz = {list(opts.test_hz)} Hz names every run of the dataset;"
+                " the refits need at least one run outside it to train on",
+                where=where,
+            )
         return
-    freqs = sorted({r.frequency_hz for r in ds.runs})
-    named = [r for r in ds.runs if any(abs(r.frequency_hz - h) < 1e-6 for h in opts.test_hz)]
-    if not named:
+    _, held = split_runs(spec, ds)
+    train, test = split_test(SimpleNamespace(heldout_ids=held), ds, opts)
+    if not test or not train:
         raise InputError(
-            f"diagnose.test_hz = {list(opts.test_hz)} Hz names no run of the dataset (its runs"
-            f" are at {', '.join(f'{f:g}' for f in freqs)} Hz); name some of those, or leave"
-            " test_hz out (every second held-out run)",
-            where=where,
-        )
-    if len(named) == len(ds.runs):
-        raise InputError(
-            f"diagnose.test_hz = {list(opts.test_hz)} Hz names every run of the dataset; the"
-            " refits need at least one run outside it to train on",
-            where=where,
+            f"the diagnosis judges its refits on runs they were not fitted to, and this dataset"
+            f" has {len(ds.runs)} run{'s' if len(ds.runs) != 1 else ''} (at {freqs} Hz); it"
+            " needs at least 2",
+            where=str(ds.root / "manifest.yaml") if ds.root is not None else ds.name,
         )
 
 
