@@ -12,6 +12,7 @@ import numpy as np
 
 from pantojax import RAM_STROKE_M, InputError, height_range, uplift
 
+from ._ram import time_gaps
 from ._windows import snapped_samples
 
 DEAD_PTP_M = 1e-9  # a channel whose samples span less than this is constant (dead sensor)
@@ -162,6 +163,14 @@ def window_notes(spec, ds) -> list[str]:
         )
     for r in ds.runs:
         dt = np.diff(r.t_s)
+        gaps = time_gaps(r.t_s)
+        if gaps.size:
+            k = int(gaps[np.argmax(dt[gaps])])
+            notes.append(
+                f"run {r.id}: {gaps.size} gap(s) in t_s (samples the recorder dropped; the"
+                f" longest {dt[k]:.3g} s from t = {r.t_s[k]:.4g} s); no window spans one"
+            )
+            dt = np.delete(dt, gaps)
         jitter = float(np.max(np.abs(dt - np.median(dt))))
         if jitter > 1e-6 * float(np.median(dt)):
             notes.append(

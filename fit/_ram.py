@@ -32,8 +32,36 @@ import math
 import numpy as np
 
 MODES = ("auto", "periodic", "local", "none")
+# a step of t_s longer than this many times the median step is a gap in the record (samples
+# the recorder dropped), not timestamp jitter
+GAP_STEPS = 2.5
 _LOCAL_ORDER = 3
 _LOCAL_WINDOWS = (5, 7, 9, 11, 15, 21, 29, 41, 57, 81)
+
+
+def time_gaps(t: np.ndarray) -> np.ndarray:
+    """Indices k where t[k + 1] - t[k] is a gap: more than GAP_STEPS median steps."""
+    dt = np.diff(np.asarray(t, dtype=float))
+    if dt.size == 0:
+        return np.zeros(0, dtype=int)
+    return np.flatnonzero(dt > GAP_STEPS * float(np.median(dt)))
+
+
+def _mean_rate(t: np.ndarray) -> float:
+    """Samples per second: (n - 1) / duration, or 1 / the median step where the record has
+    gaps (which would make the former too low)."""
+    if time_gaps(t).size:
+        return 1.0 / float(np.median(np.diff(t)))
+    return (t.size - 1) / (t[-1] - t[0])
+
+
+def _local_smooth_segments(t: np.ndarray, x: np.ndarray, L: int) -> np.ndarray:
+    """`local_smooth` within each stretch of the record between gaps (so that no local fit
+    reaches across samples the recorder dropped); on a record without gaps, exactly it."""
+    cuts = time_gaps(t) + 1
+    if not cuts.size:
+        return local_smooth(x, L)
+    return np.concatenate([local_smooth(seg, L) for seg in np.split(np.asarray(x, float), cuts)])
 
 
 def noise_sigma(x: np.ndarray, order: int = 3) -> float:
@@ -78,7 +106,7 @@ class RamFit:
             coef = lsq(X, x)
             return X @ coef
         if self.method == "local":
-            return local_smooth(x, self.window)
+            return _local_smooth_segments(self.t, x, self.window)
         return x
 
     def at(self, tw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -134,7 +162,13 @@ def _design(t, base_hz, harmonics, span=None, rate=False):
 
 
 def peak_frequency(t, x, hint_hz):
-    """The spectrum's peak within 30 % of `hint_hz` (parabolic interpolation, zero-padded)."""
+    """The spectrum's peak within 30 % of `hint_hz` (parabolic interpolation, zero-padded);
+    a record with gaps is first read onto a uniform grid at its median step (the FFT takes
+    its samples as evenly spaced)."""
+    if time_gaps(t).size:
+        rate = _mean_rate(t)
+        grid = t[0] + np.arange(int((t[-1] - t[0]) * rate) + 1) / rate
+        t, x = grid, np.interp(grid, t, x)
     rate = (t.size - 1) / (t[-1] - t[0])
     y = (x - x.mean()) * np.hanning(x.size)
     n = 8 * x.size
@@ -162,7 +196,7 @@ def refine_frequency(t, x, hint_hz, harmonics=5) -> float:
     spectral resolution either side of the spectrum's peak)."""
     f0 = peak_frequency(t, x, hint_hz)
     span = 1.0 / max(t[-1] - t[0], 1e-6)
-    nyq = 0.45 * (t.size - 1) / (t[-1] - t[0])
+    nyq = 0.45 * _mean_rate(t)
     h = max(1, min(harmonics, int(nyq / f0)))
     a, b = f0 - span, f0 + span
     g = (math.sqrt(5) - 1) / 2
@@ -224,7 +258,7 @@ def fit_ram(t, x, hint_hz: float, *, mode: str = "auto", order: int = 3) -> RamF
         return RamFit("none", t, xs, noise_sigma(x[ok], order) if ok.sum() > 8 else 0.0)
     tt, xx = t[ok], x[ok]
     n = xx.size
-    rate = (n - 1) / (tt[-1] - tt[0])
+    rate = _mean_rate(tt)
     f = refine_frequency(tt, xx, hint_hz)
     sigma = _ram_sigma(t, x, ok, f, rate, order)
     s2 = sigma * sigma
@@ -247,7 +281,7 @@ def fit_ram(t, x, hint_hz: float, *, mode: str = "auto", order: int = 3) -> RamF
         for L in _LOCAL_WINDOWS:
             if L > n // 4:
                 break
-            r = (xi - local_smooth(xi, L))[ok]
+            r = (xi - _local_smooth_segments(t, xi, L))[ok]
             key = ("local", None, L)
             risk[key] = float(r @ r) - n * s2 + 2 * s2 * _local_trace(n, L)
             if best is None or risk[key] < risk[best]:
@@ -259,7 +293,7 @@ def fit_ram(t, x, hint_hz: float, *, mode: str = "auto", order: int = 3) -> RamF
         coef = lsq(X[ok], xx)
         err = sigma * math.sqrt((3 + 2 * k) / n)
         return RamFit("periodic", t, X @ coef, sigma, f, base, k, 0, err, names, coef)
-    xs = local_smooth(np.interp(t, tt, xx), k)
+    xs = _local_smooth_segments(t, np.interp(t, tt, xx), k)
     err = sigma * math.sqrt(_local_trace(n, k) / n)
     return RamFit("local", t, xs, sigma, f, None, 0, k, err, names)
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from pantojax import Dataset, InputError
 
-from ._ram import fit_ram
+from ._ram import fit_ram, time_gaps
 
 _RAM_CACHE: dict = {}
 
@@ -97,6 +97,30 @@ def snapped_samples(length_s: float, rate_hz: float) -> int:
     return max(int(round(length_s * rate_hz)), 1) + 1
 
 
+def clear_start(t, gaps, s, span, earliest, latest):
+    """A window start near s whose window [start, start + span] spans no gap of the record
+    (`gaps`: indices k of the steps t[k] -> t[k + 1] that are gaps): s itself when its
+    window is clear, else the earliest clear start after s up to `latest`, else the latest
+    one before s down to `earliest`; None when no stretch between gaps holds a window."""
+    if not len(gaps):
+        return s
+    lo, hi = t[gaps], t[gaps + 1]
+
+    def hit(a):
+        k = np.flatnonzero((a < hi) & (a + span > lo))
+        return int(k[0]) if k.size else None
+
+    a = s
+    while (k := hit(a)) is not None and a <= latest:
+        a = float(hi[k])  # the first sample after the gap
+    if a <= latest and hit(a) is None:
+        return a
+    a = s
+    while (k := hit(a)) is not None and a >= earliest:
+        a = float(lo[k]) - span  # the window ending on the last sample before the gap
+    return a if a >= earliest and hit(a) is None else None
+
+
 def _start_sample(t, both, s, latest):
     """The first sample at or after s with both positions measured, or else
     the last one before s; None when no sample up to `latest` has both."""
@@ -125,6 +149,9 @@ def cut_windows(
     The length snaps to a whole number of grid steps (`snapped_samples`); each window starts
     on the first sample at or after its nominal start with both positions measured, or on
     the last such sample before it where the run's end (or timestamp jitter) leaves no room.
+    No window spans a gap of the record (`fit._ram.time_gaps`: samples the recorder
+    dropped, where the drive is not known): one that would is moved to the stretch after
+    the gap (or, at the run's end, before it).
 
     Raises:
         InputError: a run too short for its windows, or with no usable start sample.
@@ -155,7 +182,17 @@ def cut_windows(
         starts = np.linspace(t[0] + skip_s, t_end, per_run) if per_run > 1 else [t[0] + skip_s]
         fr, hr = run.channel("frame_m"), run.channel("head_rel_m")
         both = np.isfinite(fr) & np.isfinite(hr)
+        gaps = time_gaps(t)
         for s in starts:
+            s0, s = s, clear_start(t, gaps, s, span, t[0] + skip_s, t_end)
+            if s is None:
+                raise InputError(
+                    f"run {run.id!r}: its record has {len(gaps)} gap(s) in t_s (the first"
+                    f" from t = {t[gaps[0]]:.4g} s to {t[gaps[0] + 1]:.4g} s) and no stretch"
+                    f" between them holds a window of {span:g} s after skip_s = {skip_s:g} s"
+                    f" (near t = {s0:.3g} s); shorten fit.windows.length_s or leave the run out",
+                    where=where,
+                )
             i = _start_sample(t, both, s, t_end + slack)
             if i is None:
                 raise InputError(

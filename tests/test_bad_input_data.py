@@ -265,6 +265,39 @@ def test_a_window_length_off_the_sample_grid_snaps_to_it(tiny, ds):
     assert W.mask.all()
 
 
+def _drop(ds, run, lo, hi):
+    """Remove the samples lo < t < hi of one run (a recorder that dropped them)."""
+    p = ds / f"{run}.csv"
+    lines = p.read_text().splitlines()
+    k = next(i for i, s in enumerate(lines) if s.startswith("t_s"))
+    body = [s for s in lines[k + 1 :] if not lo < float(s.split(",")[0]) < hi]
+    p.write_text("\n".join([*lines[: k + 1], *body]) + "\n")
+
+
+def test_no_window_spans_a_gap_in_the_record(tiny, ds):
+    """A window across dropped samples was driven by the ram interpolated over the gap (on
+    bs129-mini, 1 s dropped from one run took K_h from 8730 to 1580 N/m)."""
+    _drop(ds, "f04", 0.6, 0.9)
+    _, data, W = _windows(tiny, ds, per_run=2)
+    run = data.run("f04")
+    lo, hi = run.t_s[:-1], run.t_s[1:]
+    gap = (hi - lo) > 2.5 * np.median(hi - lo)
+    assert gap.sum() == 1
+    for k in np.flatnonzero(np.asarray(W.run_ids)[W.run] == "f04"):
+        a, b = W.t[k, 0], W.t[k, -1]
+        assert not np.any((a < hi[gap]) & (b > lo[gap])), (a, b)
+    assert W.mask[np.asarray(W.run_ids)[W.run] == "f04"].all()  # every sample recorded
+    notes = window_notes(parse_fit_spec(pj.load_config(str(tiny["config"]))), data)
+    assert any("f04: 1 gap(s) in t_s" in n and "no window spans one" in n for n in notes)
+    assert not any("f04: time stamps jitter" in n for n in notes)
+
+
+def test_a_run_whose_gaps_leave_no_room_for_a_window_is_refused(tiny, ds, tmp_path, capsys):
+    for lo in np.arange(0.45, 2.5, 0.25):
+        _drop(ds, "f06", lo, lo + 0.05)
+    _fit(capsys, tiny, ds, tmp_path, "run 'f06'", "gap(s) in t_s", "no stretch")
+
+
 def test_timestamp_jitter_is_accepted(tiny, ds):
     rng = np.random.default_rng(5)
     for run in ("f04", "f06", "f07"):

@@ -78,3 +78,28 @@ def test_none_mode_and_missing_samples():
     r = fit_ram(t, x, 8.0)
     assert r.method == "periodic" and np.all(np.isfinite(r.smoothed))
     assert np.max(np.abs(r.smoothed[100:110] - _periodic(t)[100:110])) < 1e-6
+
+
+def test_a_record_with_dropped_samples_keeps_its_frequency_and_the_periodic_smoother():
+    """A second of samples missing from a 4.5 s run: the FFT took the samples as evenly
+    spaced, found 6.04 Hz for 8.07 Hz and chose the local smoother, whose linear
+    interpolation across the gap then drove the model."""
+    t = np.arange(1126) / RATE
+    keep = (t < 1.2) | (t > 2.2)
+    t = t[keep]
+    x = _periodic(t)
+    r = fit_ram(t, x + np.random.default_rng(3).normal(0, SIGMA, t.size), 8.0)
+    assert r.method == "periodic"
+    assert abs(r.frequency_hz - 8.07) < 2e-3
+    assert math.sqrt(np.mean((r.smoothed - x) ** 2)) < 0.5 * SIGMA
+
+
+def test_the_local_smoother_does_not_reach_across_a_gap():
+    """Each stretch between gaps is smoothed on its own: a jump across the gap leaves both
+    sides as they are (a cubic on either side is kept exactly)."""
+    from fit._ram import _local_smooth_segments
+
+    t = np.concatenate([np.arange(100), 150 + np.arange(100)]) / RATE
+    x = np.where(t < 0.5, 1e-3 * t**2, 2e-3 - 1e-3 * t)
+    assert np.allclose(_local_smooth_segments(t, x, 21), x, atol=1e-15)
+    assert not np.allclose(local_smooth(x, 21), x, atol=1e-9)
