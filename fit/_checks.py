@@ -19,6 +19,10 @@ DEAD_PTP_M = 1e-9  # a channel whose samples span less than this is constant (de
 MIN_WINDOW_SAMPLES = 8
 MIN_CHANNEL_SAMPLES = MIN_WINDOW_SAMPLES  # a channel with fewer fills no window
 MAX_WINDOWS = 5000
+# samples in one window: every window's solve, Jacobian and residual are held at once, so
+# a recorder's rate of 100 kHz or more (50 000 samples and more in 0.5 s) would run out of
+# memory; 0.5 s at 20 kHz (10 001) fits in about three minutes on a 2-core machine
+MAX_WINDOW_SAMPLES = 20000
 
 
 def _where(ds) -> str:
@@ -135,6 +139,15 @@ def check_windows(spec, ds, cfg_path: str) -> None:
             f" {(MIN_WINDOW_SAMPLES - 1) / rate:.3g} s, or raise fit.windows.rate_hz)",
             where=cfg_path,
         )
+    if n > MAX_WINDOW_SAMPLES:
+        suggest = MAX_WINDOW_SAMPLES / spec.window_s / 2
+        raise InputError(
+            f"fit.windows.length_s = {spec.window_s:g} s holds {n} samples at {key} of"
+            f" {rate:g} Hz; expected at most {MAX_WINDOW_SAMPLES} (set fit.windows.rate_hz"
+            f" lower, e.g. {_round_rate(suggest, 2 * f_max):g} Hz, to read the windows on a"
+            " coarser grid, or shorten the windows)",
+            where=cfg_path,
+        )
     if spec.windows_per_run * len(ds.runs) > MAX_WINDOWS:
         raise InputError(
             f"fit.windows.per_run = {spec.windows_per_run} gives"
@@ -142,6 +155,19 @@ def check_windows(spec, ds, cfg_path: str) -> None:
             f" at most {MAX_WINDOWS} in all",
             where=cfg_path,
         )
+
+
+def _round_rate(at_most: float, above: float) -> float:
+    """A round grid rate (1, 2 or 5 times a power of ten) at most `at_most`, and above
+    `above` where one is."""
+
+    best = None
+    for e in range(0, 7):
+        for m in (1, 2, 5):
+            r = m * 10.0**e
+            if r <= at_most and (best is None or r > best):
+                best = r
+    return best if best is not None and best > above else at_most
 
 
 def check_dataset(cfg, spec, ds, warn) -> None:

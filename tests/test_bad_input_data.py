@@ -349,3 +349,22 @@ def test_webplotdigitizer_import_of_a_foreign_file_echoes_at_most_a_fragment(tmp
         import_webplotdigitizer({"ram_m": str(tmp_path / "ram.csv")}, run_id="r",
                                 frequency_hz=1.0, sample_rate_hz=10.0, scale_m=0.01)
     assert "line 3" in str(e.value) and "s3cr3t" * 3 not in str(e.value)
+
+
+def test_a_window_of_too_many_samples_is_refused_with_a_rate_to_use():
+    """A 200 kHz recorder: windows of 0.5 s would hold 100 001 samples each (every window's
+    solve and Jacobian held at once); the message names fit.windows.rate_hz and a rate."""
+    from types import SimpleNamespace as NS
+
+    from fit._checks import MAX_WINDOW_SAMPLES, check_windows
+
+    run = NS(id="r1", sample_rate_hz=200000.0, frequency_hz=8.0, duration_s=4.0)
+    spec = NS(rate_hz=None, window_s=0.5, skip_s=1.0, windows_per_run=2)
+    with pytest.raises(pj.InputError) as e:
+        check_windows(spec, NS(runs=[run]), "cfg.yaml")
+    msg = str(e.value)
+    assert "100001 samples" in msg and "fit.windows.rate_hz" in msg and "20000 Hz" in msg
+    # and the rate it suggests is accepted
+    check_windows(NS(rate_hz=20000.0, window_s=0.5, skip_s=1.0, windows_per_run=2),
+                  NS(runs=[run]), "cfg.yaml")
+    assert 0.5 * 20000.0 + 1 <= MAX_WINDOW_SAMPLES
