@@ -170,10 +170,51 @@ def _round_rate(at_most: float, above: float) -> float:
     return best if best is not None and best > above else at_most
 
 
+# a stated frequency this far (as a ratio) from the ram spectrum's peak is not the run's
+FREQUENCY_RATIO = 1.25
+
+
+def ram_peak_hz(run) -> float:
+    """The recorded ram's spectral peak, Hz: over the whole band above 2 / duration (slow
+    drift left out), on a uniform grid at the median step, mean and trend removed, Hann
+    taper, zero-padded eightfold."""
+    t, x = run.t_s, run.channel("ram_m")
+    rate = 1.0 / float(np.median(np.diff(t)))
+    grid = t[0] + np.arange(int((t[-1] - t[0]) * rate) + 1) / rate
+    y = np.interp(grid, t, x)
+    y = y - np.polyval(np.polyfit(grid - grid[0], y, 1), grid - grid[0])
+    X = np.abs(np.fft.rfft(y * np.hanning(y.size), 8 * y.size))
+    f = np.fft.rfftfreq(8 * y.size, 1.0 / rate)
+    sel = f >= 2.0 / max(t[-1] - t[0], 1e-12)
+    return float(f[sel][np.argmax(X[sel])]) if sel.any() else float("nan")
+
+
+def check_frequencies(ds, warn) -> None:
+    """A run's stated frequency (frequency_hz, and actual_frequency_hz when given) far from
+    its ram's spectral peak is a warning: the fit and the diagnosis take the stated
+    frequency as the excitation's (the ram's smoothing searches near it, the diagnosis's
+    harmonics are of it, the split is by frequency_hz), so a typo or a mislabelled run
+    would silently mislead them. A chirp or multi-sine run may warn too; then the stated
+    frequency is what the run was labelled with, and the warning says what its ram shows."""
+    for r in ds.runs:
+        peak = ram_peak_hz(r)
+        if not np.isfinite(peak) or peak <= 0:
+            continue
+        for key, f in (("frequency_hz", r.frequency_hz),
+                       ("actual_frequency_hz", r.actual_frequency_hz)):
+            if f is not None and not 1 / FREQUENCY_RATIO < peak / f < FREQUENCY_RATIO:
+                warn(
+                    f"warning: run {r.id!r}: its ram's spectrum peaks at {peak:.4g} Hz, far"
+                    f" from its {key} = {f:g} Hz in the manifest; the fit takes the stated"
+                    " frequency as the excitation's: check the manifest"
+                )
+
+
 def check_dataset(cfg, spec, ds, warn) -> None:
     """Every plausibility check of a dataset for this fit; warnings go to `warn`."""
     check_height(cfg, ds, warn)
     check_runs(spec, ds)
+    check_frequencies(ds, warn)
     check_windows(spec, ds, cfg.path)
 
 

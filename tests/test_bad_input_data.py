@@ -368,3 +368,20 @@ def test_a_window_of_too_many_samples_is_refused_with_a_rate_to_use():
     check_windows(NS(rate_hz=20000.0, window_s=0.5, skip_s=1.0, windows_per_run=2),
                   NS(runs=[run]), "cfg.yaml")
     assert 0.5 * 20000.0 + 1 <= MAX_WINDOW_SAMPLES
+
+
+def test_a_stated_frequency_far_from_the_rams_is_a_warning(tiny, ds):
+    """actual_frequency_hz 61.33 for 6.133 (a typo) sent the ram's smoothing to a local
+    fit at 46 Hz and the diagnosis's harmonics to 61 Hz, silently."""
+    from fit._checks import check_frequencies
+
+    warnings = []
+    check_frequencies(pj.load_dataset(ds), warnings.append)
+    assert warnings == []
+    _manifest(ds, lambda d: d["runs"][1].update(actual_frequency_hz=61.0))
+    _manifest(ds, lambda d: d["runs"][2].update(frequency_hz=3.5))
+    check_frequencies(pj.load_dataset(ds), warnings.append)
+    assert len(warnings) == 2, warnings
+    assert "run 'f06'" in warnings[0] and "actual_frequency_hz = 61 Hz" in warnings[0]
+    assert "run 'f07'" in warnings[1] and "frequency_hz = 3.5 Hz" in warnings[1]
+    assert all("spectrum peaks at" in w for w in warnings)
