@@ -385,3 +385,23 @@ def test_a_stated_frequency_far_from_the_rams_is_a_warning(tiny, ds):
     assert "run 'f06'" in warnings[0] and "actual_frequency_hz = 61 Hz" in warnings[0]
     assert "run 'f07'" in warnings[1] and "frequency_hz = 3.5 Hz" in warnings[1]
     assert all("spectrum peaks at" in w for w in warnings)
+
+
+@pytest.mark.parametrize(
+    "header, causes",
+    [
+        ("T_S,RAM_M,HEAD_REL_M,FRAME_M", ("other letter case or with units", "exactly as t_s")),
+        ("t_s [s],ram_m [m],head_rel_m [m],frame_m [m]", ("with units", "exactly as t_s")),
+        ("t_s,ram_m,head_rel_m,frame_m,", ("column 5 of the header has no name",
+                                           "ends with a comma")),
+    ],
+)
+def test_a_header_almost_right_says_what_is_wrong(tiny, ds, tmp_path, capsys, header, causes):
+    """Upper-case names or names with units were 'not a trace CSV: the header row names
+    none of ...'."""
+    p = ds / "f06.csv"
+    lines = p.read_text().splitlines()
+    k = next(i for i, s in enumerate(lines) if s.startswith("t_s"))
+    lines[k] = header
+    p.write_text("\n".join(lines) + "\n")
+    _fit(capsys, tiny, ds, tmp_path, "f06.csv", *causes)

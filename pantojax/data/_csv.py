@@ -74,6 +74,14 @@ def read_trace_csv(path: str | os.PathLike) -> tuple[np.ndarray, dict[str, np.nd
                     " commas (and writes decimals with a point)",
                     where=f"{where}: line {header_line}",
                 )
+        loose = {_loose_name(n) for n in names}
+        if {"t_s", *REQUIRED_CHANNELS} <= loose:
+            raise InputError(
+                "the header names the columns only in other letter case or with units;"
+                f" write them exactly as {', '.join(('t_s',) + REQUIRED_CHANNELS)} (the"
+                " units are fixed: seconds and metres)",
+                where=f"{where}: line {header_line}",
+            )
         # not a trace at all: say so without echoing what the file holds
         raise InputError(
             "not a trace CSV: the header row names none of"
@@ -82,8 +90,10 @@ def read_trace_csv(path: str | os.PathLike) -> tuple[np.ndarray, dict[str, np.nd
         )
     for j, name in enumerate(names):
         if not name:
+            trailing = " (the header ends with a comma)" if j == len(names) - 1 else ""
             raise InputError(
-                f"column {j + 1} of the header has no name", where=f"{where}: line {header_line}"
+                f"column {j + 1} of the header has no name{trailing}",
+                where=f"{where}: line {header_line}",
             )
         if name in names[:j]:
             raise InputError(
@@ -193,6 +203,13 @@ def _excerpt(text: str, n: int = 20) -> str:
     error never prints more than a fragment of a file that may not be a trace at all."""
     text = text.strip()
     return repr(text) if len(text) <= n else repr(text[:n]) + "..."
+
+
+def _loose_name(name: str) -> str:
+    """A column name lower-cased, with a trailing unit ('t_s [s]', 'ram_m (m)') cut off."""
+    for mark in ("[", "("):
+        name = name.split(mark)[0]
+    return name.strip().lower()
 
 
 def _clean_name(cell: str) -> str:
