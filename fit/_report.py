@@ -123,7 +123,9 @@ def _run_figures(outdir: Path, ds, wset, evn, roles) -> list[str]:
                 ax.plot(t, wset.target[k, ci] * 1e3, "k-", lw=1, label="data")
                 ax.plot(t, evn.model[c][k] * 1e3, "r--", lw=1, label="model")
             ax.set_ylabel({"head_rel_m": "head rel. (mm)", "frame_m": "frame (mm)"}[c])
-        axs[1].legend(loc="upper right", fontsize=8)
+        # the legend on the first channel fitted (fit.channels may leave head_rel_m out)
+        first = 1 if "head_rel_m" in wset.channels else 2
+        axs[first].legend(loc="upper right", fontsize=8)
         axs[2].set_xlabel(f"time from {wset.t[k][0]:.2f} s (s)")
         run = ds.run(rid)
         fig.suptitle(f"{rid}: {run.frequency_hz:g} Hz ({roles[rid]}) - data vs model")

@@ -203,3 +203,23 @@ def test_windows_never_make_up_samples_across_a_gap():
     full = np.sin(2 * np.pi * 10.0 * t)
     v, m = _on_grid(t, full, t + 1e-13)
     assert m.all() and np.allclose(v, full, atol=1e-9)
+
+
+def test_run_figures_of_a_frame_only_fit_raise_no_warning(tmp_path):
+    """fit.channels: [frame_m] put the legend on the empty head_rel_m panel (matplotlib's
+    'No artists with labels found' UserWarning on stderr)."""
+    import warnings
+    from types import SimpleNamespace as NS
+
+    from fit._report import _run_figures
+
+    t = np.linspace(0.0, 0.5, 51)
+    wset = NS(run_ids=("r1",), run=np.array([0]), t=t[None], ram=np.sin(t)[None] * 1e-3,
+              channels=("frame_m",), target=np.cos(t)[None, None] * 1e-3)
+    evn = NS(model={"frame_m": np.cos(t)[None] * 1e-3})
+    ds = NS(run=lambda rid: NS(frequency_hz=6.0))
+    (tmp_path / "runs").mkdir()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        files = _run_figures(tmp_path, ds, wset, evn, {"r1": "fit"})
+    assert files == ["runs/r1.png"] and (tmp_path / "runs" / "r1.png").is_file()
