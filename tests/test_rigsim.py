@@ -151,3 +151,50 @@ def test_recorder_artefacts():
     assert y.shape == (2, x.shape[1] // step) and np.all(np.isfinite(y))
     q = 2 * _record.FULL_SCALE_M / 2**10
     np.testing.assert_allclose(y / q, np.round(y / q), atol=1e-9)  # on the converter's steps
+
+
+@pytest.mark.parametrize(
+    "argv, cause",
+    [
+        (["--rate-hz", "300"], "--rate-hz must divide 2000"),
+        (["--frequencies", "3", "200"], "--frequencies must lie in (0, 125) Hz"),
+        (["--frequencies", "3", "6", "--test-hz", "3", "6"], "--test-hz must name some"),
+        (["--amplitude-m", "0.2"], "--amplitude-m must lie in"),
+    ],
+)
+def test_variant_options_are_checked_before_any_work(tmp_path, capsys, argv, cause):
+    from benchmarks.rigsim.__main__ import main
+
+    rc = main(["--write-case", "null-0-ram5um", "--out", str(tmp_path / "d"), *argv])
+    assert rc == 2
+    assert cause in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()
+
+
+@pytest.mark.slow
+def test_a_variant_is_recorded_as_asked_and_its_rebuild_command_says_so(tmp_path):
+    """Height, amplitude, rate, duration and frequencies other than the benchmark's."""
+    import yaml
+
+    from benchmarks.rigsim import _make
+    from benchmarks.rigsim.__main__ import main
+
+    saved = {k: getattr(_make, k) for k in ("AMPLITUDE_M", "RATE_HZ", "DURATION_S", "FREQS",
+                                           "TEST_HZ")}  # fmt: skip
+    try:
+        out = tmp_path / "d"
+        assert main(["--write-case", "null-0-ram5um", "--out", str(out), "--height", "2.4",
+                     "--amplitude-m", "0.004", "--rate-hz", "500", "--duration-s", "1.6",
+                     "--frequencies", "4", "9"]) == 0  # fmt: skip
+    finally:
+        for k, v in saved.items():
+            setattr(_make, k, v)
+    man = yaml.safe_load((out / "manifest.yaml").read_text())
+    assert man["operating_height_m"] == 2.4
+    assert [r["frequency_hz"] for r in man["runs"]] == [4.0, 9.0]
+    assert all(r["amplitude_m"] == 0.004 for r in man["runs"])
+    assert "--height 2.4 --amplitude-m 0.004 --rate-hz 500" in man["provenance"]
+    t = np.loadtxt(out / "r0.csv", delimiter=",", comments="#", skiprows=2, usecols=0)
+    assert t[1] - t[0] == pytest.approx(1 / 500) and t[-1] == pytest.approx(1.6)
+    cfg = yaml.safe_load((out / "diagnose.yaml").read_text())
+    assert cfg["diagnose"]["test_hz"] == [9.0]

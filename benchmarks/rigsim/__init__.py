@@ -19,6 +19,11 @@ constants K_h, BRKWY, K_hstf, w, the PRETEN calibration target).
 
     python -m benchmarks.rigsim --list
     python -m benchmarks.rigsim --write-case link_mode-3 --out DIR [--seed-offset N]
+    python -m benchmarks.rigsim --write-case null-h1.3 --out DIR --amplitude-m 0.01 \
+        --rate-hz 500 [--height M] [--duration-s S] [--frequencies HZ ...] [--test-hz HZ ...]
+
+The variant options record a case unlike the benchmark's own (other amplitudes, rates,
+run lengths, run frequencies, heights); the provenance's rebuild command repeats them.
 """
 
 from ._cases import cases, expected

@@ -245,6 +245,7 @@ def write_cases(cases, root, cfg=None, folders=None):
                 "benchmarks/rigsim (independent numpy rig simulator, not pantojax),"
                 f" case {c['name']}, seed {c['seed']}; rebuild: python -m benchmarks.rigsim"
                 f" --write-case {c['name']} --seed-offset {c['seed'] - c.get('seed0', c['seed'])}"
+                + c.get("variant", "")
             ),
             height=float(c.get("height", cfg["operating"]["height"])),
             runs=runs,
