@@ -405,3 +405,12 @@ def test_a_header_almost_right_says_what_is_wrong(tiny, ds, tmp_path, capsys, he
     lines[k] = header
     p.write_text("\n".join(lines) + "\n")
     _fit(capsys, tiny, ds, tmp_path, "f06.csv", *causes)
+
+
+def test_a_diagnosis_burn_in_too_long_for_the_runs_is_refused_naming_it(tiny, tmp_path, capsys):
+    """It was refused as 'too short for windows ... (fit.windows)', not naming burn_in_s."""
+    doc = dict(tiny["doc"], diagnose={"burn_in_s": 1.8})
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(yaml.safe_dump(doc))
+    refused(capsys, fit_main, ["diagnose", "--config", cfg, "--quiet", "--out", tmp_path / "o"],
+            "cfg.yaml", "diagnose.burn_in_s", "too short", roots=[tmp_path, tiny["root"]])

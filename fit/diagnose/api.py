@@ -88,7 +88,25 @@ class DiagnoseInputs:
         ds = load_dataset(spec.dataset)
         check_dataset(cfg, spec, ds, warn)
         _check_test_runs(opts, spec, ds, cfg.path)
+        _check_burn_in(opts, spec, ds, cfg.path)
         return cls(cfg, spec, ds, opts, fitted, only)
+
+
+def _check_burn_in(opts: DiagnoseOptions, spec: FitSpec, ds: Dataset, where: str) -> None:
+    """Every diagnosis window is `diagnose.burn_in_s` longer than the fit's: it must still
+    fit in the shortest run after `fit.windows.skip_s`."""
+    if not opts.burn_in_s:
+        return
+    shortest = min(ds.runs, key=lambda r: r.duration_s)
+    need = spec.skip_s + spec.window_s + opts.burn_in_s
+    if need > shortest.duration_s:
+        raise InputError(
+            f"run {shortest.id!r} ({shortest.duration_s:.3g} s long) is too short for the"
+            f" diagnosis's windows: fit.windows.skip_s + length_s + diagnose.burn_in_s ="
+            f" {spec.skip_s:g} + {spec.window_s:g} + {opts.burn_in_s:g} s; expected at most"
+            f" {shortest.duration_s:.3g} s",
+            where=where,
+        )
 
 
 def _check_test_runs(opts: DiagnoseOptions, spec: FitSpec, ds: Dataset, where: str) -> None:
