@@ -12,11 +12,17 @@ import numpy as np
 
 from pantojax import RAM_STROKE_M, InputError, height_range, uplift
 
+from ._ram import time_gaps
 from ._windows import snapped_samples
 
 DEAD_PTP_M = 1e-9  # a channel whose samples span less than this is constant (dead sensor)
 MIN_WINDOW_SAMPLES = 8
+MIN_CHANNEL_SAMPLES = MIN_WINDOW_SAMPLES  # a channel with fewer fills no window
 MAX_WINDOWS = 5000
+# samples in one window: every window's solve, Jacobian and residual are held at once, so
+# a recorder's rate of 100 kHz or more (50 000 samples and more in 0.5 s) would run out of
+# memory; 0.5 s at 20 kHz (10 001) fits in about three minutes on a 2-core machine
+MAX_WINDOW_SAMPLES = 20000
 
 
 def _where(ds) -> str:
@@ -56,17 +62,32 @@ def check_runs(spec, ds) -> None:
         where = str(r.file) if r.file is not None else _where(ds)
         fs = r.sample_rate_hz
         if not r.frequency_hz < fs / 2:
+            hint = ""
+            if fs <= 5.0 and r.frequency_hz < 1000.0 * fs / 2:
+                # steps of a second or more between samples of a vibration test: t_s was
+                # written in milliseconds (the format wants seconds)
+                hint = (
+                    f"; t_s steps by {1.0 / fs:g} between samples: if it is in milliseconds,"
+                    " divide it by 1000 (t_s is in seconds)"
+                )
             raise InputError(
                 f"run {r.id!r}: frequency_hz = {r.frequency_hz:g} Hz is at or above the Nyquist"
-                f" frequency of its samples ({fs:g} Hz sampling: expected below {fs / 2:g} Hz)",
+                f" frequency of its samples ({fs:g} Hz sampling: expected below {fs / 2:g} Hz)"
+                + hint,
                 where=where,
             )
         for c in ("ram_m", *spec.channels):
             x = r.channel(c)
             x = x[np.isfinite(x)]
-            if x.size == 0:
+            if x.size < MIN_CHANNEL_SAMPLES:
+                got = (
+                    "no samples (every cell empty or NaN)"
+                    if x.size == 0
+                    else f"only {x.size} of {r.n_samples} samples (the rest empty or NaN)"
+                )
                 raise InputError(
-                    f"run {r.id!r}: channel {c} has no samples; it is fitted (fit.channels)",
+                    f"run {r.id!r}: channel {c} has {got}; it is"
+                    f" {'the drive' if c == 'ram_m' else 'fitted (fit.channels)'}",
                     where=where,
                 )
             if float(np.ptp(x)) < DEAD_PTP_M:
@@ -118,6 +139,15 @@ def check_windows(spec, ds, cfg_path: str) -> None:
             f" {(MIN_WINDOW_SAMPLES - 1) / rate:.3g} s, or raise fit.windows.rate_hz)",
             where=cfg_path,
         )
+    if n > MAX_WINDOW_SAMPLES:
+        suggest = MAX_WINDOW_SAMPLES / spec.window_s / 2
+        raise InputError(
+            f"fit.windows.length_s = {spec.window_s:g} s holds {n} samples at {key} of"
+            f" {rate:g} Hz; expected at most {MAX_WINDOW_SAMPLES} (set fit.windows.rate_hz"
+            f" lower, e.g. {_round_rate(suggest, 2 * f_max):g} Hz, to read the windows on a"
+            " coarser grid, or shorten the windows)",
+            where=cfg_path,
+        )
     if spec.windows_per_run * len(ds.runs) > MAX_WINDOWS:
         raise InputError(
             f"fit.windows.per_run = {spec.windows_per_run} gives"
@@ -127,10 +157,64 @@ def check_windows(spec, ds, cfg_path: str) -> None:
         )
 
 
+def _round_rate(at_most: float, above: float) -> float:
+    """A round grid rate (1, 2 or 5 times a power of ten) at most `at_most`, and above
+    `above` where one is."""
+
+    best = None
+    for e in range(0, 7):
+        for m in (1, 2, 5):
+            r = m * 10.0**e
+            if r <= at_most and (best is None or r > best):
+                best = r
+    return best if best is not None and best > above else at_most
+
+
+# a stated frequency this far (as a ratio) from the ram spectrum's peak is not the run's
+FREQUENCY_RATIO = 1.25
+
+
+def ram_peak_hz(run) -> float:
+    """The recorded ram's spectral peak, Hz: over the whole band above 2 / duration (slow
+    drift left out), on a uniform grid at the median step, mean and trend removed, Hann
+    taper, zero-padded eightfold."""
+    t, x = run.t_s, run.channel("ram_m")
+    rate = 1.0 / float(np.median(np.diff(t)))
+    grid = t[0] + np.arange(int((t[-1] - t[0]) * rate) + 1) / rate
+    y = np.interp(grid, t, x)
+    y = y - np.polyval(np.polyfit(grid - grid[0], y, 1), grid - grid[0])
+    X = np.abs(np.fft.rfft(y * np.hanning(y.size), 8 * y.size))
+    f = np.fft.rfftfreq(8 * y.size, 1.0 / rate)
+    sel = f >= 2.0 / max(t[-1] - t[0], 1e-12)
+    return float(f[sel][np.argmax(X[sel])]) if sel.any() else float("nan")
+
+
+def check_frequencies(ds, warn) -> None:
+    """A run's stated frequency (frequency_hz, and actual_frequency_hz when given) far from
+    its ram's spectral peak is a warning: the fit and the diagnosis take the stated
+    frequency as the excitation's (the ram's smoothing searches near it, the diagnosis's
+    harmonics are of it, the split is by frequency_hz), so a typo or a mislabelled run
+    would silently mislead them. A chirp or multi-sine run may warn too; then the stated
+    frequency is what the run was labelled with, and the warning says what its ram shows."""
+    for r in ds.runs:
+        peak = ram_peak_hz(r)
+        if not np.isfinite(peak) or peak <= 0:
+            continue
+        for key, f in (("frequency_hz", r.frequency_hz),
+                       ("actual_frequency_hz", r.actual_frequency_hz)):
+            if f is not None and not 1 / FREQUENCY_RATIO < peak / f < FREQUENCY_RATIO:
+                warn(
+                    f"warning: run {r.id!r}: its ram's spectrum peaks at {peak:.4g} Hz, far"
+                    f" from its {key} = {f:g} Hz in the manifest; the fit takes the stated"
+                    " frequency as the excitation's: check the manifest"
+                )
+
+
 def check_dataset(cfg, spec, ds, warn) -> None:
     """Every plausibility check of a dataset for this fit; warnings go to `warn`."""
     check_height(cfg, ds, warn)
     check_runs(spec, ds)
+    check_frequencies(ds, warn)
     check_windows(spec, ds, cfg.path)
 
 
@@ -146,6 +230,14 @@ def window_notes(spec, ds) -> list[str]:
         )
     for r in ds.runs:
         dt = np.diff(r.t_s)
+        gaps = time_gaps(r.t_s)
+        if gaps.size:
+            k = int(gaps[np.argmax(dt[gaps])])
+            notes.append(
+                f"run {r.id}: {gaps.size} gap(s) in t_s (samples the recorder dropped; the"
+                f" longest {dt[k]:.3g} s from t = {r.t_s[k]:.4g} s); no window spans one"
+            )
+            dt = np.delete(dt, gaps)
         jitter = float(np.max(np.abs(dt - np.median(dt))))
         if jitter > 1e-6 * float(np.median(dt)):
             notes.append(

@@ -184,6 +184,66 @@ def test_only_held_out_runs_is_refused(tiny, ds, tmp_path, capsys):
     _fit(capsys, tiny, ds, tmp_path, "no run is left to fit")
 
 
+def _times(ds, fn):
+    """Rewrite the t_s column of every run through fn(t) -> t."""
+    for p in sorted(ds.glob("*.csv")):
+        t, ch = pj.read_trace_csv(p)
+        head = [s for s in p.read_text().splitlines() if s.startswith("#")]
+        t = fn(t)
+        rows = [",".join([f"{t[i]:.12g}"] + [f"{ch[c][i]:.9g}" for c in ch]) for i in range(len(t))]
+        p.write_text("\n".join([*head, ",".join(["t_s", *ch]), *rows]) + "\n")
+
+
+def test_t_s_in_milliseconds_is_named_as_the_likely_cause(tiny, ds, tmp_path, capsys):
+    """A recorder that writes milliseconds got only 'frequency above the Nyquist frequency'."""
+    _times(ds, lambda t: t * 1000.0)
+    _fit(capsys, tiny, ds, tmp_path, "Nyquist", "milliseconds", "divide it by 1000")
+
+
+def test_a_nyquist_refusal_in_seconds_does_not_blame_milliseconds(tiny, ds, tmp_path, capsys):
+    _manifest(ds, lambda d: d["runs"][1].update(frequency_hz=1.0e6))
+    line = _fit(capsys, tiny, ds, tmp_path, "Nyquist")
+    assert "milliseconds" not in line
+
+
+@pytest.mark.parametrize("sep, what", [(";", "semicolons"), ("\t", "tabs")])
+def test_a_csv_separated_by_semicolons_or_tabs_says_so(tiny, ds, tmp_path, capsys, sep, what):
+    """It was 'not a trace CSV: the header row names none of t_s, ...'."""
+    p = ds / "f06.csv"
+    lines = p.read_text().splitlines()
+    p.write_text("\n".join(s if s.startswith("#") else s.replace(",", sep) for s in lines))
+    _fit(capsys, tiny, ds, tmp_path, "f06.csv", f"separated by {what}", "commas")
+
+
+def test_a_fitted_channel_with_a_single_sample_is_refused_as_such(tiny, ds, tmp_path, capsys):
+    """It was called 'constant (... m throughout): a dead sensor'."""
+    _column(ds, "f04", "frame_m", lambda t, x: np.where(np.arange(x.size) == 3, x, np.nan))
+    line = _fit(capsys, tiny, ds, tmp_path, "run 'f04'", "frame_m has only 1 of", "samples")
+    assert "constant" not in line
+
+
+@pytest.mark.parametrize("test_hz, cause", [([99.0], "names no run"),
+                                            ([4.0, 6.0, 7.0], "names every run")])
+def test_diagnose_test_hz_is_checked_before_any_work(tiny, tmp_path, capsys, test_hz, cause):
+    """A test_hz naming no run of the dataset was refused only after the baseline fit."""
+    doc = dict(tiny["doc"], diagnose={"test_hz": test_hz})
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(yaml.safe_dump(doc))
+    refused(capsys, fit_main, ["diagnose", "--config", cfg, "--quiet", "--out", tmp_path / "o"],
+            "cfg.yaml", "diagnose.test_hz", cause, roots=[tmp_path, tiny["root"]])
+
+
+def test_diagnose_of_a_single_run_is_refused_before_any_work(tiny, ds, tmp_path, capsys):
+    """With one run there is nothing to judge the refits on (the split left no test run)."""
+    _manifest(ds, lambda d: d.update(runs=d["runs"][:1]))
+    for p in ds.glob("*.csv"):
+        if p.stem != "f04":
+            p.unlink()
+    refused(capsys, fit_main, ["diagnose", "--config", tiny["config"], "--data", ds, "--quiet",
+                               "--out", tmp_path / "o"],
+            "manifest.yaml", "has 1 run", "needs at least 2", roots=[tmp_path, tiny["root"]])
+
+
 # --- valid data that were refused ----------------------------------------------------------
 
 
@@ -203,6 +263,39 @@ def test_a_window_length_off_the_sample_grid_snaps_to_it(tiny, ds):
         run = data.run(W.run_ids[W.run[k]])
         assert run.t_s[0] <= W.t[k, 0] and W.t[k, -1] <= run.t_s[-1] + 1e-12
     assert W.mask.all()
+
+
+def _drop(ds, run, lo, hi):
+    """Remove the samples lo < t < hi of one run (a recorder that dropped them)."""
+    p = ds / f"{run}.csv"
+    lines = p.read_text().splitlines()
+    k = next(i for i, s in enumerate(lines) if s.startswith("t_s"))
+    body = [s for s in lines[k + 1 :] if not lo < float(s.split(",")[0]) < hi]
+    p.write_text("\n".join([*lines[: k + 1], *body]) + "\n")
+
+
+def test_no_window_spans_a_gap_in_the_record(tiny, ds):
+    """A window across dropped samples was driven by the ram interpolated over the gap (on
+    bs129-mini, 1 s dropped from one run took K_h from 8730 to 1580 N/m)."""
+    _drop(ds, "f04", 0.6, 0.9)
+    _, data, W = _windows(tiny, ds, per_run=2)
+    run = data.run("f04")
+    lo, hi = run.t_s[:-1], run.t_s[1:]
+    gap = (hi - lo) > 2.5 * np.median(hi - lo)
+    assert gap.sum() == 1
+    for k in np.flatnonzero(np.asarray(W.run_ids)[W.run] == "f04"):
+        a, b = W.t[k, 0], W.t[k, -1]
+        assert not np.any((a < hi[gap]) & (b > lo[gap])), (a, b)
+    assert W.mask[np.asarray(W.run_ids)[W.run] == "f04"].all()  # every sample recorded
+    notes = window_notes(parse_fit_spec(pj.load_config(str(tiny["config"]))), data)
+    assert any("f04: 1 gap(s) in t_s" in n and "no window spans one" in n for n in notes)
+    assert not any("f04: time stamps jitter" in n for n in notes)
+
+
+def test_a_run_whose_gaps_leave_no_room_for_a_window_is_refused(tiny, ds, tmp_path, capsys):
+    for lo in np.arange(0.45, 2.5, 0.25):
+        _drop(ds, "f06", lo, lo + 0.05)
+    _fit(capsys, tiny, ds, tmp_path, "run 'f06'", "gap(s) in t_s", "no stretch")
 
 
 def test_timestamp_jitter_is_accepted(tiny, ds):
@@ -256,3 +349,68 @@ def test_webplotdigitizer_import_of_a_foreign_file_echoes_at_most_a_fragment(tmp
         import_webplotdigitizer({"ram_m": str(tmp_path / "ram.csv")}, run_id="r",
                                 frequency_hz=1.0, sample_rate_hz=10.0, scale_m=0.01)
     assert "line 3" in str(e.value) and "s3cr3t" * 3 not in str(e.value)
+
+
+def test_a_window_of_too_many_samples_is_refused_with_a_rate_to_use():
+    """A 200 kHz recorder: windows of 0.5 s would hold 100 001 samples each (every window's
+    solve and Jacobian held at once); the message names fit.windows.rate_hz and a rate."""
+    from types import SimpleNamespace as NS
+
+    from fit._checks import MAX_WINDOW_SAMPLES, check_windows
+
+    run = NS(id="r1", sample_rate_hz=200000.0, frequency_hz=8.0, duration_s=4.0)
+    spec = NS(rate_hz=None, window_s=0.5, skip_s=1.0, windows_per_run=2)
+    with pytest.raises(pj.InputError) as e:
+        check_windows(spec, NS(runs=[run]), "cfg.yaml")
+    msg = str(e.value)
+    assert "100001 samples" in msg and "fit.windows.rate_hz" in msg and "20000 Hz" in msg
+    # and the rate it suggests is accepted
+    check_windows(NS(rate_hz=20000.0, window_s=0.5, skip_s=1.0, windows_per_run=2),
+                  NS(runs=[run]), "cfg.yaml")
+    assert 0.5 * 20000.0 + 1 <= MAX_WINDOW_SAMPLES
+
+
+def test_a_stated_frequency_far_from_the_rams_is_a_warning(tiny, ds):
+    """actual_frequency_hz 61.33 for 6.133 (a typo) sent the ram's smoothing to a local
+    fit at 46 Hz and the diagnosis's harmonics to 61 Hz, silently."""
+    from fit._checks import check_frequencies
+
+    warnings = []
+    check_frequencies(pj.load_dataset(ds), warnings.append)
+    assert warnings == []
+    _manifest(ds, lambda d: d["runs"][1].update(actual_frequency_hz=61.0))
+    _manifest(ds, lambda d: d["runs"][2].update(frequency_hz=3.5))
+    check_frequencies(pj.load_dataset(ds), warnings.append)
+    assert len(warnings) == 2, warnings
+    assert "run 'f06'" in warnings[0] and "actual_frequency_hz = 61 Hz" in warnings[0]
+    assert "run 'f07'" in warnings[1] and "frequency_hz = 3.5 Hz" in warnings[1]
+    assert all("spectrum peaks at" in w for w in warnings)
+
+
+@pytest.mark.parametrize(
+    "header, causes",
+    [
+        ("T_S,RAM_M,HEAD_REL_M,FRAME_M", ("other letter case or with units", "exactly as t_s")),
+        ("t_s [s],ram_m [m],head_rel_m [m],frame_m [m]", ("with units", "exactly as t_s")),
+        ("t_s,ram_m,head_rel_m,frame_m,", ("column 5 of the header has no name",
+                                           "ends with a comma")),
+    ],
+)
+def test_a_header_almost_right_says_what_is_wrong(tiny, ds, tmp_path, capsys, header, causes):
+    """Upper-case names or names with units were 'not a trace CSV: the header row names
+    none of ...'."""
+    p = ds / "f06.csv"
+    lines = p.read_text().splitlines()
+    k = next(i for i, s in enumerate(lines) if s.startswith("t_s"))
+    lines[k] = header
+    p.write_text("\n".join(lines) + "\n")
+    _fit(capsys, tiny, ds, tmp_path, "f06.csv", *causes)
+
+
+def test_a_diagnosis_burn_in_too_long_for_the_runs_is_refused_naming_it(tiny, tmp_path, capsys):
+    """It was refused as 'too short for windows ... (fit.windows)', not naming burn_in_s."""
+    doc = dict(tiny["doc"], diagnose={"burn_in_s": 1.8})
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(yaml.safe_dump(doc))
+    refused(capsys, fit_main, ["diagnose", "--config", cfg, "--quiet", "--out", tmp_path / "o"],
+            "cfg.yaml", "diagnose.burn_in_s", "too short", roots=[tmp_path, tiny["root"]])

@@ -8,15 +8,18 @@ import dataclasses
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from types import SimpleNamespace
 
 from pantojax import Config, Dataset, InputError, load_config, load_dataset
 
 from .._checks import check_dataset
+from .._run import split_runs
 from .._spec import FitSpec, parse_fit_spec
 from . import diagnosis
 from .baseline import fitted_values
 from .effects import NAMES
 from .options import DiagnoseOptions, parse_options
+from .refit import split_test
 from .result import Diagnosis
 
 
@@ -84,7 +87,57 @@ class DiagnoseInputs:
         only = None if only is None else check_only(only)
         ds = load_dataset(spec.dataset)
         check_dataset(cfg, spec, ds, warn)
+        _check_test_runs(opts, spec, ds, cfg.path)
+        _check_burn_in(opts, spec, ds, cfg.path)
         return cls(cfg, spec, ds, opts, fitted, only)
+
+
+def _check_burn_in(opts: DiagnoseOptions, spec: FitSpec, ds: Dataset, where: str) -> None:
+    """Every diagnosis window is `diagnose.burn_in_s` longer than the fit's: it must still
+    fit in the shortest run after `fit.windows.skip_s`."""
+    if not opts.burn_in_s:
+        return
+    shortest = min(ds.runs, key=lambda r: r.duration_s)
+    need = spec.skip_s + spec.window_s + opts.burn_in_s
+    if need > shortest.duration_s:
+        raise InputError(
+            f"run {shortest.id!r} ({shortest.duration_s:.3g} s long) is too short for the"
+            f" diagnosis's windows: fit.windows.skip_s + length_s + diagnose.burn_in_s ="
+            f" {spec.skip_s:g} + {spec.window_s:g} + {opts.burn_in_s:g} s; expected at most"
+            f" {shortest.duration_s:.3g} s",
+            where=where,
+        )
+
+
+def _check_test_runs(opts: DiagnoseOptions, spec: FitSpec, ds: Dataset, where: str) -> None:
+    """The refits are judged on runs they were not fitted to (`refit.split_test`): the
+    split must leave runs on both sides (checked here, before the baseline fit)."""
+    freqs = ", ".join(f"{f:g}" for f in sorted({r.frequency_hz for r in ds.runs}))
+    if opts.test_hz:
+        named = [r for r in ds.runs if any(abs(r.frequency_hz - h) < 1e-6 for h in opts.test_hz)]
+        if not named:
+            raise InputError(
+                f"diagnose.test_hz = {list(opts.test_hz)} Hz names no run of the dataset (its"
+                f" runs are at {freqs} Hz); name some of those, or leave test_hz out (every"
+                " second held-out run)",
+                where=where,
+            )
+        if len(named) == len(ds.runs):
+            raise InputError(
+                f"diagnose.test_hz = {list(opts.test_hz)} Hz names every run of the dataset;"
+                " the refits need at least one run outside it to train on",
+                where=where,
+            )
+        return
+    _, held = split_runs(spec, ds)
+    train, test = split_test(SimpleNamespace(heldout_ids=held), ds, opts)
+    if not test or not train:
+        raise InputError(
+            f"the diagnosis judges its refits on runs they were not fitted to, and this dataset"
+            f" has {len(ds.runs)} run{'s' if len(ds.runs) != 1 else ''} (at {freqs} Hz); it"
+            " needs at least 2",
+            where=str(ds.root / "manifest.yaml") if ds.root is not None else ds.name,
+        )
 
 
 def diagnose(

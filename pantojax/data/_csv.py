@@ -66,6 +66,22 @@ def read_trace_csv(path: str | os.PathLike) -> tuple[np.ndarray, dict[str, np.nd
         )
     missing = [name for name in ("t_s",) + REQUIRED_CHANNELS if name not in names]
     if len(missing) == 1 + len(REQUIRED_CHANNELS):
+        header = lines[header_line - 1]
+        for sep, what in ((";", "semicolons"), ("\t", "tabs")):
+            if "t_s" in [_clean_name(c) for c in header.split(sep)]:
+                raise InputError(
+                    f"the columns are separated by {what}; a trace CSV separates them by"
+                    " commas (and writes decimals with a point)",
+                    where=f"{where}: line {header_line}",
+                )
+        loose = {_loose_name(n) for n in names}
+        if {"t_s", *REQUIRED_CHANNELS} <= loose:
+            raise InputError(
+                "the header names the columns only in other letter case or with units;"
+                f" write them exactly as {', '.join(('t_s',) + REQUIRED_CHANNELS)} (the"
+                " units are fixed: seconds and metres)",
+                where=f"{where}: line {header_line}",
+            )
         # not a trace at all: say so without echoing what the file holds
         raise InputError(
             "not a trace CSV: the header row names none of"
@@ -74,8 +90,10 @@ def read_trace_csv(path: str | os.PathLike) -> tuple[np.ndarray, dict[str, np.nd
         )
     for j, name in enumerate(names):
         if not name:
+            trailing = " (the header ends with a comma)" if j == len(names) - 1 else ""
             raise InputError(
-                f"column {j + 1} of the header has no name", where=f"{where}: line {header_line}"
+                f"column {j + 1} of the header has no name{trailing}",
+                where=f"{where}: line {header_line}",
             )
         if name in names[:j]:
             raise InputError(
@@ -185,6 +203,13 @@ def _excerpt(text: str, n: int = 20) -> str:
     error never prints more than a fragment of a file that may not be a trace at all."""
     text = text.strip()
     return repr(text) if len(text) <= n else repr(text[:n]) + "..."
+
+
+def _loose_name(name: str) -> str:
+    """A column name lower-cased, with a trailing unit ('t_s [s]', 'ram_m (m)') cut off."""
+    for mark in ("[", "("):
+        name = name.split(mark)[0]
+    return name.strip().lower()
 
 
 def _clean_name(cell: str) -> str:
