@@ -424,3 +424,27 @@ def test_a_value_inside_its_bounds_is_not_reported_at_a_bound():
     assert not near_bound(x, 1000.0, 1e5, 0.01)
     assert near_bound(1001.0, 1000.0, 1e5, 0.01) and near_bound(99_900.0, 1000.0, 1e5, 0.01)
     assert not near_bound(1100.0, 1000.0, 1e5, 0.01)
+
+
+@pytest.mark.slow
+def test_refits_in_threads_are_those_run_one_after_another(planted_case, monkeypatch):
+    import importlib
+
+    from fit._threads import thread_map
+
+    verdict = importlib.import_module("fit.diagnose.verdict")
+    score = importlib.import_module("fit.diagnose.score")
+
+    def steps(doc):
+        return [(e["effect"], e.get("heldout_gap_after"), e.get("penalised_improvement"))
+                for rk in doc["steps"] for e in rk]  # fmt: skip
+
+    cfg_path, _ = planted_case
+    threaded = _run_diagnose(cfg_path)
+    for mod in (verdict, score):
+        monkeypatch.setattr(mod, "thread_map", lambda fn, xs: [fn(x) for x in xs])
+    one_by_one = _run_diagnose(cfg_path)
+    assert thread_map is not verdict.thread_map
+    assert steps(threaded) == steps(one_by_one)  # bit for bit
+    assert threaded["scores"]["columns"] == one_by_one["scores"]["columns"]
+    assert threaded["verdict"] == one_by_one["verdict"] == "explained"
