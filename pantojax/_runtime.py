@@ -117,10 +117,11 @@ def command_runtime(jax) -> str | None:
     """Settings for a command-line process (`python -m fit`, `python -m pantojax`), which
     owns its runtime; a library user's process is left alone.
 
-    * A persistent compilation cache, so that a second run of a command (another dataset,
-      the same programs) skips XLA's compile. Left alone where the user set one
-      (`jax_compilation_cache_dir` / `JAX_COMPILATION_CACHE_DIR`); skipped where the folder
-      cannot be made.
+    * A persistent compilation cache (`cache_dir`), so that a second run of a command
+      (another dataset, the same programs) skips XLA's compile: the main job 21.0 s with the
+      cache filled, 26.8 s with it empty, 28.0 s without (quiet 2-core machine,
+      benchmarks/README.md). Left alone where the user set one (`jax_compilation_cache_dir`
+      / `JAX_COMPILATION_CACHE_DIR`); skipped where the folder cannot be made.
     * Equinox's runtime checks (diffrax's checks of its save times and interval) as NaN
       selects instead of host callbacks, unless `EQX_ON_ERROR` is set: JAX does not cache a
       program that holds a callback. The commands build their save times themselves, and a
@@ -128,14 +129,6 @@ def command_runtime(jax) -> str | None:
       lost.
 
     Returns the cache folder in use (None: none set here)."""
-    if "EQX_ON_ERROR" not in os.environ:
-        try:
-            from equinox import _errors
-
-            if getattr(_errors, "EQX_ON_ERROR", None) == "raise":
-                _errors.EQX_ON_ERROR = "nan"
-        except ImportError:  # pragma: no cover - another equinox layout: keep its default
-            pass
     if jax.config.jax_compilation_cache_dir or os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         return None
     d = cache_dir()
@@ -145,5 +138,13 @@ def command_runtime(jax) -> str | None:
         os.makedirs(d, exist_ok=True)
     except OSError:
         return None
+    if "EQX_ON_ERROR" not in os.environ:
+        try:
+            from equinox import _errors
+
+            if getattr(_errors, "EQX_ON_ERROR", None) == "raise":
+                _errors.EQX_ON_ERROR = "nan"
+        except ImportError:  # pragma: no cover - another equinox layout: keep its default
+            pass
     jax.config.update("jax_compilation_cache_dir", d)
     return d

@@ -73,7 +73,7 @@ def test_a_second_run_reads_the_compiled_solve_from_the_cache(tmp_path):
     assert doc1["num_steps"] == doc2["num_steps"]
 
 
-def test_the_cache_can_be_turned_off(monkeypatch):
+def test_the_cache_folder_and_turning_it_off(monkeypatch):
     from pantojax import _runtime
 
     monkeypatch.setenv(_runtime.ENV_CACHE, "off")
