@@ -151,3 +151,30 @@ def test_recorder_artefacts():
     assert y.shape == (2, x.shape[1] // step) and np.all(np.isfinite(y))
     q = 2 * _record.FULL_SCALE_M / 2**10
     np.testing.assert_allclose(y / q, np.round(y / q), atol=1e-9)  # on the converter's steps
+
+
+def test_commanded_runs_agree_with_pantojax():
+    """Runs driven by a stated command (a sine from rest, no fade-in; a sampled trace
+    through its spline), as the test-design benchmark drives them: rigsim and pantojax's
+    simulate on the same ram agree to far below the sensor noise."""
+    from scipy.interpolate import CubicSpline
+
+    from benchmarks.rigsim import simulate_commanded, truth
+
+    cfg = _frame.read_config()
+    tt = np.arange(0.0, 1.2, 1e-3)
+    tr = 0.005 * np.sin(2 * np.pi * 4 * tt) + 0.004 * np.sin(2 * np.pi * 9 * tt + 1.0)
+    cmds = [{"sines": [(19.0, 0.01, 0.0)]}, {"trace": (tt, tr)}]
+    t, ch = simulate_commanded(cmds, cfg, lead_s=0.4, duration_s=0.6, rate_hz=500.0)
+    assert t.size == 301 and ch["frame_m"].shape == (2, 301)
+    model = _truth_model(cfg)
+    assert truth(cfg)["head.K_h"] == float(model.head.Kh)
+    ts = np.arange(0.0, 1.0 + 1e-9, 1 / 2000)
+    rams = [0.01 * np.sin(2 * np.pi * 19.0 * ts), CubicSpline(tt, tr, bc_type="natural")(ts)]
+    for i, ram in enumerate(rams):
+        sim = pj.simulate(model, pj.RamLoad(pj.trace(ts, ram)), height=2.0, ts=ts)
+        for k in ("frame_m", "head_rel_m", "ram_m"):
+            ref = np.asarray(sim.channels[k])[800::4]
+            assert np.std(ref) > 1e-4  # the run moves
+            rms = np.sqrt(np.mean((ref - ch[k][i]) ** 2))
+            assert rms < 0.5e-6, (i, k, rms)  # measured 0.002-0.07 um (1 s, tight solver)

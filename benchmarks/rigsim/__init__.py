@@ -15,13 +15,16 @@ constants K_h, BRKWY, K_hstf, w, the PRETEN calibration target).
 - `_record`: sensor lags as discrete filters, noise, anti-alias filter, quantisation,
   pickup, drift; the `pantojax-traces/1` writer;
 - `_make`: cases to lanes and to datasets, the detectability D;
-- `_cases`: the benchmark's case list.
+- `_cases`: the benchmark's case list;
+- `_commanded`: runs driven by a stated ram command (a sum of sines or a sampled trace),
+  the test-design benchmark's data maker (`benchmarks/design.py`).
 
     python -m benchmarks.rigsim --list
     python -m benchmarks.rigsim --write-case link_mode-3 --out DIR [--seed-offset N]
 """
 
 from ._cases import cases, expected
+from ._commanded import simulate_commanded, truth
 from ._make import write_cases
 
-__all__ = ["cases", "expected", "write_cases"]
+__all__ = ["cases", "expected", "simulate_commanded", "truth", "write_cases"]

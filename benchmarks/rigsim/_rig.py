@@ -104,8 +104,9 @@ def initial_state(lane):
     return X
 
 
-def rates(t, X, lane, tab):
-    """dX/dt for every lane."""
+def rates(t, X, lane, tab, ram=None):
+    """dX/dt for every lane; `ram`: None (the lanes' `command`) or a function of the
+    per-lane time giving the ram (value, rate) of every lane (`_commanded`)."""
     g = lane["g"]
     y, yd, yb, ybd, yh, yhd = X[:, 0], X[:, 1], X[:, 2], X[:, 3], X[:, 4], X[:, 5]
     xl, xld, xs, xsd, zh, zf = X[:, 6], X[:, 7], X[:, 8], X[:, 9], X[:, 10], X[:, 11]
@@ -123,7 +124,7 @@ def rates(t, X, lane, tab):
     # ram and contact
     # the ram the head sees: late by `delay`, on a clock running (1 + eps) fast from `t_rec`
     tt = t - lane["delay"] + lane["eps"] * (t - lane["t_rec"])
-    r, rd = command(lane, tt)
+    r, rd = command(lane, tt) if ram is None else ram(tt)
     rd = rd * (1.0 + lane["eps"])
     d = (yh - lane["yh0"]) - r
     b = lane["backlash"]
@@ -187,17 +188,17 @@ def bristles(X0, X1, lane, tab):
     return X1
 
 
-def _step(t, X, dt, lane, tab):
+def _step(t, X, dt, lane, tab, ram=None):
     """One RK4 step with the bristles held at their mid-step value (predicted from the
     step's start rates), then advanced exactly over the step's displacement: a midpoint
     rule for the friction, second order like the rest."""
-    k1 = rates(t, X, lane, tab)
+    k1 = rates(t, X, lane, tab, ram)
     Xm = X.copy()
     Xm[:, 10:] = bristles(X, X + 0.5 * dt * k1, lane, tab)[:, 10:]
-    k1 = rates(t, Xm, lane, tab)
-    k2 = rates(t + dt / 2, Xm + dt / 2 * k1, lane, tab)
-    k3 = rates(t + dt / 2, Xm + dt / 2 * k2, lane, tab)
-    k4 = rates(t + dt, Xm + dt * k3, lane, tab)
+    k1 = rates(t, Xm, lane, tab, ram)
+    k2 = rates(t + dt / 2, Xm + dt / 2 * k1, lane, tab, ram)
+    k3 = rates(t + dt / 2, Xm + dt / 2 * k2, lane, tab, ram)
+    k4 = rates(t + dt, Xm + dt * k3, lane, tab, ram)
     return bristles(X, Xm + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), lane, tab)
 
 
@@ -208,9 +209,9 @@ def sensors(X, lane):
     return ys - lane["H"], X[:, 4] - ys - lane["z0"]
 
 
-def integrate(lane, tab, *, duration, rate_hz, save_every):
+def integrate(lane, tab, *, duration, rate_hz, save_every, ram=None):
     """Classical RK4 at `rate_hz` from rest; returns (t, frame, head) saved every
-    `save_every` steps, arrays (lanes, samples)."""
+    `save_every` steps, arrays (lanes, samples). `ram`: see `rates`."""
     dt = 1.0 / rate_hz
     n = int(round(duration * rate_hz))
     X = initial_state(lane)
@@ -219,7 +220,7 @@ def integrate(lane, tab, *, duration, rate_hz, save_every):
     head = np.empty((X.shape[0], nsave))
     frame[:, 0], head[:, 0] = sensors(X, lane)
     for i in range(n):
-        X = _step(i * dt, X, dt, lane, tab)
+        X = _step(i * dt, X, dt, lane, tab, ram)
         if (i + 1) % save_every == 0:
             j = (i + 1) // save_every
             frame[:, j], head[:, j] = sensors(X, lane)
