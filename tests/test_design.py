@@ -108,6 +108,9 @@ def test_start_noise_sandwich_matches_monte_carlo():
 # ---- on the rig model: the fit's own windows and normal matrix
 
 
+SMALL_CANDS = [Candidate("sine", (6.0,), 0.003, 1.5), Candidate("sine", (12.0,), 0.003, 1.5)]
+
+
 @pytest.fixture(scope="module")
 def small():
     cfg = load_config("bs129.yaml")
@@ -119,8 +122,7 @@ def small():
         {k: spec.start[k] for k in spec.parameters}, {"frame_m": 2e-5, "head_rel_m": 1.5e-5}, {}
     )
     prob, u = design_problem(cfg, spec, point, height=2.0)
-    cands = [Candidate("sine", (6.0,), 0.003, 1.5), Candidate("sine", (12.0,), 0.003, 1.5)]
-    sim = simulate_candidates(prob, u, cands, spec, rate_hz=250.0, settle_s=1.0)
+    sim = simulate_candidates(prob, u, SMALL_CANDS, spec, rate_hz=250.0, settle_s=1.0)
     return {"cfg": cfg, "spec": spec, "prob": prob, "u": u, "sim": sim}
 
 
@@ -159,6 +161,95 @@ def test_candidate_windows_start_on_the_simulated_trajectory(small):
     r, ok = residuals(prob, jnp.asarray(u), jnp.asarray(sim.V), window_arrays(sim.W))
     assert np.asarray(ok).all()
     assert np.max(np.abs(np.asarray(r))) < 1.0  # below one noise standard deviation
+
+
+def _ram_share_setup(small):
+    """The fit's profiled normal matrix (rates and start offsets) on the small windows, the
+    design's ram share, and the fit's Gauss-Newton step for a ram error per run."""
+    import dataclasses
+
+    from fit._loss import residuals
+    from fit.design._information import ram_noise_share, window_starts
+
+    prob, u, sim, spec = small["prob"], small["u"], small["sim"], small["spec"]
+    V4 = np.concatenate([sim.V, np.zeros_like(sim.V)], axis=1)
+    _, A, B, ok = (
+        np.asarray(x)
+        for x in linearize(prob, jnp.asarray(u), jnp.asarray(V4), window_arrays(sim.W))
+    )
+    assert ok.all() and B.shape[2] == 4
+    S = _schur(_blocks(np.zeros(A.shape[:2]), A, B), 0.0)[0]
+    Si = np.linalg.inv(S)
+    n = sim.W.t.shape[1]
+
+    def step(errors):
+        """-S^-1 g with each run's recorded ram off by errors[run] (recording samples)."""
+        ram = sim.W.ram.copy()
+        for i, err in enumerate(errors):
+            for k, s0 in zip(np.flatnonzero(sim.W.run == i), window_starts(spec, 1.5)):
+                j = int(round(s0 * 250.0))
+                ram[k] = ram[k] + err[j : j + n]
+        W = dataclasses.replace(sim.W, ram=ram)
+        r, _ = residuals(prob, jnp.asarray(u), jnp.asarray(V4), window_arrays(W))
+        return -Si @ _schur(_blocks(np.asarray(r), A, B), 0.0)[1]
+
+    def share(sigma_r):
+        return ram_noise_share(prob, u, V4, sim.W, A, B, sim.ram(sigma_r)).sum(0)
+
+    return Si, step, share
+
+
+def test_ram_noise_share_is_the_fits_linear_response_to_a_ram_error(small):
+    """The fit's Gauss-Newton step for a ram error along each of the smoother's error
+    directions (central differences through the fit's own residuals) gives, with their
+    covariance sigma^2 (Phi^T Phi)^-1, the design's Q_ram."""
+    from fit.design._information import sine_ram_directions
+
+    Si, step, share = _ram_share_setup(small)
+    sim, sigma_r, eps = small["sim"], 1e-5, 1e-7
+    expected = 0.0
+    for i, c in enumerate(SMALL_CANDS):
+        phi = sine_ram_directions(c, settle_s=1.0, rate_hz=250.0)
+        zero = np.zeros(phi.shape[0])
+        D = np.stack(
+            [
+                (
+                    step([eps * phi[:, j] if r == i else zero for r in range(2)])
+                    - step([-eps * phi[:, j] if r == i else zero for r in range(2)])
+                )
+                / (2 * eps)
+                for j in range(phi.shape[1])
+            ],
+            axis=1,
+        )
+        expected = expected + sigma_r**2 * D @ sim.ram_cinv[i] @ D.T
+    np.testing.assert_allclose(Si @ share(sigma_r) @ Si, expected, rtol=1e-3, atol=0)
+
+
+@pytest.mark.slow
+def test_ram_noise_share_matches_the_fits_smoother_monte_carlo(small):
+    """Ram sensor noise smoothed by the fit's own smoother (`fit._ram.fit_ram`, its
+    frequency estimated) moves the fit's Gauss-Newton step with the covariance
+    S^-1 Q_ram S^-1 the design predicts."""
+    from fit._ram import fit_ram
+
+    Si, step, share = _ram_share_setup(small)
+    sigma_r = 1e-5
+    predicted = Si @ share(sigma_r) @ Si
+    rng = np.random.default_rng(14)
+    tr = np.arange(376) / 250.0
+    steps = []
+    for _ in range(200):
+        errs = []
+        for i, c in enumerate(SMALL_CANDS):
+            clean = c.ram(1.0 + tr)
+            noisy = clean + rng.normal(0, sigma_r, tr.size)
+            errs.append(fit_ram(tr, noisy, 6.0 * (i + 1)).smoothed - clean)
+        steps.append(step(errs))
+    ratio = np.sqrt(np.diag(np.cov(np.asarray(steps).T)) / np.diag(predicted))
+    assert np.all((ratio > 0.8) & (ratio < 1.2)), ratio  # sd of the ratio at 200 draws: 5 %
+    # and it matters here: against the white sensor noise's own scatter
+    assert np.max(np.diag(predicted) / np.diag(Si)) > 0.05
 
 
 def test_in_hand_prediction_is_the_fits_gauss_newton_stderr():

@@ -141,6 +141,14 @@ class _Run:
     info_h: object = None  # Information of the data in hand's runs
 
     @property
+    def ram_directions(self):
+        """The smoothed ram's error directions of the candidates, where the fit smooths a
+        sine's ram periodically (`auto`, `periodic`); else None (no ram share)."""
+        if self.spec.ram_smoothing not in ("auto", "periodic"):
+            return None
+        return self.sim.ram(self.point.sigma_m["ram_m"])
+
+    @property
     def nuisance(self) -> dict:
         """The fit's nuisance, as the information must profile it."""
         return {"offsets": bool(self.spec.start_offsets)}
@@ -184,7 +192,14 @@ def _informations(st: _Run, args, log) -> None:
         )
     log(f"information of {len(st.sim.kept)} candidates ({st.sim.W.n_windows} windows) ...")
     st.info_c = _checked(
-        run_information, st.prob, st.u, st.sim.V, st.sim.W, st.start_sigma, **st.nuisance
+        run_information,
+        st.prob,
+        st.u,
+        st.sim.V,
+        st.sim.W,
+        st.start_sigma,
+        ram=st.ram_directions,
+        **st.nuisance,
     )
     st.cost = np.asarray([st.cands[i].duration_s for i in st.sim.kept])
     if st.cost.min() > args.budget_s:
@@ -295,6 +310,7 @@ def _document(args, st: _Run, plan, table):
             "values": st.point.source["values"],
             "noise_m": st.point.sigma_m,
             "noise_source": st.point.source["noise"],
+            "ram_noise_source": st.point.source["ram_noise"],
         },
         "budget_s": args.budget_s,
         "objective": "-log det of the covariance of the fitted parameters (log-parameters)"
@@ -335,11 +351,15 @@ def _document(args, st: _Run, plan, table):
             "information": "forward-mode Jacobians of the fit's windowed residuals over the"
             " sensor noise; each window's initial rates profiled out by the fit's Schur"
             " complement; in log-parameters (relative errors)",
-            "start_noise_share": "Q: the scatter that the sensor noise of each window's"
-            " measured start positions adds (the fit starts from them and does not estimate"
-            " them); the fit's estimate scatters as S^-1 (S + Q) S^-1",
-            "predicted": "standard errors of the fit as it is (white sensor noise and the"
-            " noise of the measured start positions; linearised, model right)",
+            "start_noise_share": "the scatter that the sensor noise of each window's"
+            " measured start positions adds when the fit starts from them without estimating"
+            " their offsets (fit.start_offsets: false; else zero)",
+            "ram_noise_share": "the scatter that the ram sensor's noise adds through the"
+            " fit's smoothed ram (a sine run's periodic smoother; common to the run's windows;"
+            " none for a multi-sine or chirp, nor with fit.ram_smoothing local or none)",
+            "predicted": "standard errors of the fit as it is: S^-1 (S + Q) S^-1, Q the two"
+            " shares above (white sensor noise, start positions, smoothed ram; linearised,"
+            " model right)",
             "predicted_white": "white sensor noise only: the fit's own Gauss-Newton formula"
             " (what fitted.json's stderr report)",
         },
@@ -364,7 +384,8 @@ def _candidate_rows(st: _Run, plan, v) -> list:
                 "weak_info_per_s": float(v @ st.info_c.S[j] @ v / st.cost[j]),
                 "peak_m": st.sim.peak_m[i],
                 "information": np.round(st.info_c.S[j], 9).tolist(),
-                "start_noise_share": np.round(st.info_c.Q[j], 9).tolist(),
+                "start_noise_share": np.round(st.info_c.Q[j] - st.info_c.Q_ram[j], 9).tolist(),
+                "ram_noise_share": np.round(st.info_c.Q_ram[j], 9).tolist(),
             }
         )
     return rows

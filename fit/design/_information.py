@@ -21,6 +21,15 @@ and the fit's estimate then scatters with the sandwich covariance S^-1 (S + Q) S
 too (`fit.start_offsets`, the default), they are profiled out with the rates instead: S is
 then the Schur complement against all four nuisance columns and Q is zero.
 
+The fit drives every window with the *recorded* ram, smoothed first (`fit._ram`): for a
+sine run the periodic smoother (a constant, a quadratic trend and the fundamental, at the
+frequency it estimates) leaves the error e = Phi c in the span of its columns Phi and of
+the frequency's derivative, c ~ N(0, sigma_r^2 (Phi^T Phi)^-1) over the whole record. That
+error is common to every window of the run, so its share is per run:
+Q_ram = sigma_r^2 X (Phi^T Phi)^-1 X^T, X = sum over the run's windows of A~^T J,
+J = d residual / d c (forward mode, the window's ram perturbed along Phi). It adds to Q.
+A multi-sine or chirp (smoothed locally, its error local and small) gets none.
+
 The information is reported for log-parameters (relative errors), d log p / du being the
 fit's own bounded-log transform; log det is then the D-criterion up to a constant.
 """
@@ -34,8 +43,9 @@ import numpy as np
 
 from pantojax import RamLoad, delta3, make_field, simulate_batch, trace
 
-from .._loss import linearize, make_problem, window_arrays
+from .._loss import linearize, make_problem, window_arrays, window_residual
 from .._optimise import _blocks, _schur, fit_nuisance
+from .._ram import _design as ram_columns
 from .._run import start_nuisance, window_solver_options
 from .._windows import WindowSet
 from ._candidates import SENSOR_RANGE_M
@@ -96,10 +106,75 @@ def to_log_params(prob, u, info_u: np.ndarray) -> np.ndarray:
 @dataclasses.dataclass(frozen=True)
 class Information:
     """Per run (R, P, P), log-parameters: S, the white-noise information with the rates
-    profiled out (the fit's Schur complement); Q, the start-position noise's share."""
+    profiled out (the fit's Schur complement); Q, the share of the noise the white formula
+    leaves out (the start positions' when the fit does not estimate their offsets, and the
+    smoothed ram's); Q_ram, the ram's part of Q."""
 
     S: np.ndarray
     Q: np.ndarray
+    Q_ram: np.ndarray | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class RamDirections:
+    """Where the smoothed ram's error lies, per window of a window set: Phi (K, n, p) the
+    error directions at the window's samples; cinv (R, p, p) per run, (Phi^T Phi)^-1 over
+    the whole record (zero for a run without them); sigma_m the ram sensor's noise, m."""
+
+    Phi: np.ndarray
+    cinv: np.ndarray
+    sigma_m: float
+
+
+def sine_ram_directions(cand, *, settle_s: float, rate_hz: float) -> np.ndarray | None:
+    """The periodic smoother's error directions over a sine candidate's recorded samples
+    (n, 6): its columns (constant, Legendre trend, cos and sin of the fundamental) and the
+    fitted sine's derivative by its frequency, (t - t0) r'(t) / f; None for a multi-sine or
+    a chirp (smoothed locally)."""
+    if cand.kind != "sine":
+        return None
+    f, a = cand.frequencies_hz[0], cand.amplitude_m
+    tr = np.arange(int(round(cand.duration_s * rate_hz)) + 1) / rate_hz
+    dfreq = 2 * np.pi * tr * a * np.cos(2 * np.pi * f * (settle_s + tr))
+    return np.column_stack([ram_columns(tr, f, 1), dfreq])
+
+
+@eqx.filter_jit
+def _ram_jacobians(prob, u, V, Wa, Phi):
+    fwd = dataclasses.replace(prob.options, adjoint="forward")
+
+    def one(args):
+        v, w, phi = args
+
+        def f(c):
+            return window_residual(prob, u, v, {**w, "ram": w["ram"] + phi @ c}, fwd)[0]
+
+        return jax.jacfwd(f)(jnp.zeros(phi.shape[1]))
+
+    return jax.lax.map(one, (V, Wa, Phi))
+
+
+def ram_noise_share(prob, u, V4, W: WindowSet, A, B, ram: RamDirections) -> np.ndarray:
+    """Q_ram per run (R, P, P), in u: sigma_r^2 X cinv X^T, X = sum over the run's windows
+    of A~^T J (A~ = A profiled against the window's nuisance B, J = d residual / d c)."""
+    R = len(W.run_ids)
+    out = np.zeros((R, A.shape[2], A.shape[2]))
+    sel = np.flatnonzero(np.any(ram.Phi != 0, axis=(1, 2)))
+    if not sel.size or not ram.sigma_m > 0:
+        return out
+    Wa = {k: v[sel] for k, v in window_arrays(W).items()}
+    J = np.asarray(
+        _ram_jacobians(prob, jnp.asarray(u), jnp.asarray(V4[sel]), Wa, jnp.asarray(ram.Phi[sel]))
+    )
+    As, Bs = A[sel], B[sel]
+    AtJ = np.einsum("kmp,kmj->kpj", As, J)
+    AtB = np.einsum("kmp,kmq->kpq", As, Bs)
+    BtJ = np.einsum("kmp,kmj->kpj", Bs, J)
+    BtB = np.einsum("kmp,kmq->kpq", Bs, Bs)
+    X = AtJ - np.einsum("kpq,kqj->kpj", AtB, np.linalg.solve(BtB, BtJ))
+    Xr = np.zeros((R, A.shape[2], J.shape[2]))
+    np.add.at(Xr, W.run[sel], X)
+    return ram.sigma_m**2 * np.einsum("rpi,rij,rqj->rpq", Xr, ram.cinv, Xr)
 
 
 def start_noise_share(A, B, G, D, group, n_groups: int) -> np.ndarray:
@@ -115,11 +190,14 @@ def start_noise_share(A, B, G, D, group, n_groups: int) -> np.ndarray:
     return out
 
 
-def run_information(prob, u, V, W: WindowSet, start_sigma_m, *, offsets=False) -> Information:
+def run_information(
+    prob, u, V, W: WindowSet, start_sigma_m, *, offsets=False, ram: RamDirections | None = None
+) -> Information:
     """Information per run of a window set (see `Information`); `start_sigma_m`: noise of
     the two measured start positions (frame_m, head_rel_m), m; `offsets`: the fit estimates
-    the start-position offsets (profiled out, Q = 0). Raises RuntimeError if a window cannot
-    be simulated."""
+    the start-position offsets (profiled out, no start-noise share); `ram`: the smoothed
+    ram's error directions (None: no ram share). Raises RuntimeError if a window cannot be
+    simulated."""
     V = np.asarray(V)
     # the start offsets where V carries them (the fit's own, fitted), else zero
     V4 = V if V.shape[1] == 4 else np.concatenate([V[:, :2], np.zeros((len(V), 2))], axis=1)
@@ -136,7 +214,14 @@ def run_information(prob, u, V, W: WindowSet, start_sigma_m, *, offsets=False) -
     else:
         S = profiled_by_group(A, B, W.run, R)
         Q = start_noise_share(A, B, G, np.diag(np.square(start_sigma_m)), W.run, R)
-    return Information(to_log_params(prob, u, S), to_log_params(prob, u, Q))
+    Qr = (
+        np.zeros_like(S)
+        if ram is None
+        else ram_noise_share(prob, u, V4, W, A, B4 if offsets else B, ram)
+    )
+    return Information(
+        to_log_params(prob, u, S), to_log_params(prob, u, Q + Qr), to_log_params(prob, u, Qr)
+    )
 
 
 def in_hand_information(prob, u, W: WindowSet, start_sigma_m, *, offsets=False) -> Information:
@@ -165,6 +250,8 @@ class Simulated:
     kept: indices (into the candidate list) of the runs in W, in W.run order.
     dropped: index -> why (not simulable, outside a sensor's range).
     peak_m: index -> channel -> peak |displacement| over the record.
+    ram_Phi, ram_cinv: the smoothed ram's error directions per window and (Phi^T Phi)^-1
+    per run (`RamDirections` without the noise; zero for a multi-sine or chirp).
     """
 
     W: WindowSet
@@ -172,6 +259,11 @@ class Simulated:
     kept: tuple
     dropped: dict
     peak_m: dict
+    ram_Phi: np.ndarray | None = None
+    ram_cinv: np.ndarray | None = None
+
+    def ram(self, sigma_m: float) -> RamDirections:
+        return RamDirections(self.ram_Phi, self.ram_cinv, float(sigma_m))
 
 
 def window_starts(spec, duration_s: float) -> np.ndarray:
@@ -206,7 +298,8 @@ def simulate_candidates(prob, u, cands, spec, *, rate_hz: float, settle_s: float
     ch = {k: np.asarray(sim.channels[k]) for k in ("ram_m", "frame_m", "head_rel_m")}
     x = np.asarray(sim.ys["x"])
     d3 = np.asarray(jax.vmap(jax.vmap(lambda th: delta3(model.frame, th)))(jnp.asarray(x[..., 0])))
-    out = {k: [] for k in ("t", "ram", "target", "pos0", "rate0", "run")}
+    out = {k: [] for k in ("t", "ram", "target", "pos0", "rate0", "run", "phi")}
+    cinv = []
     kept, dropped, peak = [], {}, {}
     for i, c in enumerate(cands):
         rec = (ts >= settle_s - 1e-9) & (ts <= settle_s + c.duration_s + 1e-9)
@@ -218,9 +311,13 @@ def simulate_candidates(prob, u, cands, spec, *, rate_hz: float, settle_s: float
         if over:
             dropped[i] = f"{over[0]} peaks at {peak[i][over[0]] * 1e3:.1f} mm, beyond its sensor"
             continue
+        phi = sine_ram_directions(c, settle_s=settle_s, rate_hz=rate_hz)
+        cinv.append(np.zeros((6, 6)) if phi is None else np.linalg.inv(phi.T @ phi))
         for s in window_starts(spec, c.duration_s):
             j = int(round((settle_s + s) * rate_hz))
             sl = slice(j, j + n)
+            jr = int(round(s * rate_hz))
+            out["phi"].append(np.zeros((n, 6)) if phi is None else phi[jr : jr + n])
             rate_f = x[i, j, 1] * d3[i, j]
             out["t"].append(ts[sl])
             out["ram"].append(ch["ram_m"][i][sl])
@@ -241,4 +338,6 @@ def simulate_candidates(prob, u, cands, spec, *, rate_hz: float, settle_s: float
         run_ids=tuple(str(i) for i in kept),
         channels=tuple(spec.channels),
     )
-    return Simulated(W, W.rate0.copy(), tuple(kept), dropped, peak)
+    return Simulated(
+        W, W.rate0.copy(), tuple(kept), dropped, peak, np.asarray(out["phi"]), np.asarray(cinv)
+    )

@@ -11,6 +11,7 @@ import numpy as np
 from pantojax import InputError
 
 from .._ram import noise_sigma
+from .._windows import run_ram
 from ..diagnose.baseline import fitted_values
 from ..diagnose.effects import NAMES
 from ._candidates import RIG_F_MAX_HZ, RIG_F_MIN_HZ, Grid, check_rig
@@ -19,7 +20,7 @@ from ._information import Point
 # Sensor noise when neither a fitted.json nor a dataset gives one, m rms: the head LVDT and
 # the frame DCDT of the thesis rig as the shipped synthetic sweep models them
 # (datasets/bs129-sweep/README.md); the thesis gives no figure.
-DEFAULT_SIGMA_M = {"frame_m": 2.0e-5, "head_rel_m": 1.5e-5, "base_m": 1.0e-5}
+DEFAULT_SIGMA_M = {"frame_m": 2.0e-5, "head_rel_m": 1.5e-5, "base_m": 1.0e-5, "ram_m": 1.0e-5}
 
 
 def check_options(args, spec) -> Grid:
@@ -134,6 +135,23 @@ def data_noise(ds, channels) -> dict:
     return out
 
 
+def ram_noise(ds, spec) -> tuple[float, str]:
+    """The ram sensor's noise, m, and where it came from: the fit's own estimate
+    (`fit._windows.run_ram`: what its smoothing assumes) on each run of the data in hand,
+    median over runs; the default where the dataset has none."""
+    s = []
+    for r in ds.runs if ds is not None else ():
+        x = r.channel("ram_m")
+        if np.isfinite(x).sum() > 16:
+            s.append(
+                run_ram(r, "auto" if spec.ram_smoothing == "none" else spec.ram_smoothing).sigma_m
+            )
+    s = [x for x in s if math.isfinite(x) and x > 0]
+    if not s:
+        return DEFAULT_SIGMA_M["ram_m"], "default (fit.design._inputs.DEFAULT_SIGMA_M)"
+    return float(np.median(s)), "the fit's ram-noise estimate on the records in hand, median"
+
+
 def design_point(args, spec, ds) -> Point:
     """Where the information is taken and how it is weighted, with its sources."""
     if args.fitted:
@@ -152,4 +170,9 @@ def design_point(args, spec, ds) -> Point:
             sigma = {c: DEFAULT_SIGMA_M[c] for c in spec.channels}
             src = {"noise": "defaults (fit.design._inputs.DEFAULT_SIGMA_M, docs/design.md)"}
         src["values"] = "configured (the fit's starting values)"
+    if args.fitted or args.data:
+        sigma["ram_m"], src["ram_noise"] = ram_noise(ds, spec)
+    else:
+        sigma["ram_m"] = DEFAULT_SIGMA_M["ram_m"]
+        src["ram_noise"] = "default (fit.design._inputs.DEFAULT_SIGMA_M)"
     return Point(values=vals, sigma_m=sigma, source=src)
