@@ -33,23 +33,31 @@ import tempfile
 import time
 from pathlib import Path
 
-import equinox as eqx
-import jax.numpy as jnp
 import numpy as np
 import yaml
 
 import pantojax as pj
+from benchmarks import rigsim
 from fit.__main__ import main as fit_main
 from fit._run import build_problem, prepare, run_lm, short_name
 from fit._spec import parse_fit_spec
-from pantojax import leaf_getter
 
 ROOT = Path(__file__).resolve().parent.parent
 RATE_HZ = 500.0
+CHANNELS = ("ram_m", "frame_m", "head_rel_m")
 
 
 def bench_config(tmp: Path) -> Path:
+    """configs/bs129.yaml at the rig's truth: the fitted parameters' values are rigsim's
+    true values (so the design's point and the fits' start are the truth), the two Coulomb
+    frictions 0 as in the friction-free rig (as rigsim's case configs set them), every run
+    fitted (no held-out split, so 1-20 Hz may be planned)."""
     doc = yaml.safe_load((ROOT / "configs" / "bs129.yaml").read_text())
+    for key, v in rigsim.truth().items():
+        sec, name = key.split(".")
+        doc[sec][name]["value"] = float(v)
+    doc["head"]["B_hc"]["value"] = 0.0
+    doc["frame"]["B_bc"]["value"] = 0.0
     doc["fit"]["dataset"] = str(ROOT / "datasets" / "bs129-sweep")
     doc["fit"]["split"] = {"heldout_hz": [], "fit_max_hz": 25.0}
     doc["fit"]["output"] = str(tmp / "results")
@@ -73,33 +81,34 @@ def sweep_runs(duration_s: float) -> list[dict]:
     ]
 
 
-# ---- the data maker (pantojax's simulator plus noise; nothing from fit.design)
-
-TIGHT = pj.SolverOptions(rtol=1e-9, atol=1e-12, max_steps=4_000_000)
+# ---- the data maker: benchmarks/rigsim (imports neither pantojax nor fit) plus noise
 
 
-def _ram_samples(run: dict, plan_dir: Path, ts: np.ndarray) -> np.ndarray:
-    """The ram as the recorder samples it (the fit drives the model with that record)."""
+def _command(run: dict, plan_dir: Path) -> dict:
+    """A planned run's ram command as rigsim takes it: a sine from the start of the motion,
+    or the plan's own ram trace file (t_s, ram_m from the start of the motion)."""
     if run["excitation"] == "sine":
-        return run["amplitude_m"] * np.sin(2 * np.pi * run["frequencies_hz"][0] * ts)
+        return {"sines": [(float(run["frequencies_hz"][0]), float(run["amplitude_m"]), 0.0)]}
     t, cols = pj.read_trace_csv(plan_dir / run["ram_trace"])
-    return np.interp(ts, t, cols["ram_m"])
+    return {"trace": (np.asarray(t), np.asarray(cols["ram_m"]))}
 
 
-def make_clean(runs, model, *, plan_dir: Path, settle_s: float) -> list[dict]:
-    """Noise-free records of every run (tight tolerances, driven by the sampled ram from
-    rest): t from the end of the run-up."""
-    out = []
-    for run in runs:
-        ts = np.arange(int(round((settle_s + run["duration_s"]) * RATE_HZ)) + 1) / RATE_HZ
-        ram = _ram_samples(run, plan_dir, ts)
-        sim = pj.simulate(
-            model, pj.RamLoad(pj.trace(ts, ram)), height=2.0, ts=ts, options=TIGHT, name=run["id"]
-        )
-        rec = ts >= settle_s - 1e-9
-        ch = {k: np.asarray(sim.channels[k])[rec] for k in ("frame_m", "head_rel_m")}
-        ch["ram_m"] = ram[rec]
-        out.append({"run": run, "t": ts[rec] - ts[rec][0], "ch": ch})
+def make_clean(designs: dict, *, plan_dir: Path, settle_s: float) -> dict:
+    """Noise-free records of every run of every design (rigsim, one integration): name ->
+    list of {run, t, ch}, t from the end of the run-up."""
+    rows = [(name, run) for name, runs in designs.items() for run in runs]
+    dur = {run["duration_s"] for _, run in rows}
+    if len(dur) != 1:
+        raise ValueError(f"one run duration expected, got {sorted(dur)}")
+    t, ch = rigsim.simulate_commanded(
+        [_command(run, plan_dir) for _, run in rows],
+        lead_s=settle_s,
+        duration_s=dur.pop(),
+        rate_hz=RATE_HZ,
+    )
+    out = {name: [] for name in designs}
+    for i, (name, run) in enumerate(rows):
+        out[name].append({"run": run, "t": t, "ch": {k: v[i] for k, v in ch.items()}})
     return out
 
 
@@ -124,7 +133,7 @@ def noisy_dataset(clean, sigma, rng, name) -> pj.Dataset:
         name=name,
         description="benchmark draw",
         synthetic=True,
-        provenance="benchmarks/design.py: pantojax simulator + white noise",
+        provenance="benchmarks/design.py: benchmarks/rigsim + white noise",
         operating_height_m=2.0,
         runs=tuple(runs),
     )
@@ -132,7 +141,7 @@ def noisy_dataset(clean, sigma, rng, name) -> pj.Dataset:
 
 def fit_draws(cfg, spec, clean, sigma, truth, *, draws: int, seed: int, name: str):
     """Fitted values of every noise draw, each fit started at the truth."""
-    vals = []
+    vals, iters = [], []
     for d in range(draws):
         ds = noisy_dataset(clean, sigma, np.random.default_rng(seed + d), name)
         prep = prepare(spec, ds)
@@ -140,13 +149,14 @@ def fit_draws(cfg, spec, clean, sigma, truth, *, draws: int, seed: int, name: st
         res = run_lm(prob, truth, prep.W_fit, spec)
         p = np.asarray(prob.to_params(res.state.u))
         vals.append(p)
+        iters.append(int(res.n_iterations))
         print(
             f"  {name} draw {d + 1}/{draws}: {res.n_iterations} it, "
             + " ".join(f"{x:.6g}" for x in p),
             file=sys.stderr,
             flush=True,
         )
-    return np.asarray(vals)
+    return np.asarray(vals), iters
 
 
 # ---- predictions
@@ -178,14 +188,30 @@ def predicted_sweep(cfg, spec, runs, sigma, truth, settle_s):
         sim.W,
         (sigma["frame_m"], sigma["head_rel_m"]),
         offsets=spec.start_offsets,
+        ram=sim.ram(sigma["ram_m"]),
     )
     names = [short_name(k) for k in spec.parameters]
     vals = [truth[k] for k in spec.parameters]
-    S, Q = info.S.sum(0), info.Q.sum(0)
+    S, Q, Qr = info.S.sum(0), info.Q.sum(0), info.Q_ram.sum(0)
     return (
         predicted(scatter(S, Q), names, vals)["stderr"],
         predicted(np.linalg.inv(S), names, vals)["stderr"],
+        predicted(scatter(S, Q - Qr), names, vals)["stderr"],
     )
+
+
+def predicted_plan_without_ram(doc, spec, truth) -> dict:
+    """The plan's standard errors without the smoothed ram's share, from design.json's
+    per-candidate information and shares."""
+    from fit.design._identify import predicted
+    from fit.design._information import scatter
+
+    rows = doc["candidates"]["runs"]
+    n = np.asarray([r["planned"] for r in rows], dtype=float)
+    S = np.einsum("i,ipq->pq", n, np.asarray([r["information"] for r in rows]))
+    Q = np.einsum("i,ipq->pq", n, np.asarray([r["start_noise_share"] for r in rows]))
+    names = [short_name(k) for k in spec.parameters]
+    return predicted(scatter(S, Q), names, [truth[k] for k in spec.parameters])["stderr"]
 
 
 def ratio_ci(n: int) -> tuple[float, float]:
@@ -208,23 +234,19 @@ def _quiet_main(argv) -> dict | None:
     return json.loads(buf.getvalue()) if "--json" in argv else None
 
 
-def shipped_fit(tmp: Path) -> tuple[Path, dict]:
-    """python -m fit on the shipped config and data: the design point and its noise."""
-    out = tmp / "fit"
-    _quiet_main(["--config", "bs129.yaml", "--out", str(out), "--no-figures", "--quiet"])
-    doc = json.loads((out / "fitted.json").read_text())
-    return out / "fitted.json", {e["key"]: e["value"] for e in doc["parameters"].values()}
-
-
-def run_design(cfg_path, fitted, tmp, a) -> tuple[dict, float]:
+def run_design(cfg_path, tmp, a) -> tuple[dict, float]:
+    """python -m fit design at the configured values (the truth) with its default noise
+    (or the one already in `tmp`, with `--work`)."""
+    done = tmp / "design" / "design.json"
+    if done.exists():
+        doc = json.loads(done.read_text())
+        return doc, doc["wall_time_s"]
     t0 = time.perf_counter()
     doc = _quiet_main(
         [
             "design",
             "--config",
             str(cfg_path),
-            "--fitted",
-            str(fitted),
             "--out",
             str(tmp / "design"),
             "--budget-s",
@@ -238,13 +260,6 @@ def run_design(cfg_path, fitted, tmp, a) -> tuple[dict, float]:
         ]
     )
     return doc, time.perf_counter() - t0
-
-
-def truth_model(cfg, values):
-    m = cfg.model
-    for k, v in values.items():
-        m = eqx.tree_at(leaf_getter(k), m, jnp.asarray(v))
-    return m
 
 
 def compare(names, keys, truth, pred, emp, draws) -> dict:
@@ -300,14 +315,33 @@ def empirical(cfg, spec, truth, sigma, pred, plan, sweep, tmp, a) -> dict:
     offset from the truth; the noise-free fit's offset in predicted standard errors."""
     keys = list(spec.parameters)
     names = [short_name(k) for k in keys]
-    model = truth_model(cfg, truth)
     start = np.asarray([truth[k] for k in keys])
     emp = {}
-    for name, runs in (("plan", plan), ("sweep", sweep)):
-        if name not in a.designs:
-            continue
-        clean = make_clean(runs, model, plan_dir=tmp / "design", settle_s=a.settle_s)
-        v = fit_draws(cfg, spec, clean, sigma, start, draws=a.draws, seed=a.seed, name=name)
+    designs = {n: r for n, r in (("plan", plan), ("sweep", sweep)) if n in a.designs}
+    t0 = time.perf_counter()
+    cache = tmp / f"clean-{'-'.join(designs)}.npz"
+    if cache.exists():
+        z = np.load(cache)
+        cleans = {
+            n: [
+                {"run": run, "t": z["t"], "ch": {k: z[f"{n}.{k}"][i] for k in CHANNELS}}
+                for i, run in enumerate(runs)
+            ]
+            for n, runs in designs.items()
+        }
+    else:
+        cleans = make_clean(designs, plan_dir=tmp / "design", settle_s=a.settle_s)
+        arrays = {"t": cleans[next(iter(designs))][0]["t"]}
+        for n, rows in cleans.items():
+            arrays |= {f"{n}.{k}": np.stack([r["ch"][k] for r in rows]) for k in CHANNELS}
+        np.savez(cache, **arrays)
+    emp["rigsim_wall_s"] = time.perf_counter() - t0
+    print(f"rigsim: {emp['rigsim_wall_s']:.0f} s", file=sys.stderr, flush=True)
+    for name in designs:
+        clean = cleans[name]
+        t0 = time.perf_counter()
+        v, iters = fit_draws(cfg, spec, clean, sigma, start, draws=a.draws, seed=a.seed, name=name)
+        emp[name + "_iterations"] = iters
         v0 = fit_draws(
             cfg,
             spec,
@@ -317,12 +351,13 @@ def empirical(cfg, spec, truth, sigma, pred, plan, sweep, tmp, a) -> dict:
             draws=1,
             seed=0,
             name=name + " noise-free",
-        )[0]
+        )[0][0]
         emp[name + "_noise_free_offset_in_stderr"] = {
             n: float((v0[i] - start[i]) / pred[name][n]) for i, n in enumerate(names)
         }
         emp[name] = {n: float(np.std(v[:, i], ddof=1)) for i, n in enumerate(names)}
         emp[name + "_values"] = v.tolist()
+        emp[name + "_fits_wall_s"] = time.perf_counter() - t0
         emp[name + "_mean_minus_truth"] = {
             n: float(np.mean(v[:, i]) - start[i]) for i, n in enumerate(names)
         }
@@ -339,8 +374,19 @@ def main(argv=None) -> int:
     ap.add_argument("--duration-s", type=float, default=20.0)
     ap.add_argument("--settle-s", type=float, default=3.0)
     ap.add_argument("--seed", type=int, default=1400, help="noise seed of the first draw")
+    ap.add_argument(
+        "--ram-noise-m",
+        type=float,
+        default=1e-5,
+        help="white noise of the recorded ram, m (the fit smooths it; default 10 um)",
+    )
     ap.add_argument("--designs", default="plan,sweep", help="which designs to draw")
     ap.add_argument("--json", metavar="FILE", help="write the results (new file)")
+    ap.add_argument(
+        "--work",
+        metavar="DIR",
+        help="keep the design and the noise-free records here, and reuse those it holds",
+    )
     ap.add_argument(
         "--methods",
         action="store_true",
@@ -353,33 +399,43 @@ def main(argv=None) -> int:
     if a.json and Path(a.json).exists():
         ap.error(f"{a.json} exists")
     t0 = time.perf_counter()
-    tmp = Path(tempfile.mkdtemp(prefix="bench-design-"))
-    fitted, truth = shipped_fit(tmp)
+    if a.work:
+        tmp = Path(a.work)
+        tmp.mkdir(parents=True, exist_ok=True)
+    else:
+        tmp = Path(tempfile.mkdtemp(prefix="bench-design-"))
+    print(f"work folder: {tmp}", file=sys.stderr, flush=True)
+    truth = rigsim.truth()
     cfg_path = bench_config(tmp)
     cfg = pj.load_config(str(cfg_path))
     spec = parse_fit_spec(cfg)
     keys = list(spec.parameters)
     names = [short_name(k) for k in keys]
-    doc, t_design = run_design(cfg_path, fitted, tmp, a)
+    doc, t_design = run_design(cfg_path, tmp, a)
     sigma = doc["point"]["noise_m"]
     plan = yaml.safe_load((tmp / "design" / "plan.yaml").read_text())["runs"]
     sweep = sweep_runs(a.duration_s)
     print(f"design: {t_design:.0f} s; plan {len(plan)} runs; noise {sigma}", file=sys.stderr)
-    sw, sw_white = predicted_sweep(cfg, spec, sweep, sigma, truth, a.settle_s)
+    if abs(sigma["ram_m"] - a.ram_noise_m) > 1e-12:
+        raise SystemExit(f"the design assumed ram noise {sigma['ram_m']:g} m; use that")
+    sw, sw_white, sw_noram = predicted_sweep(cfg, spec, sweep, sigma, truth, a.settle_s)
     pred = {"plan": doc["plan"]["predicted"]["stderr"], "sweep": sw}
     pred_white = {"plan": doc["plan"]["predicted_white"]["stderr"], "sweep": sw_white}
-    emp = empirical(cfg, spec, truth, sigma, pred, plan, sweep, tmp, a)
+    pred_noram = {"plan": predicted_plan_without_ram(doc, spec, truth), "sweep": sw_noram}
+    noise = dict(sigma, ram_m=a.ram_noise_m)
+    emp = empirical(cfg, spec, truth, noise, pred, plan, sweep, tmp, a)
     out = {
         "draws": a.draws,
         "duration_s": a.duration_s,
         "budget_s": 17 * a.duration_s,
         "design_wall_s": t_design,
         "truth": truth,
-        "noise_m": sigma,
+        "noise_m": noise,
         "plan_runs": [r["id"] for r in plan],
         "method_comparison": doc["method_comparison"],
         "predicted": pred,
         "predicted_white_noise_only": pred_white,
+        "predicted_without_ram_share": pred_noram,
         "empirical": emp,
         **(
             compare(names, keys, truth, pred, emp, a.draws)
