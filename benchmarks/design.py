@@ -1,23 +1,26 @@
 """Validation of `python -m fit design`: predicted against empirical standard errors.
 
-    python -m benchmarks.design [--draws N] [--duration-s S] [--json FILE] [--methods]
+    python -m benchmarks.design [--draws N] [--duration-s S] [--json FILE] [--work DIR]
+    python -m benchmarks.design --methods
 
-The shipped model: `python -m fit` on configs/bs129.yaml and the shipped bs129-sweep gives
-the design point (its fitted values) and the noise (its residuals). With every run fitted (a
-copy of the config without the held-out split), `python -m fit design --fitted` plans runs
-for a budget equal to the thesis's 17-run sweep (17 runs of `--duration-s`). Both the plan
-and the sweep (the shipped sweep's nominal frequencies and amplitudes) are then made by this
-file's own data maker: pantojax's simulator at tight tolerances, at the fitted values,
-driven from rest through the run-up by the ram as the recorder samples it (an ideal sine,
-or the plan's own ram trace file), with white Gaussian noise of the design's noise added to
-the two response channels (the ram is recorded noise-free: the design takes it as known).
-The data maker shares no code with the design modules (`fit.design`); it does share the
-model, which is what the information calculation is about. Every noise draw is fitted by the
-fit itself (`fit._run.prepare`, `run_lm`, started at the truth), and the standard deviation
-of the fitted values over draws is compared with the predicted standard errors, and the two
-designs with each other; one noise-free fit per design checks that the data and the fit's
-model agree to well below the noise. `--methods` compares the two planning methods on
-random problems instead. Results: benchmarks/README_design.md.
+The truth is the rig of `benchmarks/rigsim` (an independent simulator: it imports neither
+pantojax nor fit), at its true values (configs/bs129.yaml's K_h, B_h, BRKWY, K_f, m_red
+times rigsim's TRUTH_FACTORS) and friction-free. The benchmark's config is configs/bs129.yaml
+with those values, the two Coulomb frictions 0 (as rigsim's case configs set them) and every
+run fitted (no held-out split, so 1-20 Hz may be planned). `python -m fit design` on it
+(design point = the configured values = the truth; its default noise) plans runs for a
+budget equal to the thesis's 17-run sweep (17 runs of `--duration-s`). The plan's runs and
+the sweep's (the shipped sweep's nominal frequencies and amplitudes) are then simulated by
+rigsim, commanded as the plan states them (a sine from rest, or the plan's ram trace file;
+`--settle-s` run-up before the recording), and recorded with white Gaussian noise: frame
+20 um and head 15 um (the design's noise) and ram `--ram-noise-m` (10 um), which the fit
+estimates and smooths as it does any recorded ram. Every noise draw is fitted by the fit
+itself (`fit._run.prepare`, `run_lm`, started at the truth, start offsets and ram
+smoothing as configured), and the standard deviation of the fitted values over draws is
+compared with the predicted standard errors, and the two designs with each other; one
+noise-free fit per design shows how far rigsim and the fit's model differ, in predicted
+standard errors. `--methods` compares the two planning methods on random problems instead.
+Results: benchmarks/README_design.md.
 """
 
 from __future__ import annotations
@@ -320,8 +323,11 @@ def empirical(cfg, spec, truth, sigma, pred, plan, sweep, tmp, a) -> dict:
     designs = {n: r for n, r in (("plan", plan), ("sweep", sweep)) if n in a.designs}
     t0 = time.perf_counter()
     cache = tmp / f"clean-{'-'.join(designs)}.npz"
-    if cache.exists():
-        z = np.load(cache)
+    held = [
+        p for p in sorted(tmp.glob("clean-*.npz")) if set(designs) <= set(p.stem[6:].split("-"))
+    ]
+    if held:
+        z = np.load(held[0])
         cleans = {
             n: [
                 {"run": run, "t": z["t"], "ch": {k: z[f"{n}.{k}"][i] for k in CHANNELS}}

@@ -171,7 +171,12 @@ def _ram_share_setup(small):
     from fit._loss import residuals
     from fit.design._information import ram_noise_share, window_starts
 
-    prob, u, sim, spec = small["prob"], small["u"], small["sim"], small["spec"]
+    from pantojax import SolverOptions
+
+    u, sim, spec = small["u"], small["sim"], small["spec"]
+    # tight tolerances: the finite differences below must see the residual, not the solver
+    tight = SolverOptions(rtol=1e-10, atol=1e-13, max_steps=200_000)
+    prob = dataclasses.replace(small["prob"], options=tight)
     V4 = np.concatenate([sim.V, np.zeros_like(sim.V)], axis=1)
     _, A, B, ok = (
         np.asarray(x)
@@ -206,7 +211,7 @@ def test_ram_noise_share_is_the_fits_linear_response_to_a_ram_error(small):
     from fit.design._information import sine_ram_directions
 
     Si, step, share = _ram_share_setup(small)
-    sim, sigma_r, eps = small["sim"], 1e-5, 1e-7
+    sim, sigma_r, eps = small["sim"], 1e-5, 1e-5  # 10 um: linear, above the solver noise
     expected = 0.0
     for i, c in enumerate(SMALL_CANDS):
         phi = sine_ram_directions(c, settle_s=1.0, rate_hz=250.0)

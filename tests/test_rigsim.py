@@ -177,4 +177,4 @@ def test_commanded_runs_agree_with_pantojax():
             ref = np.asarray(sim.channels[k])[800::4]
             assert np.std(ref) > 1e-4  # the run moves
             rms = np.sqrt(np.mean((ref - ch[k][i]) ** 2))
-            assert rms < 0.5e-6, (i, k, rms)  # measured 0.002-0.07 um (1 s, tight solver)
+            assert rms < 0.5e-6, (i, k, rms)  # 0.002-0.07 um with a tight solver (1.5 s)

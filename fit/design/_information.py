@@ -10,16 +10,15 @@ complement A^T A - A^T B (B^T B)^-1 B^T A, which `fit._optimise._schur` computes
 fit's own steps and covariance. It is used here as it is (at lambda = 0), per run, so the
 information of a set of runs is the sum of theirs.
 
-The fit starts every window from the *measured* positions, whose sensor noise is not
-estimated: a start error e_k (covariance D, the two channels' noise) leaves a transient
-G_k e_k in window k (G = d residual / d start position), which the white-noise formula
-ignores and which, at the shipped noise, dominates the scatter of the fitted values
-(benchmarks/README_design.md). Each window's share of it is additive too,
-Q = sum_k (A~_k^T G_k) D (G_k^T A~_k) with A~_k = A_k profiled against that window's rates,
-and the fit's estimate then scatters with the sandwich covariance S^-1 (S + Q) S^-1.
-`Information` carries both S and Q. When the fit estimates those start offsets as nuisance
-too (`fit.start_offsets`, the default), they are profiled out with the rates instead: S is
-then the Schur complement against all four nuisance columns and Q is zero.
+The fit starts every window from the *measured* positions. When it estimates offsets of
+them as nuisance too (`fit.start_offsets`, the default), they are profiled out with the
+rates: S is then the Schur complement against all four nuisance columns. When it does not,
+a start error e_k (covariance D, the two channels' noise) leaves a transient G_k e_k in
+window k (G = d residual / d start position), which the white-noise formula ignores and
+which, for that fit, dominated the scatter of the fitted values (docs/design.md). Each
+window's share of it is additive too, Q = sum_k (A~_k^T G_k) D (G_k^T A~_k) with A~_k = A_k
+profiled against that window's rates, and the fit's estimate then scatters with the
+sandwich covariance S^-1 (S + Q) S^-1. `Information` carries both S and Q.
 
 The fit drives every window with the *recorded* ram, smoothed first (`fit._ram`): for a
 sine run the periodic smoother (a constant, a quadratic trend and the fundamental, at the
