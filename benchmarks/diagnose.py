@@ -59,12 +59,10 @@ def named(doc) -> list[str]:
 
 def run_case(case, folder) -> dict:
     """Diagnose one written case with `python -m fit diagnose`; never raises."""
-    import jax
-
     from fit.__main__ import main as fit_main
-    from pantojax._runtime import command_runtime
+    from pantojax.cli import command_runtime
 
-    command_runtime(jax)  # the worker is a command's process: the persistent compilation cache
+    command_runtime()  # the worker is a command's process: the persistent compilation cache
     t0 = time.perf_counter()
     out = dict(name=case["name"], group=case["group"], effects=case["effects"],
                expected=expected(case), seed=case["seed"], height=case.get("height", 2.0),

@@ -38,9 +38,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    import jax
+    from pantojax.cli import command_runtime
 
-    from pantojax._runtime import command_runtime
-
-    command_runtime(jax)  # a command's own process: the persistent compilation cache
+    command_runtime()  # a command's own process: the persistent compilation cache
     sys.exit(main())

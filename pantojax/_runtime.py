@@ -113,7 +113,7 @@ def cache_dir() -> str | None:
     return os.path.join(base, "pantojax", "xla")
 
 
-def command_runtime(jax) -> str | None:
+def command_runtime() -> str | None:
     """Settings for a command-line process (`python -m fit`, `python -m pantojax`), which
     owns its runtime; a library user's process is left alone.
 
@@ -129,6 +129,8 @@ def command_runtime(jax) -> str | None:
       lost.
 
     Returns the cache folder in use (None: none set here)."""
+    import jax
+
     if jax.config.jax_compilation_cache_dir or os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         return None
     d = cache_dir()

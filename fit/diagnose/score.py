@@ -165,6 +165,7 @@ def score_candidates(cands, base_prob, u, V, W, log=print):
     col_meta = [None] * n_cols
     t0 = time.perf_counter()
     log(f"score test: {n_cols} columns over {W.n_windows} windows in {len(groups)} solves ...")
+
     def solve(group):
         setters, effects = _bank_setters(group, model, effects0)
         prob = eqx.tree_at(lambda p: p.base, base_prob, (model, effects))

@@ -3,6 +3,7 @@
 exit (bad input -> one `error:` line and status 2, Ctrl-C -> 130, a file-system fault -> 1).
 """
 
+from .._runtime import command_runtime as command_runtime
 from ._parser import Parser as Parser
 from ._parser import add_common as add_common
 from ._parser import check_new_file as check_new_file
@@ -21,5 +22,6 @@ __all__ = [
     "guarded",
     "run_main",
     "COMMANDS",
+    "command_runtime",
     "main",
 ]
