@@ -81,6 +81,9 @@ class Problem(eqx.Module):
     getters: _Getters = eqx.field(static=True)
     channels: tuple = eqx.field(static=True)
     options: SolverOptions = eqx.field(static=True)
+    # each window's channels compared up to a constant (its mean residual taken out): the
+    # sensors' offsets profiled out of the fit, for records whose recorder drifts
+    free_offsets: bool = eqx.field(static=True, default=False)
 
     def to_params(self, u):
         s = jax.nn.sigmoid(u)
@@ -168,6 +171,10 @@ def window_residual(prob: Problem, u, v, win, options=None):
     ch, ok = simulate_window(prob, u, v, win, options)
     sim = jnp.stack([ch[c] for c in prob.channels])
     r = (sim - win["target"]) * win["mask"] * prob.scale[:, None]
+    if prob.free_offsets:
+        seen = (win["mask"] > 0).astype(r.dtype)
+        n = jnp.maximum(jnp.sum(seen, axis=1, keepdims=True), 1.0)
+        r = (r - jnp.sum(r, axis=1, keepdims=True) / n) * seen
     r = jnp.where(ok, r, 0.0)
     return r.reshape(-1), ok
 

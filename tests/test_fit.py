@@ -124,6 +124,30 @@ def test_interrupt_keeps_a_checkpoint_and_resume_finishes_identically(selfmade):
     np.testing.assert_allclose(resumed.state.u, full.state.u, rtol=0, atol=1e-12)
 
 
+def test_free_offsets_take_each_windows_constant_out(selfmade):
+    """`Problem.free_offsets`: a window's residual is the same whatever constant is added to a
+    channel's data (the offset is profiled out), has zero mean per channel, and equals the
+    plain residual less its mean."""
+    from fit._loss import residuals, window_arrays
+
+    cfg, spec, prep = _small_problem(selfmade)
+    prob, start = build_problem(cfg, prep)
+    free = dataclasses.replace(prob, free_offsets=True)
+    W = prep.W_fit
+    u = jnp.asarray(prob.from_params(jnp.asarray(start)))
+    V = jnp.asarray(W.rate0)
+    shifted = dataclasses.replace(W, target=W.target + np.array([3e-5, -2e-5])[None, :, None])
+    K, C, n = W.target.shape
+    r_plain = np.asarray(residuals(prob, u, V, window_arrays(W))[0]).reshape(K, C, n)
+    r_free = np.asarray(residuals(free, u, V, window_arrays(W))[0]).reshape(K, C, n)
+    r_shift = np.asarray(residuals(free, u, V, window_arrays(shifted))[0]).reshape(K, C, n)
+    np.testing.assert_allclose(r_shift, r_free, rtol=0, atol=1e-9)
+    seen = W.mask > 0
+    assert np.max(np.abs(np.sum(r_free, axis=2))) < 1e-9
+    expect = (r_plain - np.sum(r_plain, 2, keepdims=True) / seen.sum(2, keepdims=True)) * seen
+    np.testing.assert_allclose(r_free, expect, rtol=0, atol=1e-12)
+
+
 def test_levenberg_marquardt_reports_a_failed_start(selfmade):
     cfg, spec, prep = _small_problem(selfmade)
     prob, start = build_problem(cfg, prep)

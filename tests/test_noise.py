@@ -101,9 +101,9 @@ def test_mains_line_found_measured_and_removed():
     assert amp < 2e-6
 
 
-def _windows(rng, drift_rate, n_runs=3, per_run=3, n=126):
+def _windows(rng, drift_rate, n_runs=3, per_run=3, n=126, offset=0.0):
     """A residual-like WindowSet: model 0, data = white noise (+ a drift in run 1's head
-    channel, m/s, through the run's mid-time 2.25 s)."""
+    channel, m/s, through the run's mid-time 2.25 s, and an offset, m, in run 2's frame)."""
     t, target, run = [], [], []
     for ri in range(n_runs):
         for k in range(per_run):
@@ -111,6 +111,8 @@ def _windows(rng, drift_rate, n_runs=3, per_run=3, n=126):
             x = rng.normal(0, 1.5e-5, (2, n))
             if ri == 1:
                 x[1] += drift_rate * (tw - 2.25)
+            if ri == 2:
+                x[0] += offset
             t.append(tw)
             target.append(x)
             run.append(ri)
@@ -145,6 +147,7 @@ def test_drift_found_in_its_run_only():
     ]
     assert entries[0]["rate_m_s"] == pytest.approx(2e-5, rel=0.1)
     assert entries[0]["amplitude_m"] == pytest.approx(9e-5, rel=0.15)
+    assert abs(entries[0]["offset_m"]) < 5e-6
     b, tm, half = corr["r1", "head_rel_m"]
     assert tm == pytest.approx(2.25) and half == pytest.approx(2.25)
     ds_t = np.linspace(0.0, 4.5, 46)
@@ -153,6 +156,102 @@ def test_drift_found_in_its_run_only():
     # none in white noise alone
     W0, model0, _ = _windows(np.random.default_rng(6), 0.0)
     assert N.residual_drift(W0, model0, spans, sigma_m=sigma) == ([], {})
+
+
+def test_sensor_offset_found_and_removed():
+    """A constant 30 um offset (twice the noise sd) on one run's frame channel: with
+    `offsets`, found with its size, no slope, and removed from every sample of that run;
+    with only its constant fitted, the same."""
+    W, model, spans = _windows(np.random.default_rng(9), 0.0, offset=3e-5)
+    sigma = {c: 1.5e-5 for c in CHANNELS}
+    # looked for only where asked (a record that drifts): else the run's mean is kept
+    assert N.residual_drift(W, model, spans, sigma_m=sigma) == ([], {})
+    entries, corr = N.residual_drift(W, model, spans, sigma_m=sigma, offsets=True)
+    assert [(e["channel"], e["run"]) for e in entries] == [("frame_m", "r2")]
+    assert entries[0]["offset_m"] == pytest.approx(3e-5, rel=0.1)
+    assert abs(entries[0]["rate_m_s"]) < 3e-6
+    ds_t = np.linspace(0.0, 4.5, 46)
+    got = N.drift_series(_FakeRuns(ds_t), corr)["r2", "frame_m"]
+    assert np.max(np.abs(got - 3e-5)) < 6e-6
+    only = {(f"r{i}", c) for i in range(3) for c in CHANNELS}
+    e2, c2 = N.residual_drift(W, model, spans, sigma_m=sigma, offsets=True, offsets_only=only)
+    assert [(e["channel"], e["run"]) for e in e2] == [("frame_m", "r2")]
+    assert c2["r2", "frame_m"][0][1:].size == 0  # the constant alone
+    assert e2[0]["offset_m"] == pytest.approx(entries[0]["offset_m"], rel=0.05)
+
+
+def _slow(t):
+    """A drift no polynomial is: a ramp and part of a 0.15 Hz swing (m)."""
+    return 6e-5 * t / t[-1] + 3e-5 * np.sin(2 * np.pi * 0.15 * t + 0.4)
+
+
+def test_record_drift_found_and_removed():
+    """A ramp plus a slow swing on one run's head channel, under a periodic response 30-70
+    times larger: found there only, seen in the record, and what is removed is the drift
+    (to a few um, after the start skip)."""
+    ds, freqs = _runs(np.random.default_rng(8))
+    r = ds.runs[2]
+    drifted = dict(r.channels, head_rel_m=r.channel("head_rel_m") + _slow(r.t_s))
+    runs = list(ds.runs)
+    runs[2] = pj.Run(id=r.id, file=None, frequency_hz=r.frequency_hz, amplitude_m=r.amplitude_m,
+                     t_s=r.t_s, channels=drifted, actual_frequency_hz=r.actual_frequency_hz)
+    ds = pj.Dataset(name="t", description="test", synthetic=True, provenance="tests",
+                    operating_height_m=2.0, runs=tuple(runs))
+    entries, corr, seen = N.find_drift(ds, freqs, channels=(*CHANNELS, "ram_m"), skip_s=1.0)
+    assert len(seen) == 3 * len(ds.runs)
+    assert [(e["what"], e["channel"], e["run"], e["seen_in"]) for e in entries] == [
+        ("drift", "head_rel_m", "r2", "record")
+    ]
+    t = r.t_s
+    late = t >= 1.0
+    truth = _slow(t) - np.mean(_slow(t))
+    assert np.max(np.abs(corr["r2", "head_rel_m"][late] - truth[late])) < 5e-6
+    assert entries[0]["amplitude_m"] == pytest.approx(np.ptp(truth[late]), rel=0.1)
+    clean = N.clean_dataset(ds, corr).runs[2].channel("head_rel_m")
+    assert np.max(np.abs((clean - r.channel("head_rel_m"))[late] - np.mean(_slow(t)))) < 5e-6
+
+
+@pytest.mark.parametrize("seed", [3, 6, 7])
+def test_no_record_drift_in_periodic_data(seed):
+    """What repeats is not drift: a large response with harmonics of f and a subharmonic
+    at f / 2 (a rig that halves), and white noise, shows none."""
+    ds, freqs = _runs(np.random.default_rng(seed))
+    runs = []
+    for r in ds.runs:
+        f = freqs[r.id]
+        sub = 3e-4 * np.sin(np.pi * f * r.t_s + 1.0)
+        runs.append(pj.Run(id=r.id, file=None, frequency_hz=r.frequency_hz,
+                           amplitude_m=r.amplitude_m, t_s=r.t_s,
+                           channels=dict(r.channels, frame_m=r.channel("frame_m") + sub),
+                           actual_frequency_hz=f))
+    ds = pj.Dataset(name="t", description="test", synthetic=True, provenance="tests",
+                    operating_height_m=2.0, runs=tuple(runs))
+    assert N.find_drift(ds, freqs, channels=(*CHANNELS, "ram_m"), skip_s=1.0)[:2] == ([], {})
+
+
+def test_drift_degree_follows_the_run_and_the_drive():
+    assert N.drift_degree(3.5, 10.0) == 3
+    assert N.drift_degree(20.0, 10.0) == 10
+    assert N.drift_degree(10.0, 1.0) == 6  # up to a quarter of a 1 Hz drive
+    assert N.drift_degree(10.0, 0.4) == 3
+    assert N.drift_degree(1.2, 10.0) == 0  # too short to tell drift from settling
+
+
+def test_no_record_drift_in_a_short_settling_record():
+    """1.2 s after the start of a record whose response still settles (a decaying slow
+    transient of 40 um on the frame): no drift estimate at all (too short to tell)."""
+    ds, freqs = _runs(np.random.default_rng(10), duration=2.4)
+    runs = []
+    for r in ds.runs:
+        settle = 4e-5 * np.exp(-r.t_s / 0.8)
+        runs.append(pj.Run(id=r.id, file=None, frequency_hz=r.frequency_hz,
+                           amplitude_m=r.amplitude_m, t_s=r.t_s,
+                           channels=dict(r.channels, frame_m=r.channel("frame_m") + settle),
+                           actual_frequency_hz=freqs[r.id]))
+    ds = pj.Dataset(name="t", description="test", synthetic=True, provenance="tests",
+                    operating_height_m=2.0, runs=tuple(runs))
+    entries, corr, seen = N.find_drift(ds, freqs, channels=CHANNELS, skip_s=1.2)
+    assert (entries, corr, seen) == ([], {}, set())
 
 
 def test_line_on_a_harmonic_is_not_separable():

@@ -91,9 +91,13 @@ def fitted_values(path: str, spec: FitSpec) -> dict:
     return out
 
 
-def baseline_fit(cfg, prep, W_fit, options, *, fitted=None, log=print) -> Baseline:
+def baseline_fit(cfg, prep, W_fit, options, *, fitted=None, log=print,
+                 free_offsets=False) -> Baseline:
     """The configured parameters fitted on the configured fit runs (in the diagnosis's
-    windows), or read from a `fitted.json`."""
+    windows), or read from a `fitted.json`. With `free_offsets` each window is fitted up to
+    a constant per channel (`fit._loss.Problem.free_offsets`: a drifting recorder's offsets
+    do not bend the parameters); the baseline's problem itself compares channels as they
+    are."""
     spec = prep.spec
     keys = spec.parameters
     prob = _problem(cfg.model, (), keys, [spec.bounds[k] for k in keys], prep, options)
@@ -109,7 +113,8 @@ def baseline_fit(cfg, prep, W_fit, options, *, fitted=None, log=print) -> Baseli
     t0 = time.perf_counter()
     note = None
     try:
-        res = run_lm(prob, start, W_fit, spec, state=state)
+        fit_prob = dataclasses.replace(prob, free_offsets=True) if free_offsets else prob
+        res = run_lm(fit_prob, start, W_fit, spec, state=state)
         u, iterations, reason = res.state.u, res.n_iterations, res.reason
         cv = res.covariance  # how far the normal matrix of the globals can be inverted
         ill = not cv.ok or bool(cv.not_identified) or not cv.condition <= COND_MAX
@@ -139,15 +144,18 @@ def baseline_fit(cfg, prep, W_fit, options, *, fitted=None, log=print) -> Baseli
     return Baseline(prob, u, vals, "fitted", iterations, secs, at_bounds, bool(ill), note)
 
 
-def refit_baseline(base: Baseline, W_fit, spec: FitSpec, log=print) -> Baseline:
+def refit_baseline(base: Baseline, W_fit, spec: FitSpec, log=print,
+                   free_offsets=False) -> Baseline:
     """The baseline refitted on (cleaned) windows, started from its fitted values (a baseline
-    read from a file, or one whose refit fails, stays as it was)."""
+    read from a file, or one whose refit fails, stays as it was); `free_offsets` as in
+    `baseline_fit`."""
     if base.source != "fitted":
         return base
     keys = spec.parameters
     start = np.asarray([base.values[k] for k in keys])
     try:
-        res = run_lm(base.prob, start, W_fit, spec)
+        prob = dataclasses.replace(base.prob, free_offsets=True) if free_offsets else base.prob
+        res = run_lm(prob, start, W_fit, spec)
     except (FitFailed, np.linalg.LinAlgError) as e:
         log(f"  refit stopped ({e}); the baseline stays as it was")
         return base

@@ -38,7 +38,14 @@ from .._spec import FitSpec
 from . import effects as _effects
 from . import recorder as _recorder
 from .baseline import baseline_fit, fixed_model, refit_baseline
-from .noise_model import _noise_rss, noise_model, remove_drift, remove_lines, whiten
+from .noise_model import (
+    _noise_rss,
+    noise_model,
+    remove_drift,
+    remove_lines,
+    remove_record_drift,
+    whiten,
+)
 from .options import DEFAULTS, DiagnoseOptions
 from .refit import _evaluate, _fit_and_judge, _nuisance0, split_test
 from .score import column_stats, project, rank_families, score_candidates
@@ -67,16 +74,47 @@ class _Fitted:
     noise: object
 
 
+DRIFT_ROUNDS = 2
+
+
+def _merge_drift(artefacts, found):
+    """The artefact list with the residual's offsets and drift of a later round added: a
+    run-channel seen again has its entry's offset, slope and size summed, not repeated."""
+    out = list(artefacts)
+    at = {(e["run"], e["channel"]): i for i, e in enumerate(out)
+          if e["what"] == "drift" and e.get("seen_in") == "residual"}
+    for e in found:
+        i = at.get((e["run"], e["channel"]))
+        if i is None:
+            out.append(e)
+            continue
+        old = dict(out[i])
+        for k in ("offset_m", "rate_m_s", "amplitude_m"):
+            old[k] = old[k] + e[k]
+        old["p_value"] = min(old["p_value"], e["p_value"])
+        out[i] = old
+    return out
+
+
 def _fitted_baseline(cfg, spec: FitSpec, ds, opts, *, fitted, log) -> _Fitted:
     burn = opts.burn_in_s
     options = window_solver_options(spec.window_s + burn)
     freqs = {r.id: estimate_frequency(r) for r in ds.runs}
-    # mains lines found on the recorded traces and removed first (drift: after the baseline)
+    # mains lines found on the recorded traces and removed first
     artefacts, ds = remove_lines(ds, spec, freqs, opts)
+    # slow drift in the records themselves (what repeats with the drive is not drift), then
+    # what the baseline's residual still shows of it (below)
+    drift0, ds, examined = remove_record_drift(ds, spec, freqs, opts)
+    if drift0:
+        log(f"drift in {len(drift0)} run-channels of the records removed")
+    artefacts = artefacts + drift0
     prep = prepare(spec, ds)
     rate = spec.rate_hz or float(min(r.sample_rate_hz for r in ds.runs))
     W_fit = _cut(spec, ds, prep.fit_ids, rate, burn)
-    base = baseline_fit(cfg, prep, W_fit, options, fitted=fitted, log=log)
+    # a recorder that drifts has offsets too, which only the model can tell from the rig's
+    # mean shift: the baseline is fitted up to them first (found and removed below)
+    base = baseline_fit(cfg, prep, W_fit, options, fitted=fitted, log=log,
+                        free_offsets=bool(drift0))
     W_all = concat_windows(W_fit, _cut(spec, ds, prep.heldout_ids, rate, burn))
     log(f"nuisance rates and noise model on {W_all.n_windows} windows of {len(ds.runs)} runs ...")
     ev_all = _evaluate(base.prob, base.u, W_all, _nuisance0(W_all, 0), freqs)
@@ -88,14 +126,19 @@ def _fitted_baseline(cfg, spec: FitSpec, ds, opts, *, fitted, log) -> _Fitted:
             f" passband at the top of the band; sensor noise coloured by it")
     noise = noise_model(base.prob, base.u, ev_all.V, W_all, freqs, rate, opts, ev_all.model,
                         recorder=recorder)
-    drift, ds_clean = remove_drift(ds, W_all, ev_all.model, noise, prep.scale, opts)
-    if drift:
-        # the drift removed, the baseline refitted from where it was, and looked at again
-        log(f"drift in {len(drift)} run-channels removed; baseline refitted ...")
-        artefacts, ds = artefacts + drift, ds_clean
+    # drift the records did not show (and, where they drift, the sensors' offsets) at the
+    # baseline, removed and the baseline refitted; offsets twice, since a first round at a
+    # baseline fitted up to them can leave a little
+    for _ in range(DRIFT_ROUNDS if drift0 else 1):
+        drift, ds_clean = remove_drift(ds, W_all, ev_all.model, noise, prep.scale, opts,
+                                       offsets=bool(drift0), offsets_only=examined)
+        if not drift:
+            break
+        log(f"offsets or drift in {len(drift)} run-channels removed; baseline refitted ...")
+        artefacts, ds = _merge_drift(artefacts, drift), ds_clean
         prep = dataclasses.replace(prepare(spec, ds), scale=prep.scale)  # the same units
         W_fit = _cut(spec, ds, prep.fit_ids, rate, burn)
-        base = refit_baseline(base, W_fit, spec, log)
+        base = refit_baseline(base, W_fit, spec, log, free_offsets=bool(drift0))
         W_all = concat_windows(W_fit, _cut(spec, ds, prep.heldout_ids, rate, burn))
         ev_all = _evaluate(base.prob, base.u, W_all, _nuisance0(W_all, 0), freqs)
         noise = noise_model(base.prob, base.u, ev_all.V, W_all, freqs, rate, opts,
