@@ -128,6 +128,8 @@ def window_arrays(w: WindowSet) -> dict:
     }
     if w.ram_rate is not None:
         out["ram_rate"] = jnp.asarray(w.ram_rate)
+    if w.response_filter is not None:
+        out["response_filter"] = jnp.asarray(w.response_filter)
     return out
 
 
@@ -144,7 +146,8 @@ def hermite_trace(ts, values, rates) -> Trace:
 
 
 def simulate_window(prob: Problem, u, v, win, options=None):
-    """Model channels over one window: dict name -> (n,), plus an ok flag."""
+    """Model channels over one window: dict name -> (n,), plus an ok flag; with a
+    "response_filter" (n, n) in `win`, the response channels are seen through it."""
     model, effects = prob.build(u)
     t = win["t"]
     ram = (
@@ -159,6 +162,8 @@ def simulate_window(prob: Problem, u, v, win, options=None):
         y0 = {"x": y0["x"], "a": y0["a"].at[: v.shape[0] - 4].set(v[4:])}
     _, ys, result, _ = solve_states(field, y0, t[0], t[-1], t, options or prob.options)
     ch = observe(field, t, ys)
+    if "response_filter" in win:  # the response channels seen as the recorder saw them
+        ch = {**ch, **{c: win["response_filter"] @ ch[c] for c in prob.channels}}
     ok = (result == diffrax.RESULTS.successful) & jnp.all(jnp.isfinite(ys["x"]))
     return ch, ok
 

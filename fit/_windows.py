@@ -51,6 +51,10 @@ class WindowSet:
     # (K, n) the smoothed ram's rate, m/s, for a cubic Hermite drive through exact slopes;
     # None: the recorded ram as it is (backward-difference Hermite, `pantojax.trace`)
     ram_rate: np.ndarray | None = None
+    # (K, n, n) a linear map applied to every window's model response channels before they
+    # are compared with the data (the recorder's filter as the data saw it,
+    # `fit.diagnose.recorder.through_recorder`); None: the model as it is
+    response_filter: np.ndarray | None = None
 
     @property
     def n_windows(self) -> int:

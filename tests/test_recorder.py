@@ -83,3 +83,124 @@ def test_ram_sigma_is_the_passband_level(fc):
         rf = fit_ram(t, x + _noise(rng, t.size, fc, 1e-5), f)
         assert rf.method == "periodic"
         assert rf.sigma_m == pytest.approx(1e-5, rel=0.15)
+
+
+# the model's responses seen through the recorder's filter (`FilterShape`, `correction`)
+
+
+def _analog_butterworth(f_rel, corner, order):
+    """The analog Butterworth low-pass's response (closed form, its poles) at f (x rate)."""
+    k = np.arange(order)
+    poles = np.exp(1j * np.pi * (2 * k + order + 1) / (2 * order))  # on the unit circle
+    s = 1j * np.asarray(f_rel, dtype=float)[:, None] / corner
+    return np.prod(-poles / (s - poles), axis=1)
+
+
+@pytest.mark.parametrize(
+    "corner, order, floor", [(0.2, 4, 3e-4), (0.166, 4, 0.07), (0.33, 4, 0.0), (0.25, 2, 1e-3),
+                             (0.17, 6, 0.01)])  # fmt: skip
+def test_filter_shape_recovered_from_a_noisy_power_response(corner, order, floor):
+    """The fitted Butterworth family recovers a known power response (level 0.95, a white
+    floor under it) from values with 10 % multiplicative noise, smoothed over 0.02 x the
+    rate as `detect` smooths G, and a mains line's leftover spike."""
+    rng = np.random.default_rng(11)
+    f = np.fft.rfftfreq(2251)
+    G = 0.95 / (1 + (f / corner) ** (2 * order)) + floor
+    noisy = G * np.exp(rng.normal(0.0, 0.1 * np.sqrt(45), f.size))
+    noisy = np.convolve(np.pad(noisy, 22, mode="edge"), np.ones(45) / 45, mode="valid")
+    noisy[np.abs(f - 0.12) < 0.003] *= 3.0
+    sh = R.fit_shape(f, noisy)
+    assert sh.corner == pytest.approx(corner, rel=0.03)
+    assert sh.order == pytest.approx(order, abs=0.5)
+    band = (f > 0.03) & (f < 0.5)
+    assert np.max(np.abs(sh.gain2(f[band]) - G[band] / 0.95 + floor / 0.95)) < 0.03
+
+
+@pytest.mark.parametrize("f0_hz", [8.0, 13.0, 15.5, 18.0])
+def test_correction_of_a_sine_driven_response_against_the_closed_form(f0_hz):
+    """A response with harmonics k f0 (k = 1..6) seen through a 4th-order Butterworth at
+    83 Hz, recorded at 500 Hz, the fundamental's phase delay taken off (the ram carries it):
+    harmonic k becomes |C_k| cos(... + arg C_k), C_k = H(k f0) / |H(f0)| e^(i k phi(f0)) ...
+    with H the analog filter in closed form. Over the whole 0.5 s window, edges included,
+    the map's error is under 5 % of the change it must make (at 18 Hz the 4th harmonic
+    loses 13 % and turns by 20 degrees); a constant and a ramp pass unchanged."""
+    rate, n, corner = 500.0, 250, 83.0 / 500.0
+    sh = R.FilterShape(corner, 4.0, 1.0, 0.0, R._min_phase(corner, 4.0))
+    f0 = f0_hz / rate
+    F = R.correction(sh, n, f0)
+    s = np.arange(n)
+    k = np.arange(1, 7)
+    amp = np.array([1.0, 0.3, 0.2, 0.1, 0.06, 0.04])
+    ph = np.random.default_rng(2).uniform(-np.pi, np.pi, k.size)
+    H = _analog_butterworth(k * f0, corner, 4)
+    C = H / np.abs(H[0]) * np.exp(-1j * k * np.angle(H[0]))
+    x = sum(a * np.cos(2 * np.pi * kk * f0 * s + p) for a, kk, p in zip(amp, k, ph))
+    want = sum(a * abs(c) * np.cos(2 * np.pi * kk * f0 * s + p + np.angle(c))
+               for a, kk, p, c in zip(amp, k, ph, C))  # fmt: skip
+    err = np.sqrt(np.mean((F @ x - want) ** 2))
+    change = np.sqrt(np.mean((x - want) ** 2))
+    assert change > 1e-3  # the filter matters at these harmonics
+    assert err < 0.05 * change
+    np.testing.assert_allclose(F @ np.ones(n), 1.0, atol=1e-5)
+    np.testing.assert_allclose(F @ (s / n), s / n, atol=1e-4)
+
+
+def test_minimum_phase_is_the_butterworth_phase():
+    """Off a pure delay (which the correction takes off with the fundamental's), the
+    response's phase is the analog Butterworth's to 1 degree up to twice its corner."""
+    corner = 0.2
+    sh = R.FilterShape(corner, 4.0, 1.0, 0.0, R._min_phase(corner, 4.0))
+    f = np.linspace(0.005, 0.4, 80)
+    got, want = np.unwrap(np.angle(sh.response(f))), np.unwrap(np.angle(_analog_butterworth(
+        f, corner, 4)))
+    d = got - want
+    d -= f * np.dot(f, d) / np.dot(f, f)  # a delay: a line through the origin
+    assert np.max(np.abs(np.degrees(d))) < 1.0
+    np.testing.assert_allclose(np.abs(sh.response(f)) ** 2, 1 / (1 + (f / corner) ** 8),
+                               rtol=1e-12)
+
+
+def test_windows_carry_the_correction_into_the_model_channels(tiny):
+    """`through_recorder` gives every window its run's map; the residual is the simulated
+    response channels seen through it (the ram is not touched); window sets
+    are stacked with their maps, and one with a map is not stacked with one without."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    import pantojax as pj
+    from fit._loss import residuals, window_arrays
+    from fit._run import build_problem, prepare, start_nuisance
+    from fit._spec import parse_fit_spec
+    from fit.diagnose.windows import concat_windows
+
+    cfg = pj.load_config(str(tiny["config"]))
+    spec = parse_fit_spec(cfg)
+    prep = prepare(spec, pj.load_dataset(spec.dataset))
+    W = prep.W_fit
+    sh = R.FilterShape(0.2, 4.0, 1.0, 0.0, R._min_phase(0.2, 4.0))
+    filt = R.RecorderFilter(np.linspace(0, 0.5, 11), np.ones(11), 1e-5, 0.01, True, sh)
+    freqs = {rid: 5.0 + i for i, rid in enumerate(W.run_ids)}
+    Wf = R.through_recorder(W, filt, freqs)
+    n, dt = W.t.shape[1], float(W.t[0, 1] - W.t[0, 0])
+    for k in range(W.n_windows):
+        want = R.correction(sh, n, freqs[W.run_ids[W.run[k]]] * dt)
+        np.testing.assert_allclose(Wf.response_filter[k], want, rtol=0, atol=1e-15)
+    assert R.through_recorder(W, dataclasses.replace(filt, detected=False), freqs) is W
+    prob, start = build_problem(cfg, prep)
+    u = prob.from_params(jnp.asarray(start))
+    V = jnp.asarray(start_nuisance(W, False))
+    scale = np.asarray(prob.scale)[None, :, None]
+    shape = (W.n_windows, len(prob.channels), n)
+    r, _ = residuals(prob, u, V, window_arrays(W))
+    rf, _ = residuals(prob, u, V, window_arrays(Wf))
+    assert np.all(W.mask == 1)
+    sim = np.asarray(r).reshape(shape) / scale + W.target
+    sim_f = np.einsum("kij,kcj->kci", Wf.response_filter, sim)
+    assert np.max(np.abs(sim_f - sim)) > 1e-7  # the map changes the 5-7 Hz responses
+    np.testing.assert_allclose(np.asarray(rf).reshape(shape), (sim_f - W.target) * scale,
+                               rtol=1e-9, atol=1e-9)
+    both = concat_windows(Wf, Wf)
+    assert both.response_filter.shape == (2 * W.n_windows, n, n)
+    with pytest.raises(ValueError, match="recorder"):
+        concat_windows(Wf, W)

@@ -76,16 +76,22 @@ def _fitted_baseline(cfg, spec: FitSpec, ds, opts, *, fitted, log) -> _Fitted:
     prep = prepare(spec, ds)
     rate = spec.rate_hz or float(min(r.sample_rate_hz for r in ds.runs))
     W_fit = _cut(spec, ds, prep.fit_ids, rate, burn)
-    base = baseline_fit(cfg, prep, W_fit, options, fitted=fitted, log=log)
-    W_all = concat_windows(W_fit, _cut(spec, ds, prep.heldout_ids, rate, burn))
-    log(f"nuisance rates and noise model on {W_all.n_windows} windows of {len(ds.runs)} runs ...")
-    ev_all = _evaluate(base.prob, base.u, W_all, _nuisance0(W_all, 0), freqs)
-    recorder = _recorder.detect(
-        [(ds.run(rid).channel("ram_m"), rf) for rid, rf in zip(W_all.run_ids, W_all.ram_fits)]
-    )
+    W_held = _cut(spec, ds, prep.heldout_ids, rate, burn)
+    recorder = _recorder.detect([
+        (ds.run(rid).channel("ram_m"), rf)
+        for W in (W_fit, W_held) if W is not None for rid, rf in zip(W.run_ids, W.ram_fits)
+    ])  # fmt: skip
     if recorder is not None and recorder.detected:
         log(f"recorder filter in the ram's noise: power {recorder.top_gain2:.2g} of its"
-            f" passband at the top of the band; sensor noise coloured by it")
+            f" passband at the top of the band; sensor noise coloured by it"
+            + (", the model's responses seen through it" if opts.recorder_response == "auto"
+               else ""))
+    seen = _seen_through(recorder, freqs, opts)
+    W_fit = seen(W_fit)
+    base = baseline_fit(cfg, prep, W_fit, options, fitted=fitted, log=log)
+    W_all = concat_windows(W_fit, seen(W_held))
+    log(f"nuisance rates and noise model on {W_all.n_windows} windows of {len(ds.runs)} runs ...")
+    ev_all = _evaluate(base.prob, base.u, W_all, _nuisance0(W_all, 0), freqs)
     noise = noise_model(base.prob, base.u, ev_all.V, W_all, freqs, rate, opts, ev_all.model,
                         recorder=recorder)
     drift, ds_clean = remove_drift(ds, W_all, ev_all.model, noise, prep.scale, opts)
@@ -94,14 +100,22 @@ def _fitted_baseline(cfg, spec: FitSpec, ds, opts, *, fitted, log) -> _Fitted:
         log(f"drift in {len(drift)} run-channels removed; baseline refitted ...")
         artefacts, ds = artefacts + drift, ds_clean
         prep = dataclasses.replace(prepare(spec, ds), scale=prep.scale)  # the same units
-        W_fit = _cut(spec, ds, prep.fit_ids, rate, burn)
+        W_fit = seen(_cut(spec, ds, prep.fit_ids, rate, burn))
         base = refit_baseline(base, W_fit, spec, log)
-        W_all = concat_windows(W_fit, _cut(spec, ds, prep.heldout_ids, rate, burn))
+        W_all = concat_windows(W_fit, seen(_cut(spec, ds, prep.heldout_ids, rate, burn)))
         ev_all = _evaluate(base.prob, base.u, W_all, _nuisance0(W_all, 0), freqs)
         noise = noise_model(base.prob, base.u, ev_all.V, W_all, freqs, rate, opts,
                             ev_all.model, recorder=recorder)
     return _Fitted(ds, prep, rate, burn, options, freqs, artefacts, base, W_all, ev_all,
                    recorder, noise)
+
+
+def _seen_through(recorder, freqs, opts):
+    """W -> W with the model's response channels seen through the recorder's filter (when
+    one was detected and `recorder_response` is auto), else W as it is."""
+    if opts.recorder_response != "auto":
+        return lambda W: W
+    return lambda W: _recorder.through_recorder(W, recorder, freqs)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -166,8 +180,9 @@ class _Refits:
 def _refits(b: _Fitted, sc: _Scores, spec: FitSpec, opts, *, run: bool, log) -> _Refits:
     ds, freqs = b.ds, b.freqs
     train_ids, test_ids = split_test(b.prep, ds, opts)
-    W_train = _cut(spec, ds, train_ids, b.rate, b.burn)
-    W_test = _cut(spec, ds, test_ids, b.rate, b.burn)
+    seen = _seen_through(b.recorder, freqs, opts)
+    W_train = seen(_cut(spec, ds, train_ids, b.rate, b.burn))
+    W_test = seen(_cut(spec, ds, test_ids, b.rate, b.burn))
     if not run:
         return _Refits(train_ids, test_ids, W_test)
     log(f"refits on {len(train_ids)} runs, judged on held-out {', '.join(test_ids)} ...")

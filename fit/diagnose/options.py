@@ -65,6 +65,11 @@ class DiagnoseOptions:
     # whole residual, `fit.diagnose.noise.sensor_acov`: on the independent benchmark it took
     # model error for sensor noise and hid planted effects, benchmarks/README_diagnose.md)
     noise_spectrum: str = "auto"
+    # the model's response channels seen through a recorder filter found in the ram's noise
+    # ("auto": whenever one is detected, `fit.diagnose.recorder.through_recorder`; "none":
+    # the model as it is): the harmonics a nonlinear rig makes itself reach the data
+    # through the filter, and the model, driven by the filtered ram, without it
+    recorder_response: str = "auto"
     # a valid refit of the same step whose penalised held-out improvement is within this of
     # the chosen effect's (a BIC difference) and whose held-out prediction change has at
     # least `alias_cosine` with the chosen one's is reported as its alias (`alias.py`)
@@ -97,7 +102,8 @@ FIELDS = tuple(f.name for f in dataclasses.fields(DiagnoseOptions))
 
 
 
-_CHOICES = {"noise_spectrum": ("auto", "white", "estimated")}
+_CHOICES = {"noise_spectrum": ("auto", "white", "estimated"),
+            "recorder_response": ("auto", "none")}
 
 
 _INT_KEYS = (

@@ -34,6 +34,21 @@ of one run take a
 few of those values, not the median); below the top of that band the spectrum is the level
 times G, above it the channel's own median periodogram (the filter's tail and the channel's
 quantisation floor, where no model error reaches).
+
+The same filter also acts on what the rig does itself. The model is driven by the recorded
+(filtered) ram, so for a linear rig model and data see the filter alike; but the harmonics a
+nonlinear rig makes itself (stops, friction: 4-6 x 15 Hz sit near an 83 Hz corner) reach
+the data through the filter and the model without it. `fit_shape` fits the filter's power
+response to G, the Butterworth family A / (1 + (f / f_c)^(2 N)) (real order N) over a white
+floor, and `FilterShape` takes the minimum-phase response of that magnitude (the classic
+analog anti-alias filters, Butterworth, Bessel, Chebyshev, elliptic, are minimum-phase:
+their phase follows from their magnitude; a linear-phase digital decimation filter is
+not). `correction` then gives the
+linear map that shows a window of the model's response channels as the recorder would:
+C(f) = H(f) / |H(f_0)| e^(i 2 pi f tau_0), tau_0 = -arg H(f_0) / (2 pi f_0) the filter's
+phase delay at the run's excitation f_0, which the recorded ram, and so the model, already
+carries (for the fundamental C = 1; the harmonics k f_0 of a sine-driven rig get the
+filter's gain and the phase by which it departs from a delay).
 """
 
 from __future__ import annotations
@@ -63,6 +78,7 @@ class RecorderFilter:
     passband_sigma_m: float
     top_gain2: float
     detected: bool
+    shape: FilterShape | None = None  # the fitted power response (detected filters only)
 
     def at(self, f_rel) -> np.ndarray:
         """G at frequencies given as fractions of the rate."""
@@ -79,6 +95,7 @@ class RecorderFilter:
             "top_gain2": self.top_gain2,
             "half_power_rate_fraction": self.half_power(),
             "ram_passband_sigma_m": self.passband_sigma_m,
+            "fitted_shape": self.shape.summary() if self.shape is not None else None,
         }
 
 
@@ -117,7 +134,9 @@ def detect(records) -> RecorderFilter | None:
     G = np.convolve(np.pad(S / level, h, mode="edge"), np.ones(2 * h + 1) / (2 * h + 1),
                     mode="valid")
     top = float(np.median(G[(grid >= TOP[0]) & (grid <= TOP[1])]))
-    return RecorderFilter(grid, G, math.sqrt(level), top, bool(top < DROP))
+    detected = bool(top < DROP)
+    shape = fit_shape(grid, G) if detected else None
+    return RecorderFilter(grid, G, math.sqrt(level), top, detected, shape)
 
 
 def channel_spectrum(series, filt: RecorderFilter) -> np.ndarray | None:
@@ -145,3 +164,145 @@ def channel_spectrum(series, filt: RecorderFilter) -> np.ndarray | None:
     own = np.convolve(np.pad(own, 2, mode="edge"), np.ones(5) / 5, mode="valid")
     return np.where(f <= hi, level * G, own)
 
+
+
+ORDERS = np.arange(1.0, 12.001, 0.25)  # the Butterworth family's orders tried
+CORNERS = np.exp(np.linspace(math.log(0.03), math.log(0.5), 281))  # x rate, 1 % apart
+_MP_POINTS = 1 << 15  # the minimum-phase grid: 0 .. _MP_SPAN x the corner
+_MP_SPAN = 64.0
+
+
+@dataclasses.dataclass(frozen=True)
+class FilterShape:
+    """A recorder filter's power response fitted to G: level / (1 + (f / corner)^(2 order))
+    + floor (frequencies as fractions of the rate; the floor is the white quantisation and
+    tail under the filter, not part of it), and its minimum-phase response."""
+
+    corner: float
+    order: float
+    level: float
+    floor: float
+    _phase: tuple = dataclasses.field(default=(), repr=False, compare=False)
+
+    def gain2(self, f_rel) -> np.ndarray:
+        """The filter's power response |H|^2 (1 in the passband; no floor)."""
+        return 1.0 / (1.0 + (np.abs(np.asarray(f_rel, dtype=float)) / self.corner)
+                      ** (2 * self.order))
+
+    def response(self, f_rel) -> np.ndarray:
+        """H at frequencies given as fractions of the rate (f >= 0): the minimum-phase
+        response of `gain2`, by the folded real cepstrum of ln |H| on 0 .. 64 corners."""
+        fg, ph = self._phase or _min_phase(self.corner, self.order)
+        f = np.abs(np.asarray(f_rel, dtype=float))
+        return np.sqrt(self.gain2(f)) * np.exp(1j * np.interp(f, fg, ph))
+
+    def summary(self) -> dict:
+        return {"corner_rate_fraction": self.corner, "order": self.order,
+                "floor": self.floor}
+
+
+def _min_phase(corner, order):
+    fg = np.linspace(0.0, _MP_SPAN * corner, _MP_POINTS // 2 + 1)
+    c = np.fft.irfft(-0.5 * np.log1p((fg / corner) ** (2 * order)), _MP_POINTS)
+    w = np.zeros(_MP_POINTS)
+    w[0], w[1 : _MP_POINTS // 2], w[_MP_POINTS // 2] = 1.0, 2.0, 1.0
+    return fg, np.unwrap(np.angle(np.exp(np.fft.rfft(c * w))))
+
+
+def fit_shape(freq, G, lo=PASSBAND[0]) -> FilterShape | None:
+    """`FilterShape` by least squares in relative terms over `lo` .. 0.5 x the rate: on a
+    grid of corners (1 % apart) and orders (quarter steps), level and floor by weighted
+    linear least squares (G ~ level B + floor, residual (model - G) / G), then once again
+    without the bins off by more than 4 robust sd (a mains line's leftover, a smoother's
+    miss). None when nothing fits with a positive level."""
+    freq, G = np.asarray(freq, float), np.asarray(G, float)
+    sel = (freq >= lo) & (freq <= 0.5) & (G > 0)
+    f, g = freq[sel], G[sel]
+    if f.size < 8:
+        return None
+    keep, ref = np.ones(f.size, bool), g  # residuals relative to G first, then to the fit
+    best = None
+    for _ in range(3):
+        w = keep.astype(float)
+        X2 = 1.0 / ref
+        s22, t2 = np.sum(w * X2 * X2), np.sum(w * X2 * g / ref)
+        best = (math.inf,)
+        for order in ORDERS:  # every corner at once
+            X1 = 1.0 / (1.0 + (f[None, :] / CORNERS[:, None]) ** (2 * order)) / ref
+            # normal equations of min sum w (a X1 + b X2 - G / ref)^2
+            s11, s12 = np.sum(w * X1 * X1, -1), np.sum(w * X1 * X2, -1)
+            t1 = np.sum(w * X1 * g / ref, -1)
+            det = s11 * s22 - s12 * s12
+            a = (t1 * s22 - t2 * s12) / det
+            b = (s11 * t2 - s12 * t1) / det
+            # a floor cannot be negative: there, the level alone
+            a, b = np.where(b < 0, t1 / s11, a), np.maximum(b, 0.0)
+            cost = np.sum(w * (a[:, None] * X1 + b[:, None] * X2 - g / ref) ** 2, -1)
+            cost = np.where(a > 0, cost, np.inf)
+            i = int(np.argmin(cost))
+            if cost[i] < best[0]:
+                best = (float(cost[i]), float(CORNERS[i]), float(order), float(a[i]),
+                        float(b[i]), (a[i] * X1[i] + b[i] * X2) * ref)
+        if not math.isfinite(best[0]):
+            return None
+        fitted = best[5]
+        r = g / fitted - 1.0
+        mad = 1.4826 * np.median(np.abs(r - np.median(r)))
+        keep, ref = np.abs(r) <= 4 * max(mad, 1e-12), fitted
+    _, corner, order, level, floor, _ = best
+    return FilterShape(corner, order, level, floor, _min_phase(corner, order))
+
+
+def correction(shape: FilterShape, n: int, f0_rel: float) -> np.ndarray:
+    """The (n, n) map that shows n samples of a model response channel as the recorder
+    does: C(f) = H(f) / |H(f0)| e^(i 2 pi f tau0), tau0 = -arg H(f0) / (2 pi f0) (see the
+    module docstring), applied by FFT to the window extended on both sides (`_extension`)
+    and cut back to the window."""
+    pad = n - 1
+    m = n + 2 * pad
+    f = np.fft.rfftfreq(m)
+    h0 = shape.response(np.array([f0_rel]))[0]
+    tau0 = -float(np.angle(h0)) / (2 * np.pi * f0_rel)
+    C = shape.response(f) * np.exp(2j * np.pi * f * tau0) / abs(h0)
+    ext = _extension(n, pad, f0_rel)  # (m, n)
+    y = np.fft.irfft(np.fft.rfft(ext, axis=0) * C[:, None], m, axis=0)
+    return np.ascontiguousarray(y[pad : pad + n])
+
+
+def _extension(n, pad, f0_rel):
+    """(n + 2 pad, n): the window continued `pad` samples on each side, as a linear map of
+    its samples: a least-squares fit of a line and the harmonics of f0 / 2 or f0 (up to 0.4 x
+    the rate, at most n / 4 columns), continued, plus what it leaves reflected oddly about each
+    end (x[-j] = 2 x[0] - x[j]: continuous there). A filter's memory reaches before the
+    window's start; a sine-driven response continues as its harmonics do, where a bare
+    reflection would reverse it."""
+    s = np.arange(-pad, n + pad, dtype=float)
+    # the base: f0 / 2, else f0, with at least 1.5 cycles in the window (closer harmonics
+    # are nearly collinear over it and continue wildly); none for slower runs
+    base = next((b for b in (0.5 * f0_rel, f0_rel) if b * n >= 1.5), None)
+    h = np.arange(1, int(0.4 / base) + 1) if base else np.arange(0)
+    h = h[: max(0, (n // 4 - 2) // 2)]
+    w = 2 * np.pi * (base or 0.0) * h
+    X = np.column_stack([np.ones_like(s), s / n, *np.cos(np.outer(s, w)).T,
+                         *np.sin(np.outer(s, w)).T])
+    inside = slice(pad, pad + n)
+    if np.linalg.cond(X[inside]) > 1e8:  # a window too short for its harmonics: the line
+        X = X[:, :2]
+    P = X @ np.linalg.pinv(X[inside], rcond=1e-10)  # (m, n): the fit, everywhere
+    eye = np.eye(n)
+    R = eye - P[inside]  # what the fit leaves, on the window
+    left = 2 * R[:1] - R[pad:0:-1]
+    right = 2 * R[-1:] - R[-2 : -pad - 2 : -1]
+    return np.concatenate([P[:pad] + left, eye, P[pad + n :] + right])
+
+
+def through_recorder(W, filt: RecorderFilter | None, freqs: dict):
+    """The window set with the recorder filter's `correction` of every window's run attached
+    (`WindowSet.response_filter`: the model's response channels are seen through it), or W
+    as it is when no filter was detected."""
+    if W is None or filt is None or not filt.detected or filt.shape is None:
+        return W
+    n = W.t.shape[1]
+    dt = float(np.median(np.diff(W.t[0])))
+    per_run = [correction(filt.shape, n, freqs[rid] * dt) for rid in W.run_ids]
+    return dataclasses.replace(W, response_filter=np.stack([per_run[r] for r in W.run]))

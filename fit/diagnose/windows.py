@@ -13,6 +13,8 @@ from .._windows import WindowSet, cut_windows
 def concat_windows(*sets) -> WindowSet:
     """Window sets of distinct runs stacked into one (same grid and channels)."""
     sets = [s for s in sets if s is not None]
+    if len({s.response_filter is None for s in sets}) > 1:
+        raise ValueError("window sets seen through a recorder filter and not: not stacked")
     run_ids, runs = [], []
     for s in sets:
         runs.append(s.run + len(run_ids))
@@ -31,6 +33,11 @@ def concat_windows(*sets) -> WindowSet:
         ram_rate=(
             np.concatenate([s.ram_rate for s in sets])
             if all(s.ram_rate is not None for s in sets)
+            else None
+        ),
+        response_filter=(
+            np.concatenate([s.response_filter for s in sets])
+            if all(s.response_filter is not None for s in sets)
             else None
         ),
     )
