@@ -1,4 +1,5 @@
-"""fit.diagnose.noise: the sensor noise's spectrum, mains lines and drift (recorder artefacts)."""
+"""fit.diagnose.noise and .drift: the sensor noise's spectrum, mains lines, drift and sensor
+offsets (recorder artefacts)."""
 
 import math
 
@@ -8,6 +9,7 @@ from scipy import signal
 
 import pantojax as pj
 from fit._windows import WindowSet
+from fit.diagnose import drift as D
 from fit.diagnose import noise as N
 
 RATE = 250.0
@@ -141,7 +143,7 @@ def test_drift_found_in_its_run_only():
     rng = np.random.default_rng(5)
     W, model, spans = _windows(rng, 2e-5)  # 90 um over the run's 4.5 s
     sigma = {c: 1.5e-5 for c in CHANNELS}
-    entries, corr = N.residual_drift(W, model, spans, sigma_m=sigma)
+    entries, corr = D.residual_drift(W, model, spans, sigma_m=sigma)
     assert [(e["what"], e["channel"], e["run"]) for e in entries] == [
         ("drift", "head_rel_m", "r1")
     ]
@@ -151,11 +153,11 @@ def test_drift_found_in_its_run_only():
     b, tm, half = corr["r1", "head_rel_m"]
     assert tm == pytest.approx(2.25) and half == pytest.approx(2.25)
     ds_t = np.linspace(0.0, 4.5, 46)
-    got = N.drift_series(_FakeRuns(ds_t), corr)["r1", "head_rel_m"]
+    got = D.drift_series(_FakeRuns(ds_t), corr)["r1", "head_rel_m"]
     assert np.max(np.abs(got - 2e-5 * (ds_t - 2.25))) < 1e-5
     # none in white noise alone
     W0, model0, _ = _windows(np.random.default_rng(6), 0.0)
-    assert N.residual_drift(W0, model0, spans, sigma_m=sigma) == ([], {})
+    assert D.residual_drift(W0, model0, spans, sigma_m=sigma) == ([], {})
 
 
 def test_sensor_offset_found_and_removed():
@@ -165,16 +167,16 @@ def test_sensor_offset_found_and_removed():
     W, model, spans = _windows(np.random.default_rng(9), 0.0, offset=3e-5)
     sigma = {c: 1.5e-5 for c in CHANNELS}
     # looked for only where asked (a record that drifts): else the run's mean is kept
-    assert N.residual_drift(W, model, spans, sigma_m=sigma) == ([], {})
-    entries, corr = N.residual_drift(W, model, spans, sigma_m=sigma, offsets=True)
+    assert D.residual_drift(W, model, spans, sigma_m=sigma) == ([], {})
+    entries, corr = D.residual_drift(W, model, spans, sigma_m=sigma, offsets=True)
     assert [(e["channel"], e["run"]) for e in entries] == [("frame_m", "r2")]
     assert entries[0]["offset_m"] == pytest.approx(3e-5, rel=0.1)
     assert abs(entries[0]["rate_m_s"]) < 3e-6
     ds_t = np.linspace(0.0, 4.5, 46)
-    got = N.drift_series(_FakeRuns(ds_t), corr)["r2", "frame_m"]
+    got = D.drift_series(_FakeRuns(ds_t), corr)["r2", "frame_m"]
     assert np.max(np.abs(got - 3e-5)) < 6e-6
     only = {(f"r{i}", c) for i in range(3) for c in CHANNELS}
-    e2, c2 = N.residual_drift(W, model, spans, sigma_m=sigma, offsets=True, offsets_only=only)
+    e2, c2 = D.residual_drift(W, model, spans, sigma_m=sigma, offsets=True, offsets_only=only)
     assert [(e["channel"], e["run"]) for e in e2] == [("frame_m", "r2")]
     assert c2["r2", "frame_m"][0][1:].size == 0  # the constant alone
     assert e2[0]["offset_m"] == pytest.approx(entries[0]["offset_m"], rel=0.05)
@@ -197,7 +199,7 @@ def test_record_drift_found_and_removed():
                      t_s=r.t_s, channels=drifted, actual_frequency_hz=r.actual_frequency_hz)
     ds = pj.Dataset(name="t", description="test", synthetic=True, provenance="tests",
                     operating_height_m=2.0, runs=tuple(runs))
-    entries, corr, seen = N.find_drift(ds, freqs, channels=(*CHANNELS, "ram_m"), skip_s=1.0)
+    entries, corr, seen = D.find_drift(ds, freqs, channels=(*CHANNELS, "ram_m"), skip_s=1.0)
     assert len(seen) == 3 * len(ds.runs)
     assert [(e["what"], e["channel"], e["run"], e["seen_in"]) for e in entries] == [
         ("drift", "head_rel_m", "r2", "record")
@@ -226,15 +228,15 @@ def test_no_record_drift_in_periodic_data(seed):
                            actual_frequency_hz=f))
     ds = pj.Dataset(name="t", description="test", synthetic=True, provenance="tests",
                     operating_height_m=2.0, runs=tuple(runs))
-    assert N.find_drift(ds, freqs, channels=(*CHANNELS, "ram_m"), skip_s=1.0)[:2] == ([], {})
+    assert D.find_drift(ds, freqs, channels=(*CHANNELS, "ram_m"), skip_s=1.0)[:2] == ([], {})
 
 
 def test_drift_degree_follows_the_run_and_the_drive():
-    assert N.drift_degree(3.5, 10.0) == 3
-    assert N.drift_degree(20.0, 10.0) == 10
-    assert N.drift_degree(10.0, 1.0) == 6  # up to a quarter of a 1 Hz drive
-    assert N.drift_degree(10.0, 0.4) == 3
-    assert N.drift_degree(1.2, 10.0) == 0  # too short to tell drift from settling
+    assert D.drift_degree(3.5, 10.0) == 3
+    assert D.drift_degree(20.0, 10.0) == 10
+    assert D.drift_degree(10.0, 1.0) == 6  # up to a quarter of a 1 Hz drive
+    assert D.drift_degree(10.0, 0.4) == 3
+    assert D.drift_degree(1.2, 10.0) == 0  # too short to tell drift from settling
 
 
 def test_no_record_drift_in_a_short_settling_record():
@@ -250,7 +252,7 @@ def test_no_record_drift_in_a_short_settling_record():
                            actual_frequency_hz=freqs[r.id]))
     ds = pj.Dataset(name="t", description="test", synthetic=True, provenance="tests",
                     operating_height_m=2.0, runs=tuple(runs))
-    entries, corr, seen = N.find_drift(ds, freqs, channels=CHANNELS, skip_s=1.2)
+    entries, corr, seen = D.find_drift(ds, freqs, channels=CHANNELS, skip_s=1.2)
     assert (entries, corr, seen) == ([], {}, set())
 
 

@@ -113,8 +113,8 @@ def baseline_fit(cfg, prep, W_fit, options, *, fitted=None, log=print,
     t0 = time.perf_counter()
     note = None
     try:
-        fit_prob = dataclasses.replace(prob, free_offsets=True) if free_offsets else prob
-        res = run_lm(fit_prob, start, W_fit, spec, state=state)
+        res = run_lm(dataclasses.replace(prob, free_offsets=free_offsets), start, W_fit, spec,
+                     state=state)
         u, iterations, reason = res.state.u, res.n_iterations, res.reason
         cv = res.covariance  # how far the normal matrix of the globals can be inverted
         ill = not cv.ok or bool(cv.not_identified) or not cv.condition <= COND_MAX
@@ -154,8 +154,8 @@ def refit_baseline(base: Baseline, W_fit, spec: FitSpec, log=print,
     keys = spec.parameters
     start = np.asarray([base.values[k] for k in keys])
     try:
-        prob = dataclasses.replace(base.prob, free_offsets=True) if free_offsets else base.prob
-        res = run_lm(prob, start, W_fit, spec)
+        res = run_lm(dataclasses.replace(base.prob, free_offsets=free_offsets), start, W_fit,
+                     spec)
     except (FitFailed, np.linalg.LinAlgError) as e:
         log(f"  refit stopped ({e}); the baseline stays as it was")
         return base

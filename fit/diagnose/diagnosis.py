@@ -35,6 +35,7 @@ from .._run import (
     window_solver_options,
 )
 from .._spec import FitSpec
+from . import drift as _drift
 from . import effects as _effects
 from . import recorder as _recorder
 from .baseline import baseline_fit, fixed_model, refit_baseline
@@ -75,25 +76,6 @@ class _Fitted:
 
 
 DRIFT_ROUNDS = 2
-
-
-def _merge_drift(artefacts, found):
-    """The artefact list with the residual's offsets and drift of a later round added: a
-    run-channel seen again has its entry's offset, slope and size summed, not repeated."""
-    out = list(artefacts)
-    at = {(e["run"], e["channel"]): i for i, e in enumerate(out)
-          if e["what"] == "drift" and e.get("seen_in") == "residual"}
-    for e in found:
-        i = at.get((e["run"], e["channel"]))
-        if i is None:
-            out.append(e)
-            continue
-        old = dict(out[i])
-        for k in ("offset_m", "rate_m_s", "amplitude_m"):
-            old[k] = old[k] + e[k]
-        old["p_value"] = min(old["p_value"], e["p_value"])
-        out[i] = old
-    return out
 
 
 def _fitted_baseline(cfg, spec: FitSpec, ds, opts, *, fitted, log) -> _Fitted:
@@ -141,7 +123,7 @@ def _fitted_baseline(cfg, spec: FitSpec, ds, opts, *, fitted, log) -> _Fitted:
         if not drift:
             break
         log(f"offsets or drift in {len(drift)} run-channels removed; baseline refitted ...")
-        artefacts, ds = _merge_drift(artefacts, drift), ds_clean
+        artefacts, ds = _drift.merge_entries(artefacts, drift), ds_clean
         prep = dataclasses.replace(prepare(spec, ds), scale=prep.scale)  # the same units
         W_fit = seen(_cut(spec, ds, prep.fit_ids, rate, burn))
         base = refit_baseline(base, W_fit, spec, log, free_offsets=bool(drift0))

@@ -13,9 +13,9 @@ drift. None of these is physics, and none may be read as model error:
   channel), estimated per run and channel on the recorded traces by least squares together
   with the run's harmonics of f / 2 near the line and up to 4 f and a cubic trend, kept when
   significant against the local noise level, and removed from the data before anything else.
-- `residual_drift`: slow drift, a quadratic in time per run and channel through the
-  baseline's residual on the run's windows (a slow physical motion is in the model, so not there),
-  removed and the baseline refitted.
+- `clean_dataset`: a dataset with such corrections subtracted.
+
+Drift and the sensors' offsets are `fit.diagnose.drift`.
 """
 
 from __future__ import annotations
@@ -102,8 +102,11 @@ def sensor_acov(series, n):
     return g
 
 
-def _legendre(t, degree):
-    s = 2.0 * (t - t[0]) / max(t[-1] - t[0], 1e-12) - 1.0
+def _legendre(t, degree, span=None):
+    """Legendre polynomials 1..degree (columns) over t, mapped to [-1, 1] by `span`
+    (t_first, t_last), by default t's own."""
+    t0, t1 = span if span is not None else (t[0], t[-1])
+    s = 2.0 * (t - t0) / max(t1 - t0, 1e-12) - 1.0
     cols, p0, p1 = [], np.ones_like(s), s
     for d in range(1, degree + 1):
         cols.append(p1)
@@ -111,10 +114,10 @@ def _legendre(t, degree):
     return cols
 
 
-def _harmonic_cols(t, f, rate, near=(), span=10.0):
-    """cos/sin of harmonics of f / 2 up to 4 f, and those within `span` Hz of each of
-    `near` (below 0.45 rate)."""
-    ks = {k for k in range(1, 9)}
+def _harmonic_cols(t, f, rate, near=(), span=10.0, top=8):
+    """cos/sin of harmonics of f / 2 up to `top` (8: 4 f), and those within `span` Hz of
+    each of `near` (below 0.45 rate)."""
+    ks = set(range(1, top + 1))
     for fl in near:
         lo, hi = max(1, int((fl - span) / (f / 2))), int((fl + span) / (f / 2)) + 1
         ks |= set(range(lo, hi + 1))
@@ -273,115 +276,6 @@ def _one_line(data, freqs, fl0, rate, level, corr, c):
     }
 
 
-def _long_run_factor(series, lags=20):
-    """1 + 2 sum of the (Bartlett-weighted) autocorrelations of the pooled series: how much
-    correlated residuals inflate the variance of a slope fitted through them."""
-    num, den = np.zeros(lags + 1), 0.0
-    for x in series:
-        x = x - x.mean()
-        den += float(x @ x)
-        for k in range(1, min(lags, x.size - 1) + 1):
-            num[k] += float(x[k:] @ x[:-k])
-    if den <= 0:
-        return 1.0
-    rho = num[1:] / den
-    w = 1.0 - np.arange(1, lags + 1) / (lags + 1)
-    return float(max(1.0 + 2.0 * np.sum(w * rho), 1.0))
-
-
-def residual_drift(W, model_ch, run_spans, *, sigma_m, alpha=0.01, offsets=False,
-                   offsets_only=()):
-    """Slow drift (and, with `offsets`, a sensor's offset): per run and channel, a quadratic
-    in absolute time (and a constant) through the baseline's residual on all the run's
-    windows (a drift or an offset in the data is the negative of one in the residual; what
-    the model reproduces, a slow physical motion or the mean shift of a nonlinear response,
-    is not in the residual; each window's mean and slope both inform it), tested together
-    against their covariance (from the residual's long-run variance: correlated residuals
-    count for less) at `alpha` / (runs x channels), and kept only when they move the
-    channel by more than its sensor noise over the run. A slope only (and a constant), with
-    a single window. Without `offsets` the run's mean is kept.
-
-    A recorder's zero is set at the rig's static rest; drift since then leaves every later
-    run with an offset as well as a slope, and the offset matters as much: the model is
-    started from each window's measured positions and returns to the rig's rest, so an
-    offset left in reads as a transient and a mismatch in every window. Offsets are looked
-    for only in a record that drifts (the caller's choice, from `find_drift`): at a
-    baseline with model error the windows' mean residual is partly that error.
-
-    Arguments:
-        W: the WindowSet; model_ch: channel -> (K, n) model traces.
-        run_spans: run id -> (t_first, t_last) of the run's record, s.
-        sigma_m: channel -> the sensor noise sd, m.
-        offsets: fit each run-channel's constant too.
-        offsets_only: (run id, channel) pairs whose drift was already taken from the record
-            (`find_drift`): with `offsets`, only their constant is fitted here. The windows
-            are short (a few periods), so a slope and a curve through them would also take
-            part of a misfit at the drive's frequency, which a biased parameter leaves
-            there, and make the biased fit look right.
-
-    Returns:
-        (entries, corrections): as `find_lines`; a correction is (coefficients of 1, s and
-        s^2 - 1/3 with s = (t - mid) / half-span, the mid-time, the half-span).
-    """
-    entries, corr = [], {}
-    n_tests = max(len(W.run_ids) * len(W.channels), 1)
-    grid = np.linspace(-1.0, 1.0, 101)
-    for ri, rid in enumerate(W.run_ids):
-        t0, t1 = run_spans[rid]
-        tm, half = 0.5 * (t0 + t1), max(0.5 * (t1 - t0), 1e-9)
-        sel = np.flatnonzero(W.run == ri)
-        for ci, c in enumerate(W.channels):
-            deg = 0 if offsets and (rid, c) in offsets_only else (2 if sel.size >= 2 else 1)
-            tt, pieces = [], []
-            for k in sel:
-                m = W.mask[k, ci] > 0
-                if m.sum() >= 8:
-                    tt.append(W.t[k][m])
-                    pieces.append(model_ch[c][k][m] - W.target[k, ci][m])
-            if not tt:
-                continue
-            s = (np.concatenate(tt) - tm) / half
-            r = np.concatenate(pieces)
-            X = np.stack([np.ones_like(s), s, s * s - 1.0 / 3.0][: deg + 1], axis=1)
-            coef = lsq(X, r)
-            res = r - X @ coef
-            var = float(res @ res) / max(r.size - deg - 1, 1) * _long_run_factor(pieces)
-            lo = 0 if offsets else 1  # the coefficients tested and removed
-            C = np.linalg.inv(X.T @ X)[lo:, lo:] * var
-            stat = float(coef[lo:] @ np.linalg.solve(C, coef[lo:]))
-            p = chi2_sf(stat, deg + 1 - lo)
-            b = -coef  # in the data
-            if not offsets:
-                b[0] = 0.0
-            slow = np.stack([grid, grid * grid - 1.0 / 3.0][:deg], axis=1) @ b[1:] if deg else 0.0
-            size = float(np.ptp(slow))  # the drift over the run
-            if p > alpha / n_tests or max(size, abs(b[0])) <= sigma_m.get(c, 0.0):
-                continue
-            corr[rid, c] = (b, tm, half)
-            entries.append({
-                "kind": "artefact",
-                "what": "drift",
-                "frequency_hz": None,
-                "channel": c,
-                "run": rid,
-                "amplitude_m": size,
-                "offset_m": float(b[0]),
-                "rate_m_s": float(b[1] / half) if deg else 0.0,
-                "p_value": p,
-                "seen_in": "residual",
-            })
-    return entries, corr
-
-
-def drift_series(ds, corr):
-    """The drift corrections of `residual_drift` as series on each run's samples."""
-    out = {}
-    for (rid, c), (b, tm, half) in corr.items():
-        s = (ds.run(rid).t_s - tm) / half
-        out[rid, c] = np.stack([np.ones_like(s), s, s * s - 1.0 / 3.0][: b.size], axis=1) @ b
-    return out
-
-
 def clean_dataset(ds, corrections):
     """The dataset with each (run id, channel) correction subtracted from its channel."""
     if not corrections:
@@ -394,129 +288,3 @@ def clean_dataset(ds, corrections):
                 ch[c] = ch[c] - v
         runs.append(dataclasses.replace(r, channels=ch))
     return dataclasses.replace(ds, runs=tuple(runs))
-
-
-DRIFT_BAND_HZ = 0.25  # drift: what varies no faster than this (and a quarter of the drive)
-DRIFT_MAX_DEGREE = 10
-_DRIFT_HARMONICS = 16  # harmonics of f / 2 (to 8 f) fitted with the drift
-
-
-def drift_degree(span_s, f):
-    """Legendre degree of the drift basis over `span_s` seconds of a run driven at f Hz: a
-    trend (degree 1) plus a wander up to f_c = min(DRIFT_BAND_HZ, f / 4) (a degree-d
-    polynomial swings through about d / 2 cycles: 2 span f_c more), at most
-    DRIFT_MAX_DEGREE; 0 (no estimate) when 2 span f_c is under 1: over so short a record a
-    slow drift cannot be told from the rig's own settling, which the fit's windows model."""
-    n = 2.0 * span_s * min(DRIFT_BAND_HZ, f / 4.0)
-    return 0 if n < 1.0 else int(min(math.ceil(n) + 1, DRIFT_MAX_DEGREE))
-
-
-def _legendre_on(s, degree):
-    """Legendre polynomials 1..degree at s in [-1, 1] (columns)."""
-    cols, p0, p1 = [], np.ones_like(s), s
-    for d in range(1, degree + 1):
-        cols.append(p1)
-        p0, p1 = p1, ((2 * d + 1) * s * p1 - d * p0) / (d + 1)
-    return np.stack(cols, axis=1)
-
-
-def record_drift(t, x, f, rate, *, span, skip_s):
-    """Slow drift in one recorded channel, without the model: after the start (`skip_s`),
-    least squares of the run's harmonics of f / 2 (to 8 f, below 0.45 x rate: a steady
-    sine-driven rig repeats at f, or at f / 2 when it halves) together with Legendre
-    polynomials over the run's span (degree `drift_degree`), so that what the rig does at
-    the drive's harmonics cannot enter the drift, and what repeats is never called drift.
-
-    Arguments:
-        t, x: the channel's finite samples (s, m); f: the drive, Hz; rate: samples/s.
-        span: (t_first, t_last) of the run's record (the polynomials' domain).
-
-    Returns:
-        (b, stat, dof, size, sigma): the drift's Legendre coefficients (degree 1..d; their
-        mean over the run is 0), its chi2_d statistic against the coefficients' covariance
-        (the residual's long-run variance: correlated noise counts for less), d, the drift's
-        peak-to-peak after the start, and the residual's passband noise sd; None when the
-        record after the start is too short (under 2 drive periods or 64 samples, or too
-        short for a drift: `drift_degree` 0).
-    """
-    t0, t1 = span
-    keep = t >= t0 + skip_s
-    t, x = t[keep], x[keep]
-    if t.size < 64 or (t[-1] - t[0]) * f < 2.0:
-        return None
-    tm, half = 0.5 * (t0 + t1), max(0.5 * (t1 - t0), 1e-9)
-    deg = drift_degree(t[-1] - t[0], f)
-    if deg == 0:
-        return None
-    cols = []
-    for k in range(1, _DRIFT_HARMONICS + 1):
-        if k * f / 2 < 0.45 * rate:
-            w = 2 * np.pi * k * f / 2 * (t - t[0])
-            cols += [np.cos(w), np.sin(w)]
-    P = _legendre_on((t - tm) / half, deg)
-    X = np.column_stack([np.ones_like(t), *cols, P])
-    coef = lsq(X, x)
-    res = x - X @ coef
-    b = coef[-deg:]
-    dof = max(t.size - X.shape[1], 1)
-    var = float(res @ res) / dof * _long_run_factor([res])
-    try:
-        C = np.linalg.inv(X.T @ X)[-deg:, -deg:] * var
-        stat = float(b @ np.linalg.solve(C, b))
-    except np.linalg.LinAlgError:
-        return None
-    grid = np.linspace((t[0] - tm) / half, (t[-1] - tm) / half, 201)
-    size = float(np.ptp(_legendre_on(grid, deg) @ b))
-    sigma = band_sigma(res, PASSBAND_DRIFT[0], PASSBAND_DRIFT[1])
-    return b, stat, deg, size, sigma
-
-
-PASSBAND_DRIFT = (0.03, 0.12)  # x rate: the noise sd read below any anti-alias filter
-
-
-def find_drift(ds, freqs, *, channels, skip_s, alpha=0.01):
-    """Slow drift in the recorded channels (`record_drift` per run and channel), kept when its
-    coefficients are significant at `alpha` / (runs x channels) and it moves the channel by
-    more than its noise sd over the run.
-
-    Returns:
-        (entries, corrections, examined): as `find_lines`; a correction is the drift's
-        series on the run's samples (its polynomial, of zero mean over the run's span, after
-        the start skip; held at its first value over the start); examined: the (run id,
-        channel) pairs whose record was long enough to be looked at.
-    """
-    entries, corr, examined = [], {}, set()
-    n_tests = max(len(ds.runs) * len(channels), 1)
-    for r in ds.runs:
-        span = (float(r.t_s[0]), float(r.t_s[-1]))
-        tm, half = 0.5 * (span[0] + span[1]), max(0.5 * (span[1] - span[0]), 1e-9)
-        for c in channels:
-            if c not in r.channels:
-                continue
-            x = r.channel(c)
-            ok = np.isfinite(x)
-            got = record_drift(r.t_s[ok], x[ok], freqs[r.id], r.sample_rate_hz, span=span,
-                               skip_s=skip_s)
-            if got is None:
-                continue
-            examined.add((r.id, c))
-            b, stat, deg, size, sigma = got
-            p = chi2_sf(stat, deg)
-            if p > alpha / n_tests or not size > sigma:
-                continue
-            # over the start (not fitted) the drift is held at its first fitted value
-            s = (np.maximum(r.t_s, r.t_s[ok][r.t_s[ok] >= span[0] + skip_s][0]) - tm) / half
-            P = _legendre_on(s, deg)
-            corr[r.id, c] = P @ b
-            entries.append({
-                "kind": "artefact",
-                "what": "drift",
-                "frequency_hz": None,
-                "channel": c,
-                "run": r.id,
-                "amplitude_m": size,
-                "rate_m_s": float((P[-1] @ b - P[0] @ b) / (2.0 * half)),
-                "p_value": p,
-                "seen_in": "record",
-            })
-    return entries, corr, examined

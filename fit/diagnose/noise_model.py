@@ -16,6 +16,7 @@ from .._loss import (
 )
 from .._ram import noise_sigma
 from .._windows import WindowSet
+from . import drift as _drift
 from . import noise as _noise
 from . import recorder as _recorder
 
@@ -253,24 +254,24 @@ def remove_lines(ds, spec, freqs, opts):
 
 
 def remove_record_drift(ds, spec, freqs, opts):
-    """Slow drift seen in the recorded traces themselves (`fit.diagnose.noise.find_drift`:
+    """Slow drift seen in the recorded traces themselves (`fit.diagnose.drift.find_drift`:
     the run's harmonics and a slow polynomial together, after the fit's start skip) in the
     fitted channels and the ram: the `where` entries, the dataset with it removed, and the
     (run id, channel) pairs looked at."""
     channels = [c for c in (*spec.channels, "ram_m") if all(c in r.channels for r in ds.runs)]
-    entries, corr, examined = _noise.find_drift(ds, freqs, channels=channels,
+    entries, corr, examined = _drift.find_drift(ds, freqs, channels=channels,
                                                 skip_s=spec.skip_s, alpha=opts.alpha_noise)
     return entries, _noise.clean_dataset(ds, corr), examined
 
 
 def remove_drift(ds, W, model_ch, noise: NoiseModel, scale, opts, offsets=False,
                  offsets_only=()):
-    """Sensor offsets and slow drift (`noise.residual_drift`) at the baseline: the `where`
-    entries, and the dataset with them removed (unchanged when none)."""
+    """Sensor offsets and slow drift (`fit.diagnose.drift.residual_drift`) at the baseline:
+    the `where` entries, and the dataset with them removed (unchanged when none)."""
     spans = {r.id: (float(r.t_s[0]), float(r.t_s[-1])) for r in ds.runs}
     sigma = {c: float(np.median(noise.sigma_out[:, ci])) / scale[ci]
              for ci, c in enumerate(W.channels)}
-    entries, corr = _noise.residual_drift(W, model_ch, spans, sigma_m=sigma,
+    entries, corr = _drift.residual_drift(W, model_ch, spans, sigma_m=sigma,
                                           alpha=opts.alpha_noise, offsets=offsets,
                                           offsets_only=offsets_only)
-    return entries, _noise.clean_dataset(ds, _noise.drift_series(ds, corr))
+    return entries, _noise.clean_dataset(ds, _drift.drift_series(ds, corr))
