@@ -10,6 +10,10 @@ The diagnosis's stages are the modules of `fit.diagnose` (import them as
 `from fit.diagnose.verdict import decide`; the name `fit.diagnose` itself is the function).
 """
 
+# pantojax first: its runtime choices (one BLAS thread, the XLA devices) must precede
+# numpy's and JAX's start (pantojax/_runtime.py)
+import pantojax  # noqa: F401, I001
+
 from ._fitting import FitInputs as FitInputs
 from ._fitting import fit as fit
 from ._result import FitResult as FitResult

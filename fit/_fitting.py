@@ -18,6 +18,8 @@ import numpy as np
 
 from pantojax import Config, Dataset, InputError, load_config, load_dataset
 
+from . import _artefacts
+from ._artefacts import Artefacts
 from ._checks import check_dataset, window_notes
 from ._optimise import FitFailed, LMResult, LMState
 from ._report import figures, free_runs
@@ -63,13 +65,14 @@ def _to_stderr(msg: str) -> None:
 
 @dataclasses.dataclass(frozen=True)
 class FitInputs:
-    """A fit checked and ready to run: the config, its `fit:` section, the dataset and the
-    windows cut from it."""
+    """A fit checked and ready to run: the config, its `fit:` section, the dataset (with the
+    recorder's artefacts taken out, `fit.artefacts`) and the windows cut from it."""
 
     config: Config
     spec: FitSpec
     dataset: Dataset
     prepared: Prepared
+    artefacts: Artefacts = Artefacts("none")
 
     @classmethod
     def load(
@@ -97,7 +100,10 @@ class FitInputs:
             spec = dataclasses.replace(spec, max_iterations=max_iterations)
         ds = load_dataset(spec.dataset)
         check_dataset(cfg, spec, ds, warn)
-        return cls(cfg, spec, ds, prepare(spec, ds))
+        # the recorder's artefacts (mains pickup, drift, its filter) out of the records
+        arte, ds = _artefacts.from_records(spec, ds)
+        arte, prep = _artefacts.with_recorder(arte, prepare(spec, ds))
+        return cls(cfg, spec, ds, prep, arte)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,11 +136,15 @@ def solve(
     spec, ds, prep = inputs.spec, inputs.dataset, inputs.prepared
     for note in window_notes(spec, ds):
         log(note)
+    for note in inputs.artefacts.lines_of_text():
+        log(note)
     log(
         f"fit runs: {', '.join(prep.fit_ids)}; held out: {', '.join(prep.heldout_ids) or 'none'};"
         f" {prep.W_fit.n_windows} windows of {spec.window_s} s"
     )
     prob, start = build_problem(inputs.config, prep)
+    # records that drift carry sensor offsets: each window fitted up to a constant
+    prob = dataclasses.replace(prob, free_offsets=inputs.artefacts.free_offsets)
     names = [short_name(k) for k in spec.parameters]
 
     def iteration_line(it, cost, lam, p):
@@ -268,6 +278,7 @@ def fit_result(
             "channels": list(spec.channels),
             "channel_scale_1_m": prep.scale.tolist(),
         },
+        artefacts=inputs.artefacts.to_json(),
         notes=dict(NOTES),
         identifiability=fitted_identifiability(solved.prob, solved.u, res.cov_u, names),
         figures=figures,

@@ -83,6 +83,9 @@ class FitResult:
     heldout_gap: dict
     optimiser: dict
     windows: dict
+    # the recorder's artefacts found in the records and taken out (fit/_artefacts.py);
+    # None in documents written before the fit looked for them
+    artefacts: dict | None = None
     notes: dict
     identifiability: Any
     figures: list[str] | None = None

@@ -207,6 +207,11 @@ def evaluate(prob, u, W: WindowSet, *, V=None, refine=True, offsets=False) -> Ev
     ch, ok = window_channels(prob, jnp.asarray(u), jnp.asarray(V), Wa)
     ch = {k: np.asarray(v) for k, v in ch.items()}
     ok = np.asarray(ok)
+    if getattr(prob, "free_offsets", False):  # compared up to a constant: the model as fitted
+        for ci, c in enumerate(W.channels):
+            m = W.mask[:, ci]
+            off = np.sum((ch[c] - W.target[:, ci]) * m, axis=1) / np.maximum(m.sum(1), 1)
+            ch[c] = ch[c] - off[:, None]
     per_run = {}
     for ri, rid in enumerate(W.run_ids):
         sel = W.run == ri

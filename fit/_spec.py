@@ -13,6 +13,8 @@ from pantojax import Config, InputError, config_value_names, did_you_mean, model
 
 from ._ram import MODES as RAM_MODES
 
+ARTEFACT_MODES = ("auto", "none")
+
 DEFAULT_PARAMETERS = {
     "head.K_h": (1000.0, 100000.0),
     "head.B_h": (5.0, 5000.0),
@@ -33,6 +35,8 @@ _KEYS = {
     "ram_smoothing": "auto | periodic | local | none: how the recorded ram is smoothed before it"
     " drives the model (fit/_ram.py)",
     "start_offsets": "true | false: fit each window's start-position offsets as nuisance",
+    "artefacts": "auto | none: find the recorder's artefacts (mains pickup, drift, its"
+    " filter) in the records and take them out before the fit (fit/_artefacts.py)",
 }
 _SPLIT_KEYS = ("heldout_hz", "fit_max_hz", "fit_min_hz")
 _WINDOW_KEYS = ("length_s", "per_run", "skip_s", "rate_hz")
@@ -61,6 +65,9 @@ class FitSpec:
             ("auto": periodic or local, whichever has the lower estimated risk; fit/_ram.py).
         start_offsets: fit offsets of each window's two measured start positions as
             nuisance (they carry the sensors' noise).
+        artefacts: "auto": mains pickup, slow drift and the recorder's filter are found in
+            the records and taken out before the fit (fit/_artefacts.py); "none": the
+            records are fitted as they are.
     """
 
     dataset: Path
@@ -82,6 +89,7 @@ class FitSpec:
     output: Path = Path("results")
     ram_smoothing: str = "auto"
     start_offsets: bool = True
+    artefacts: str = "auto"
 
     def role(self, frequency_hz: float) -> str:
         f = frequency_hz
@@ -269,6 +277,14 @@ def _switches(where: str, raw: dict) -> dict:
         if not isinstance(v, bool):
             raise InputError(f"fit.start_offsets must be true or false, got {v!r}", where=where)
         kw["start_offsets"] = v
+    if "artefacts" in raw:
+        v = raw["artefacts"]
+        if v not in ARTEFACT_MODES:
+            raise InputError(
+                f"fit.artefacts must be one of {', '.join(ARTEFACT_MODES)}, got {v!r}",
+                where=where,
+            )
+        kw["artefacts"] = v
     return kw
 
 

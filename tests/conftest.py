@@ -4,6 +4,8 @@ Float64 is switched on before any test builds an array: derivative checks by fin
 differences and closed-form comparisons need it, and JAX defaults to float32.
 """
 
+import pantojax  # noqa: F401, I001  (first: its runtime choices precede numpy's and JAX's start)
+
 import jax
 import numpy as np
 import pytest

@@ -114,9 +114,10 @@ def _legendre(t, degree, span=None):
     return cols
 
 
-def _harmonic_cols(t, f, rate, near=(), span=10.0, top=8):
+def _harmonic_cols(t, f, rate, near=(), span=10.0, top=8, cache=None):
     """cos/sin of harmonics of f / 2 up to `top` (8: 4 f), and those within `span` Hz of
-    each of `near` (below 0.45 rate)."""
+    each of `near` (below 0.45 rate); `cache` (a dict kept for one t and f) keeps the
+    columns already computed."""
     ks = set(range(1, top + 1))
     for fl in near:
         lo, hi = max(1, int((fl - span) / (f / 2))), int((fl + span) / (f / 2)) + 1
@@ -124,8 +125,13 @@ def _harmonic_cols(t, f, rate, near=(), span=10.0, top=8):
     cols = []
     for k in sorted(ks):
         if k * f / 2 < 0.45 * rate:
-            w = 2 * np.pi * k * f / 2 * (t - t[0])
-            cols += [np.cos(w), np.sin(w)]
+            pair = None if cache is None else cache.get(k)
+            if pair is None:
+                w = 2 * np.pi * k * f / 2 * (t - t[0])
+                pair = (np.cos(w), np.sin(w))
+                if cache is not None:
+                    cache[k] = pair
+            cols += pair
     return cols
 
 
@@ -146,24 +152,32 @@ def line_frequencies(rate):
 
 
 def _separable(f, fl, T):
-    """A line at fl can be told from the run's harmonics of f / 2 up to 8 f (the response's
-    strong ones) when none lies within 2 / T of it."""
-    return all(abs(k * f / 2 - fl) > 2.0 / T for k in range(1, 17))
+    """A line at fl can be told from the run's harmonics of f / 2 when none lies within
+    2 / T of it: those up to 8 f (the response's strong ones) and those within `_NEAR_HZ`
+    of fl (columns of the line's regression, where a coincident one would take the line:
+    a 4 Hz run's 25th harmonic of f / 2 is 50 Hz)."""
+    top = max(16, int((fl + _NEAR_HZ) / (f / 2)) + 1)
+    return all(abs(k * f / 2 - fl) > 2.0 / T for k in range(1, top + 1))
 
 
-def line_amplitude(t, x, f, fl, rate):
+def line_amplitude(t, x, f, fl, rate, cache=None):
     """Amplitude (m) of a line at fl in x, by least squares weighted with a Hann taper (so
     that no large signal at other frequencies leaks in: a response's transient is not one
     of the run's harmonics) together with the run's harmonics of f / 2 (to 4 f, and near
     fl) and a cubic trend; and its chi2_2 statistic against the local noise level (the
     median periodogram within 10 Hz of fl of what the harmonics to 4 f and the trend leave:
-    the median ignores the few lines there), and that level."""
-    base = _harmonic_cols(t, f, rate, near=(fl,)) + _legendre(t, DRIFT_DEGREE)
+    the median ignores the few lines there), and that level. `cache`: a dict kept for one
+    (t, f, x), as in `_harmonic_cols`."""
+    cache = {} if cache is None else cache
+    base = _harmonic_cols(t, f, rate, near=(fl,), cache=cache) + _legendre(t, DRIFT_DEGREE)
     X = np.stack([np.ones_like(t), *base, *_line_cols(t, fl)], axis=1)
     w = np.hanning(t.size + 2)[1:-1]
     G = np.linalg.inv(X.T @ (X * w[:, None]))
     ab = (G @ (X.T @ (w * x)))[-2:]
-    _, res = _fit(t, x, _harmonic_cols(t, f, rate) + _legendre(t, DRIFT_DEGREE))
+    res = cache.get("residual")
+    if res is None:  # what the harmonics and the trend leave does not depend on fl
+        _, res = _fit(t, x, _harmonic_cols(t, f, rate, cache=cache) + _legendre(t, DRIFT_DEGREE))
+        cache["residual"] = res
     rate_t = (t.size - 1) / (t[-1] - t[0])
     s = band_sigma(res, max(fl - _NEAR_HZ, 0.0) / rate_t, (fl + _NEAR_HZ) / rate_t)
     # the weighted estimate's covariance for white noise of the local level s
@@ -180,16 +194,18 @@ def line_series(t, x, f, fl, rate):
     return X[:, -2:] @ coef[-2:]
 
 
-def refine_line(runs_t, runs_x, runs_f, fl, rate):
+def refine_line(runs_t, runs_x, runs_f, fl, rate, caches=None):
     """The line's frequency within +- LINE_SEARCH_HZ x its order of fl: the peak of the
     summed periodogram (each run's normalised by its median over the search band) of what
     the run's harmonics of f / 2 (to 4 f and near fl) and a cubic trend leave, zero-padded
-    16-fold."""
+    16-fold; `caches`: one `_harmonic_cols` cache per run."""
+    caches = caches or [None] * len(runs_t)
     k = max(1, min(round(fl / m) for m in MAINS_HZ if abs(fl / m - round(fl / m)) < 1e-9))
     half = LINE_SEARCH_HZ * k
     total, grid = None, None
-    for t, x, f in zip(runs_t, runs_x, runs_f):
-        _, res = _fit(t, x, _harmonic_cols(t, f, rate, near=(fl,)) + _legendre(t, DRIFT_DEGREE))
+    for t, x, f, cache in zip(runs_t, runs_x, runs_f, caches):
+        cols = _harmonic_cols(t, f, rate, near=(fl,), cache=cache)
+        _, res = _fit(t, x, cols + _legendre(t, DRIFT_DEGREE))
         n = res.size
         w = np.hanning(n)
         m = 16 * n
@@ -229,8 +245,8 @@ def find_lines(ds, freqs, *, channels, alpha=0.01):
         data = []
         for r in ds.runs:
             ok = np.isfinite(r.channel(c)) if c in r.channels else np.zeros(1, bool)
-            if ok.sum() >= 64:
-                data.append((r, r.t_s[ok], r.channel(c)[ok], ok))
+            if ok.sum() >= 64:  # the last: columns and residuals kept across the lines
+                data.append((r, r.t_s[ok], r.channel(c)[ok], ok, {}))
         for fl0 in lines:
             e = _one_line(data, freqs, fl0, rate, alpha / n_tests, corr, c)
             if e is not None:
@@ -244,11 +260,11 @@ def _one_line(data, freqs, fl0, rate, level, corr, c):
     if not sep:
         return None
     fl = refine_line([d[1] for d in sep], [d[2] for d in sep], [freqs[d[0].id] for d in sep],
-                     fl0, rate)
+                     fl0, rate, caches=[d[4] for d in sep])
     sep = [d for d in sep if _separable(freqs[d[0].id], fl, d[1][-1] - d[1][0])]
     if not sep:
         return None
-    fits = [(d, *line_amplitude(d[1], d[2], freqs[d[0].id], fl, rate)) for d in sep]
+    fits = [(d, *line_amplitude(d[1], d[2], freqs[d[0].id], fl, rate, d[4])) for d in sep]
     # the frequency was searched: Bonferroni over the independent frequencies there
     n_freq = max(1.0, 2 * LINE_SEARCH_HZ * max(d[1][-1] - d[1][0] for d in sep))
     p = min(1.0, chi2_sf(sum(x[2] for x in fits), 2 * len(fits)) * n_freq)
@@ -261,7 +277,7 @@ def _one_line(data, freqs, fl0, rate, level, corr, c):
         or amp < MIN_LINE_TO_NOISE * float(np.median([x[3] for x in fits]))
     ):
         return None
-    for (r, t, x, ok), *_ in fits:
+    for (r, t, x, ok, _c), *_ in fits:
         full = np.zeros(r.t_s.size)
         full[ok] = line_series(t, x, freqs[r.id], fl, rate)
         corr[r.id, c] = corr.get((r.id, c), 0.0) + full
