@@ -11,13 +11,17 @@ Modules: `_varied` (the keys a study may vary), `_points` (one point, its metric
 `_results` (`StudyResult`), `_run` (`run_points`, `run_study`, `run_grid`), `_linear` (the
 2-mass model under the same load), `_sensitivity` (elasticities by jacfwd), `_chapter2` (the
 thesis's Chapter 2 studies), `_claims` (each of its claims checked), `_plots` (figures),
-`_scale` (many random parameter sets, timed), `_write` (results into a folder).
+`_scale` (many random parameter sets, timed), `_write` (results into a folder), `_cluster`
+(the chunks as tasks on a Dask cluster: `cluster`, the optional `cluster` extra).
 """
 
 from ._chapter2 import Chapter2Result as Chapter2Result
 from ._chapter2 import Chapter2Settings as Chapter2Settings
 from ._chapter2 import chapter2 as chapter2
 from ._claims import ADEQUATE_NRMS as ADEQUATE_NRMS
+from ._cluster import ChunkError as ChunkError
+from ._cluster import ClusterExecutor as ClusterExecutor
+from ._cluster import cluster as cluster
 from ._compiles import trace_counts as trace_counts
 from ._linear import LinearField as LinearField
 from ._linear import linear_runs as linear_runs
@@ -65,6 +69,9 @@ __all__ = [
     "Chapter2Settings",
     "chapter2",
     "ADEQUATE_NRMS",
+    "ChunkError",
+    "ClusterExecutor",
+    "cluster",
     "trace_counts",
     "LinearField",
     "linear_runs",

@@ -20,6 +20,7 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._custom_types import Array
 from .._loads import (
@@ -187,3 +188,24 @@ def _chunk(model, effects, spec, pv, f, a, height, stiffness, damping, ts, settl
 
 
 _chunk_jit = eqx.filter_jit(_chunk)
+
+
+def solve_chunk(model, effects, spec: _Spec, P, F, A, shared):
+    """One chunk from host values, as one process or a cluster worker runs it: P, F, A the
+    chunk's (points, keys) values, frequencies and amplitudes; shared = (height, stiffness,
+    damping, ts, settle). Returns (metrics, traces) as numpy arrays."""
+    height, stiffness, damping, ts, settle = shared
+    m, tr = _chunk_jit(
+        model,
+        tuple(effects),
+        spec,
+        jnp.asarray(P),
+        jnp.asarray(F),
+        jnp.asarray(A),
+        jnp.asarray(height, dtype=jnp.float64),
+        jnp.asarray(float(stiffness)),
+        jnp.asarray(float(damping)),
+        jnp.asarray(ts),
+        jnp.asarray(float(settle)),
+    )
+    return jax.tree_util.tree_map(np.asarray, m), jax.tree_util.tree_map(np.asarray, tr)

@@ -4,9 +4,8 @@ parameter sets, frequencies and amplitudes (`run_study`) and an outer product (`
 import dataclasses
 import time
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import Executor
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from .._loads import (
@@ -15,14 +14,15 @@ from .._loads import (
 from .._params import Pantograph
 from .._rig import Effect
 from .._simulate import SolverOptions
+from ._cluster import map_chunks
 from ._points import (
     METRICS,
     SUSPENSIONS,
     TRACE_CHANNELS,
     WIRE_DAMPING,
     WIRE_STIFFNESS,
-    _chunk_jit,
     _Spec,
+    solve_chunk,
 )
 from ._results import StudyResult
 from ._varied import check_keys
@@ -58,6 +58,7 @@ def run_points(
     keep: Sequence[str] = (),
     batch: str = "vmap",
     progress: Callable[[int, int], None] | None = None,
+    executor: Executor | None = None,
 ) -> StudyResult:
     """Solve a list of study points, chunked and vmapped.
 
@@ -86,6 +87,10 @@ def run_points(
             lockstep, what accelerators want) or "map" (`jax.lax.map`, one after another:
             on a CPU no lane waits for the slowest; docs/studies.md compares them).
         progress: called as progress(chunks done, chunks) after each chunk.
+        executor: None (the chunks one after another in this process) or an executor
+            (`pantojax.studies.cluster(...)` yields one for a Dask cluster; any
+            `concurrent.futures.Executor` whose processes import pantojax will do): every
+            chunk is one task, the results identical to this process's own.
 
     Returns:
         A `StudyResult` in the order of the points. Metrics of a point whose solve failed
@@ -106,30 +111,20 @@ def run_points(
     # Solve like with like: a vmapped solve steps until its slowest member is done, so the
     # points are chunked in order of frequency and amplitude, then put back.
     order = np.lexsort((A, F))
-    ts = jnp.asarray(np.arange(int(round(duration * sample_rate)) + 1) / sample_rate)
+    ts = np.arange(int(round(duration * sample_rate)) + 1) / sample_rate
     spec = _Spec(keys, contact, suspension, hold_uplift, options, tuple(keep), batch)
-    args = (
-        jnp.asarray(height, dtype=jnp.float64),
-        jnp.asarray(float(stiffness)),
-        jnp.asarray(float(damping)),
-    )
+    shared = (float(height), float(stiffness), float(damping), ts, float(settle))
+    chunks = _chunk_indices(order, chunk_size)
+    n_chunks = len(chunks)
     t0 = time.perf_counter()
-    outs, trs, n_chunks = _solve_chunks(
-        lambda sl: _chunk_jit(
-            model,
-            tuple(effects),
-            spec,
-            jnp.asarray(P[sl]),
-            jnp.asarray(F[sl]),
-            jnp.asarray(A[sl]),
-            *args,
-            ts,
-            jnp.asarray(float(settle)),
-        ),
-        order,
-        chunk_size,
-        progress,
-    )
+    if executor is None:
+        outs, trs = _solve_chunks(
+            lambda i: solve_chunk(model, effects, spec, P[i], F[i], A[i], shared), chunks, progress
+        )
+    else:
+        outs, trs, ran = map_chunks(
+            executor, model, effects, spec, P, F, A, shared, chunks, progress
+        )
     elapsed = time.perf_counter() - t0
     columns, traces = _gather(keys, F, A, P, order, outs, trs if keep else None)
     settings = {
@@ -151,6 +146,8 @@ def run_points(
         "elapsed_s": elapsed,
         "all_ok": bool(np.all(columns["ok"])),
     }
+    if executor is not None:
+        settings["executor"] = {"on": getattr(executor, "spec", type(executor).__name__), **ran}
     return StudyResult(columns, keys, settings, np.asarray(ts) if keep else None, traces)
 
 
@@ -216,21 +213,26 @@ def _point_arrays(frequencies, amplitudes, param_sets):
     return keys, F, A, P
 
 
-def _solve_chunks(solve_chunk, order, chunk_size: int, progress):
-    """Run `solve_chunk(indices)` over the points in `order`, `chunk_size` at a time (the
-    last chunk padded by repeating its last point, so every chunk has one shape and the
-    study compiles once); returns (metrics per chunk, traces per chunk, chunks)."""
+def _chunk_indices(order, chunk_size: int) -> list[np.ndarray]:
+    """The points in `order`, `chunk_size` at a time (the last chunk padded by repeating its
+    last point, so every chunk has one shape and the study compiles once)."""
     n = order.size
     n_chunks = -(-n // chunk_size)
     idx = np.concatenate([order, np.repeat(order[-1:], n_chunks * chunk_size - n)])
+    return [idx[c * chunk_size : (c + 1) * chunk_size] for c in range(n_chunks)]
+
+
+def _solve_chunks(solve, chunks, progress):
+    """`solve(indices)` for each chunk, one after another; returns (metrics per chunk,
+    traces per chunk)."""
     outs, trs = [], []
-    for c in range(n_chunks):
-        m, tr = solve_chunk(idx[c * chunk_size : (c + 1) * chunk_size])
-        outs.append(jax.tree_util.tree_map(np.asarray, m))
-        trs.append(jax.tree_util.tree_map(np.asarray, tr))
+    for c, idx in enumerate(chunks):
+        m, tr = solve(idx)
+        outs.append(m)
+        trs.append(tr)
         if progress is not None:
-            progress(c + 1, n_chunks)
-    return outs, trs, n_chunks
+            progress(c + 1, len(chunks))
+    return outs, trs
 
 
 def run_study(

@@ -128,4 +128,6 @@ def scale_study(
         "devices": [str(d) for d in jax.devices()],
         "all_ok": bool(np.all(res.columns["ok"])),
     }
+    if "executor" in res.settings:  # cpu_s above is this process's only
+        resources["executor"] = res.settings["executor"]
     return res, resources
