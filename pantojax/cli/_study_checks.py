@@ -141,6 +141,20 @@ def sensitivity_keys(args) -> list[str]:
     return keys
 
 
+def cluster_of(args):
+    """A context manager yielding the executor --cluster asks for (None without it)."""
+    import contextlib
+
+    if getattr(args, "cluster", None) is None:
+        return contextlib.nullcontext(None)
+    t = args.cluster_timeout
+    if not (math.isfinite(t) and t > 0):
+        raise InputError(f"{t:g} must be a number of seconds > 0", where="--cluster-timeout")
+    from ..studies import cluster
+
+    return cluster(args.cluster, timeout=t, where="--cluster")
+
+
 def run_options(args, cfg):
     """The options every solving study checks, in this order: times, contact, chunk size,
     height, solver, --out, --plot. Returns (chunk size, height, SolverOptions, out)."""

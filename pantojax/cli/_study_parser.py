@@ -81,6 +81,24 @@ def batch_option(p):
     )
 
 
+def cluster_option(p):
+    p.add_argument(
+        "--cluster",
+        metavar="SPEC",
+        help="run the chunks as tasks on a Dask cluster: local (one worker process per "
+        "core, started and closed by the command), local:N, or a running scheduler's "
+        "address tcp://HOST:PORT (needs the cluster extra: pip install "
+        '"pantojax[cluster]"); results identical to the run without it',
+    )
+    p.add_argument(
+        "--cluster-timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="seconds to wait for the scheduler and its first worker (default: %(default)s)",
+    )
+
+
 def solver_option_args(p):
     p.add_argument("--rtol", type=float, default=1e-6, help="solver rtol (default: %(default)g)")
     p.add_argument("--atol", type=float, default=1e-9, help="solver atol (default: %(default)g)")
@@ -133,6 +151,7 @@ def _grid(sub) -> None:
         help="points per compiled vmapped solve (default: %(default)s)",
     )
     batch_option(g)
+    cluster_option(g)
     solver_option_args(g)
 
 
@@ -264,4 +283,5 @@ def _scale(sub) -> None:
         help="points per compiled vmapped solve (default: %(default)s)",
     )
     batch_option(k)
+    cluster_option(k)
     solver_option_args(k)

@@ -21,6 +21,7 @@ from ._study_checks import (
     check_contact,
     check_times,
     chunk_size,
+    cluster_of,
     height_of,
     held_uplift,
     out_dir,
@@ -72,6 +73,21 @@ def _finish_failures(res, say) -> int:
     return 1
 
 
+def _solved(args, say, solve):
+    """`solve(executor)` in this process, or on the --cluster; a chunk that failed there ends
+    in one `error:` line naming it, and None."""
+    from ..studies import ChunkError
+
+    with cluster_of(args) as ex:
+        if ex is not None:
+            say(f"cluster: {ex.describe()}")
+        try:
+            return solve(ex)
+        except ChunkError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return None
+
+
 def _print_grid(res) -> None:
     keys = list(res.param_keys)
     head = (
@@ -102,25 +118,32 @@ def _run_grid(args) -> int:
     n = int(np.prod([len(v) for v in params.values()] or [1])) * len(freqs) * len(amps)
     say = sayer(args)
     say(f"grid: {n} points in chunks of {chunk}")
-    res = run_study(
-        cfg.model,
-        height=height,
-        param_sets=grid_points(params),
-        frequencies=freqs,
-        amplitudes=amps,
-        duration=args.duration,
-        settle=args.settle,
-        sample_rate=args.sample_rate,
-        contact=args.contact,
-        stiffness=args.stiffness,
-        damping=args.damping,
-        suspension=args.suspension,
-        hold_uplift=held_uplift(args, cfg),
-        chunk_size=chunk,
-        options=opts,
-        batch=args.batch,
-        progress=lambda d, t: say(f"  chunk {d}/{t}"),
+    res = _solved(
+        args,
+        say,
+        lambda ex: run_study(
+            cfg.model,
+            height=height,
+            param_sets=grid_points(params),
+            frequencies=freqs,
+            amplitudes=amps,
+            duration=args.duration,
+            settle=args.settle,
+            sample_rate=args.sample_rate,
+            contact=args.contact,
+            stiffness=args.stiffness,
+            damping=args.damping,
+            suspension=args.suspension,
+            hold_uplift=held_uplift(args, cfg),
+            chunk_size=chunk,
+            options=opts,
+            batch=args.batch,
+            progress=lambda d, t: say(f"  chunk {d}/{t}"),
+            executor=ex,
+        ),
     )
+    if res is None:
+        return 1
     res.settings["config"] = cfg.path
     written = write_grid(res, out) if out is not None else []
     if args.plot:
@@ -282,26 +305,34 @@ def _run_scale(args) -> int:
     chunk, height, opts, out = run_options(args, cfg)
     say = sayer(args)
     say(f"scale: {args.n} parameter sets x {len(freqs)} frequencies in chunks of {chunk}")
-    res, resources = scale_study(
-        cfg.model,
-        height=height,
-        n=args.n,
-        frequencies=freqs,
-        amplitude=args.amplitude,
-        duration=args.duration,
-        settle=args.settle,
-        sample_rate=args.sample_rate,
-        chunk_size=chunk,
-        spread=args.spread,
-        seed=args.seed,
-        hold_uplift=held_uplift(args, cfg),
-        contact=args.contact,
-        stiffness=args.stiffness,
-        damping=args.damping,
-        options=opts,
-        batch=args.batch,
-        progress=lambda d, t: say(f"  chunk {d}/{t}") if d % 10 == 0 or d == t else None,
+    solved = _solved(
+        args,
+        say,
+        lambda ex: scale_study(
+            cfg.model,
+            height=height,
+            n=args.n,
+            frequencies=freqs,
+            amplitude=args.amplitude,
+            duration=args.duration,
+            settle=args.settle,
+            sample_rate=args.sample_rate,
+            chunk_size=chunk,
+            spread=args.spread,
+            seed=args.seed,
+            hold_uplift=held_uplift(args, cfg),
+            contact=args.contact,
+            stiffness=args.stiffness,
+            damping=args.damping,
+            options=opts,
+            batch=args.batch,
+            progress=lambda d, t: say(f"  chunk {d}/{t}") if d % 10 == 0 or d == t else None,
+            executor=ex,
+        ),
     )
+    if solved is None:
+        return 1
+    res, resources = solved
     res.settings["config"] = cfg.path
     written = write_scale(res, resources, out) if out is not None else []
     if args.plot:
