@@ -1,7 +1,7 @@
 """Withheld-effect benchmark of `python -m fit diagnose`, on data nobody here simulated.
 
-    python -m benchmarks.diagnose [--quick] [--nulls N] [--jobs N] [--seed-offset N]
-                                  [--json FILE] [--keep DIR]
+    python -m benchmarks.diagnose [--quick] [--nulls N] [--jobs N | --cluster SPEC]
+                                  [--seed-offset N] [--json FILE] [--keep DIR]
 
 Every case's dataset is written by `benchmarks/rigsim`, a rig simulator that shares no code
 with pantojax or the catalogue of `fit/diagnose/effects.py` (another coordinate, integrator and
@@ -10,7 +10,11 @@ Hz, 1.5 mm, a distorted ram off each nominal frequency), white sensor noise (ram
 the case says, head 15 um, frame 20 um). Each case is diagnosed by the command's own entry
 (`python -m fit diagnose --config <case>/diagnose.yaml`, run in-process, guarded: a crash is
 counted, not fatal), and its `diagnosis.json` read (`verdict`, `chosen`, `effects` when the
-diagnosis gives that list, `ranking`, the baseline's parameters).
+diagnosis gives that list, `ranking`, the baseline's parameters). The cases run in `--jobs`
+worker processes here, or with `--cluster local[:N]|tcp://HOST:PORT` as tasks on a Dask
+cluster (the `cluster` extra; docs/cluster.md): each task gets its dataset's files, writes
+them into a folder of its own and diagnoses it as above, so the workers need this checkout
+importable, not the datasets' folder.
 
 Groups (benchmarks/rigsim/_cases.py): `single` catalogued effects at several magnitudes;
 `flex` a control bar flexing in the load path; `stop` true stops 10-30 x stiffer than the
@@ -29,6 +33,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import contextlib
+import importlib
 import io
 import json
 import multiprocessing as mp
@@ -64,9 +69,7 @@ def run_case(case, folder) -> dict:
 
     command_runtime()  # the worker is a command's process: the persistent compilation cache
     t0 = time.perf_counter()
-    out = dict(name=case["name"], group=case["group"], effects=case["effects"],
-               expected=expected(case), seed=case["seed"], height=case.get("height", 2.0),
-               ram_noise_m=case.get("ram_noise_m", 1e-5))  # fmt: skip
+    out = _record(case)
     err = io.StringIO()
     with tempfile.TemporaryDirectory() as tmp:
         argv = ["diagnose", "--config", str(Path(folder) / "diagnose.yaml"),
@@ -91,6 +94,40 @@ def run_case(case, folder) -> dict:
                 out["why"] = verdict_text(doc)
     out["seconds"] = time.perf_counter() - t0
     return out
+
+
+def _record(case) -> dict:
+    return dict(name=case["name"], group=case["group"], effects=case["effects"],
+                expected=expected(case), seed=case["seed"], height=case.get("height", 2.0),
+                ram_noise_m=case.get("ram_noise_m", 1e-5))  # fmt: skip
+
+
+def pack(folder) -> dict[str, bytes]:
+    """A written case's files (relative path -> bytes), for a worker on another machine."""
+    folder = Path(folder)
+    return {p.relative_to(folder).as_posix(): p.read_bytes()
+            for p in sorted(folder.rglob("*")) if p.is_file()}  # fmt: skip
+
+
+def unpack(files: dict[str, bytes], folder) -> Path:
+    """Write packed files into `folder`, its diagnose.yaml pointed at the dataset there."""
+    import yaml
+
+    folder = Path(folder)
+    for rel, data in files.items():
+        (folder / rel).parent.mkdir(parents=True, exist_ok=True)
+        (folder / rel).write_bytes(data)
+    cfg = folder / "diagnose.yaml"
+    doc = yaml.safe_load(cfg.read_text())
+    doc["fit"]["dataset"] = str(folder.resolve())
+    cfg.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return folder
+
+
+def run_packed(case, files) -> dict:
+    """`run_case` on a cluster worker: the case's files unpacked into a folder of its own."""
+    with tempfile.TemporaryDirectory() as tmp:
+        return run_case(case, unpack(files, Path(tmp) / case["name"]))
 
 
 def _digest(doc) -> dict:
@@ -262,6 +299,19 @@ def main(argv=None) -> int:
         default=min(2, os.cpu_count() or 1),
         help="worker processes (default: %(default)s)",
     )
+    p.add_argument(
+        "--cluster",
+        metavar="SPEC",
+        help="run the cases as tasks on a Dask cluster instead: local, local:N or the "
+        "address tcp://HOST:PORT of a scheduler (pip install 'pantojax[cluster]')",
+    )
+    p.add_argument(
+        "--cluster-timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="seconds to wait for the scheduler and its first worker (default: %(default)s)",
+    )
     p.add_argument("--json", metavar="FILE", help="write every case's result to FILE (new file)")
     p.add_argument("--keep", metavar="DIR", help="keep the datasets in DIR (new folder)")
     p.add_argument(
@@ -283,13 +333,20 @@ def main(argv=None) -> int:
     if args.only:
         groups = set(args.only.split(","))
         todo = [c for c in todo if c["group"] in groups]
+    from pantojax import InputError
+
     with contextlib.ExitStack() as stack:
+        try:
+            submit, where = _workers(args, stack)
+        except InputError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
         root = (
             Path(args.keep)
             if args.keep
             else Path(stack.enter_context(tempfile.TemporaryDirectory()))
         )
-        results = _run(todo, root, args)
+        results = _run(todo, root, args, submit, where)
     truth = _lanes.base(_frame.read_config())
     print()
     print(summarise(results, truth))
@@ -300,30 +357,48 @@ def main(argv=None) -> int:
     return 0
 
 
-def _run(todo, root, args):
+def _workers(args, stack):
+    """(submit(case, folder) -> future, description): --jobs processes here, or
+    the --cluster's workers (each task carrying its case's files)."""
+    if args.cluster is None:
+        ctx = mp.get_context("spawn")
+        ex = stack.enter_context(cf.ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx))
+        return lambda c, folder: ex.submit(run_case, c, folder), f"{args.jobs} worker(s)"
+    from pantojax.studies import cluster
+
+    ex = stack.enter_context(cluster(args.cluster, timeout=args.cluster_timeout, where="--cluster"))
+    # this module by its name (not __main__), so that a worker imports it rather than
+    # receiving a copy of the function
+    here = importlib.import_module("benchmarks.diagnose")
+    return lambda c, folder: ex.submit(here.run_packed, c, pack(folder)), ex.describe()
+
+
+def _run(todo, root, args, submit, where):
     t0 = time.perf_counter()
-    print(f"{len(todo)} cases on {args.jobs} worker(s), seed offset {args.seed_offset} ...",
+    print(f"{len(todo)} cases on {where}, seed offset {args.seed_offset} ...",
           flush=True)  # fmt: skip
     results, info = [], {}
-    ctx = mp.get_context("spawn")
-    with cf.ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx) as ex:
-        futs = {}
-        for b in range(0, len(todo), BATCH):
-            batch = todo[b : b + BATCH]
-            for c, made in zip(batch, write_cases(batch, root)):
-                info[c["name"]] = made
-                futs[ex.submit(run_case, c, made["folder"])] = c
-            print(f"  [{time.perf_counter() - t0:5.0f} s] wrote {b + len(batch)} datasets",
-                  flush=True)  # fmt: skip
-        for fut in cf.as_completed(futs):
+    futs = {}
+    for b in range(0, len(todo), BATCH):
+        batch = todo[b : b + BATCH]
+        for c, made in zip(batch, write_cases(batch, root)):
+            info[c["name"]] = made
+            futs[submit(c, made["folder"])] = c
+        print(f"  [{time.perf_counter() - t0:5.0f} s] wrote {b + len(batch)} datasets",
+              flush=True)  # fmt: skip
+    for fut in cf.as_completed(futs):
+        try:
             r = fut.result()
-            made = info[r["name"]]
-            r.update(detectability=made["detectability"],
-                     detectability_each=made["detectability_each"])  # fmt: skip
-            results.append(r)
-            print(f"  [{time.perf_counter() - t0:5.0f} s] {r['name']}: D={r['detectability']:.1f}"
-                  f" -> {r.get('verdict', r['status'])} {r.get('named', '')}"
-                  f" ({r['seconds']:.0f} s)", flush=True)  # fmt: skip
+        except Exception as e:  # noqa: BLE001 - a lost worker: that case crashed
+            r = dict(_record(futs[fut]), status="traceback", seconds=float("nan"),
+                     error=f"worker failed: {type(e).__name__}: {e}")  # fmt: skip
+        made = info[r["name"]]
+        r.update(detectability=made["detectability"],
+                 detectability_each=made["detectability_each"])  # fmt: skip
+        results.append(r)
+        print(f"  [{time.perf_counter() - t0:5.0f} s] {r['name']}: D={r['detectability']:.1f}"
+              f" -> {r.get('verdict', r['status'])} {r.get('named', '')}"
+              f" ({r['seconds']:.0f} s)", flush=True)  # fmt: skip
     order = [c["name"] for c in todo]
     results.sort(key=lambda r: order.index(r["name"]))
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")

@@ -71,3 +71,31 @@ def test_quick_cases_cover_every_group():
     assert {c.get("ram_noise_m") for c in full if c["group"] == "null"} == {5e-6, 1e-5}
     shifted = cases(nulls=4, seed_offset=100)
     assert all(a["seed"] + 100 == b["seed"] for a, b in zip(full, shifted))
+
+
+def test_a_packed_case_unpacks_with_its_config_pointing_at_it(tmp_path):
+    import yaml
+
+    case = tmp_path / "made" / "c1"
+    (case / "runs").mkdir(parents=True)
+    (case / "runs" / "r1.csv").write_bytes(b"t_s,ram_m\n0.0,1e-3\n")
+    (case / "dataset.yaml").write_text("name: c1\n")
+    doc = {"head": {"K_h": {"value": 1.0}}, "fit": {"dataset": str(case), "windows": {}}}
+    (case / "diagnose.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
+    files = B.pack(case)
+    assert set(files) == {"runs/r1.csv", "dataset.yaml", "diagnose.yaml"}
+    there = B.unpack(files, tmp_path / "worker" / "c1")
+    assert (there / "runs" / "r1.csv").read_bytes() == b"t_s,ram_m\n0.0,1e-3\n"
+    got = yaml.safe_load((there / "diagnose.yaml").read_text())
+    assert got["fit"]["dataset"] == str(there.resolve())
+    assert {k: v for k, v in got.items() if k != "fit"} == {"head": {"K_h": {"value": 1.0}}}
+
+
+def test_cluster_without_dask_is_one_error_line(capsys, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "distributed", None)
+    rc = B.main(["--only", "null", "--nulls", "1", "--cluster", "local:2"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err
+    assert err.startswith("error: --cluster: ") and "pantojax[cluster]" in err
