@@ -23,7 +23,7 @@ from pantojax.__main__ import main
 from pantojax.studies import _cluster
 
 try:
-    import distributed  # noqa: F401
+    import distributed
 
     HAVE_DASK = True
 except ImportError:
@@ -226,3 +226,22 @@ def test_a_task_raising_on_a_dask_worker_is_named(model):
     with st.cluster("local:1") as ex, pytest.raises(st.ChunkError) as e:
         st.run_grid(model, height=HEIGHT, executor=Failing(ex), **GRID)
     assert "chunk 1 of 2" in str(e.value) and "ZeroDivisionError" in str(e.value)
+
+
+@needs_dask
+@pytest.mark.slow
+def test_cli_grid_on_a_running_scheduler_by_address(plain, capsys, tmp_path):
+    import logging
+
+    with distributed.LocalCluster(n_workers=0, dashboard_address=None,
+                                  silence_logs=logging.ERROR) as lc:  # fmt: skip
+        addr = lc.scheduler_address
+        rc, _, err = _run(capsys, *GRID_ARGV, "--cluster", addr, "--cluster-timeout", "2")
+        assert rc == 2 and "the scheduler has no worker after 2 s" in one_error(err)
+        lc.scale(1)
+        rc, _, err = _run(capsys, *GRID_ARGV, "--out", str(tmp_path / "a"), "--cluster", addr,
+                          "--cluster-timeout", "60")  # fmt: skip
+    assert rc == 0, err
+    head, table = _table(tmp_path / "a" / "grid.csv")
+    for i, k in enumerate(head):
+        np.testing.assert_array_equal(table[:, i], plain.columns[k].astype(float), err_msg=k)
