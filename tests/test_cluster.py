@@ -187,6 +187,7 @@ def _table(path):
     return rows[0], np.array(rows[1:], dtype=float)
 
 
+@pytest.mark.slow  # two workers start and compile: ~36 s (CI's slow step runs it)
 @needs_dask
 def test_cli_grid_on_a_local_cluster_writes_the_same_files(plain, capsys, tmp_path):
     rc, _, err = _run(capsys, *GRID_ARGV, "--out", str(tmp_path / "one"))
