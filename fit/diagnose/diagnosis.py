@@ -73,6 +73,7 @@ class _Fitted:
     ev_all: object
     recorder: object
     noise: object
+    record_drift: list = dataclasses.field(default_factory=list)  # find_drift's entries
 
 
 DRIFT_ROUNDS = 2
@@ -84,12 +85,15 @@ def _fitted_baseline(cfg, spec: FitSpec, ds, opts, *, fitted, log) -> _Fitted:
     freqs = {r.id: estimate_frequency(r) for r in ds.runs}
     # mains lines found on the recorded traces and removed first
     artefacts, ds = remove_lines(ds, spec, freqs, opts)
-    # slow drift in the records themselves (what repeats with the drive is not drift), then
-    # what the baseline's residual still shows of it (below)
-    drift0, ds, examined = remove_record_drift(ds, spec, freqs, opts)
+    # slow drift in the records themselves (what repeats with the drive is not drift) says
+    # that the sensors drift. It is not subtracted: a run started from rest settles slowly,
+    # which a record cannot tell from drift and the model reproduces (subtracted, it made a
+    # false alarm of the model's own 10 s runs). The baseline is fitted up to the sensors'
+    # offsets instead, and offsets and drift are read from its residual (below).
+    drift0, _subtracted, _examined = remove_record_drift(ds, spec, freqs, opts)
     if drift0:
-        log(f"drift in {len(drift0)} run-channels of the records removed")
-    artefacts = artefacts + drift0
+        log(f"slow drift (or settling) in {len(drift0)} run-channels of the records: the"
+            " baseline is fitted up to the sensors' offsets")
     prep = prepare(spec, ds)
     rate = spec.rate_hz or float(min(r.sample_rate_hz for r in ds.runs))
     W_fit = _cut(spec, ds, prep.fit_ids, rate, burn)
@@ -119,7 +123,7 @@ def _fitted_baseline(cfg, spec: FitSpec, ds, opts, *, fitted, log) -> _Fitted:
     # baseline fitted up to them can leave a little
     for _ in range(DRIFT_ROUNDS if drift0 else 1):
         drift, ds_clean = remove_drift(ds, W_all, ev_all.model, noise, prep.scale, opts,
-                                       offsets=bool(drift0), offsets_only=examined)
+                                       offsets=bool(drift0))
         if not drift:
             break
         log(f"offsets or drift in {len(drift)} run-channels removed; baseline refitted ...")
@@ -132,7 +136,7 @@ def _fitted_baseline(cfg, spec: FitSpec, ds, opts, *, fitted, log) -> _Fitted:
         noise = noise_model(base.prob, base.u, ev_all.V, W_all, freqs, rate, opts,
                             ev_all.model, recorder=recorder)
     return _Fitted(ds, prep, rate, burn, options, freqs, artefacts, base, W_all, ev_all,
-                   recorder, noise)
+                   recorder, noise, drift0)
 
 
 def _seen_through(recorder, freqs, opts):
@@ -386,6 +390,10 @@ def diagnose(
             "run_channels_with_model_error": sum(e["model_error"] for e in where_all),
             "run_channels": len(where_all),
             "recorder_filter": b.recorder.summary() if b.recorder is not None else None,
+            # drift (or a slow settling) seen in the records: the baseline was then fitted
+            # up to the sensors' offsets; what it was is in `where` ("seen_in": "residual")
+            "records_drift": [{k: e[k] for k in ("run", "channel", "amplitude_m", "p_value")}
+                              for e in b.record_drift],
         },
         "scores": {
             "columns": sc.cols,
