@@ -206,8 +206,9 @@ def test_a_nyquist_refusal_in_seconds_does_not_blame_milliseconds(tiny, ds, tmp_
     assert "milliseconds" not in line
 
 
-@pytest.mark.parametrize("sep, what", [(";", "semicolons"), ("\t", "tabs")])
-def test_a_csv_separated_by_semicolons_or_tabs_says_so(tiny, ds, tmp_path, capsys, sep, what):
+@pytest.mark.parametrize("sep, what", [(";", "semicolons"), ("\t", "tabs"), (" ", "spaces"),
+                                       ("   ", "spaces")])
+def test_a_csv_separated_otherwise_than_by_commas_says_so(tiny, ds, tmp_path, capsys, sep, what):
     """It was 'not a trace CSV: the header row names none of t_s, ...'."""
     p = ds / "f06.csv"
     lines = p.read_text().splitlines()

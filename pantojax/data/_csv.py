@@ -67,7 +67,7 @@ def read_trace_csv(path: str | os.PathLike) -> tuple[np.ndarray, dict[str, np.nd
     missing = [name for name in ("t_s",) + REQUIRED_CHANNELS if name not in names]
     if len(missing) == 1 + len(REQUIRED_CHANNELS):
         header = lines[header_line - 1]
-        for sep, what in ((";", "semicolons"), ("\t", "tabs")):
+        for sep, what in ((";", "semicolons"), ("\t", "tabs"), (None, "spaces")):
             if "t_s" in [_clean_name(c) for c in header.split(sep)]:
                 raise InputError(
                     f"the columns are separated by {what}; a trace CSV separates them by"
