@@ -185,8 +185,13 @@ def ram_peak_hz(run) -> float:
     y = y - np.polyval(np.polyfit(grid - grid[0], y, 1), grid - grid[0])
     X = np.abs(np.fft.rfft(y * np.hanning(y.size), 8 * y.size))
     f = np.fft.rfftfreq(8 * y.size, 1.0 / rate)
-    sel = f >= 2.0 / max(t[-1] - t[0], 1e-12)
+    sel = f >= peak_floor_hz(run)
     return float(f[sel][np.argmax(X[sel])]) if sel.any() else float("nan")
+
+
+def peak_floor_hz(run) -> float:
+    """The lowest frequency `ram_peak_hz` looks at: two cycles in the record."""
+    return 2.0 / max(float(run.t_s[-1] - run.t_s[0]), 1e-12)
 
 
 def check_frequencies(ds, warn) -> None:
@@ -195,14 +200,20 @@ def check_frequencies(ds, warn) -> None:
     frequency as the excitation's (the ram's smoothing searches near it, the diagnosis's
     harmonics are of it, the split is by frequency_hz), so a typo or a mislabelled run
     would silently mislead them. A chirp or multi-sine run may warn too; then the stated
-    frequency is what the run was labelled with, and the warning says what its ram shows."""
+    frequency is what the run was labelled with, and the warning says what its ram shows.
+    A record of fewer than about two cycles cannot show its own frequency: the spectrum is
+    searched above two cycles a record, so a peak near that floor may be the edge of a
+    lower one, and a stated frequency below such a peak is not judged."""
     for r in ds.runs:
         peak = ram_peak_hz(r)
         if not np.isfinite(peak) or peak <= 0:
             continue
+        at_floor = peak < FREQUENCY_RATIO * peak_floor_hz(r)
         for key, f in (("frequency_hz", r.frequency_hz),
                        ("actual_frequency_hz", r.actual_frequency_hz)):
-            if f is not None and not 1 / FREQUENCY_RATIO < peak / f < FREQUENCY_RATIO:
+            if f is None or (at_floor and f < peak):
+                continue
+            if not 1 / FREQUENCY_RATIO < peak / f < FREQUENCY_RATIO:
                 warn(
                     f"warning: run {r.id!r}: its ram's spectrum peaks at {peak:.4g} Hz, far"
                     f" from its {key} = {f:g} Hz in the manifest; the fit takes the stated"
