@@ -237,7 +237,7 @@ def fit_result(
         format=FORMAT,
         config=inputs.config.path,
         dataset={"path": str(spec.dataset), "name": ds.name, "synthetic": ds.synthetic,
-                 "provenance": ds.provenance},
+                 "provenance": ds.provenance, "operating_height_m": ds.operating_height_m},
         parameters=params,
         correlation={"names": names, "matrix": corr},
         runs=_runs(inputs, solved),

@@ -37,3 +37,34 @@ def test_a_short_run_mislabelled_by_ten_still_warns():
     check_frequencies(_Data(_sine_run(5.0, 4.5, frequency_hz=0.5)), warnings.append)
     assert len(warnings) == 1 and "frequency_hz = 0.5 Hz" in warnings[0], warnings
     assert "peaks at 5" in warnings[0]
+
+
+def _fitted_json(path, tiny, **dataset):
+    """A fitted.json of the tiny problem at its starting values, its dataset block edited."""
+    import json
+
+    ds = pj.load_dataset(tiny["dataset"])
+    params = {k: {"key": k, "value": v["bounds"][0] * 2}
+              for k, v in tiny["doc"]["fit"]["parameters"].items()}
+    block = {"path": str(tiny["dataset"]), "name": ds.name, "synthetic": ds.synthetic,
+             "provenance": ds.provenance, "operating_height_m": ds.operating_height_m}
+    runs = [{"id": r.id, "frequency_hz": r.frequency_hz} for r in ds.runs]
+    path.write_text(json.dumps({"dataset": {**block, **dataset}, "parameters": params,
+                                "runs": runs}))
+    return path
+
+
+def test_a_baseline_fitted_to_another_dataset_is_a_warning(tiny, tmp_path):
+    """A fitted.json of another dataset (another height) was taken as the diagnosis's
+    baseline without a word: the gap it then finds is that difference."""
+    import fit
+
+    warnings = []
+    same = _fitted_json(tmp_path / "same.json", tiny)
+    fit.DiagnoseInputs.load(tiny["config"], fitted=same, warn=warnings.append)
+    assert warnings == []
+    other = _fitted_json(tmp_path / "other.json", tiny, name="rig-b", operating_height_m=2.4)
+    fit.DiagnoseInputs.load(tiny["config"], fitted=other, warn=warnings.append)
+    assert len(warnings) == 1, warnings
+    assert "other.json" in warnings[0] and "'rig-b'" in warnings[0]
+    assert "at 2.4 m, not 2 m" in warnings[0]

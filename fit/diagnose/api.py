@@ -16,7 +16,7 @@ from .._checks import check_dataset
 from .._run import split_runs
 from .._spec import FitSpec, parse_fit_spec
 from . import diagnosis
-from .baseline import fitted_values
+from .baseline import fitted_elsewhere, fitted_values
 from .effects import NAMES
 from .options import DiagnoseOptions, parse_options
 from .refit import split_test
@@ -89,6 +89,8 @@ class DiagnoseInputs:
         check_dataset(cfg, spec, ds, warn)
         _check_test_runs(opts, spec, ds, cfg.path)
         _check_burn_in(opts, spec, ds, cfg.path)
+        if fitted is not None and (note := fitted_elsewhere(fitted, ds)):
+            warn(note)
         return cls(cfg, spec, ds, opts, fitted, only)
 
 

@@ -91,6 +91,36 @@ def fitted_values(path: str, spec: FitSpec) -> dict:
     return out
 
 
+def fitted_elsewhere(path: str, ds) -> str | None:
+    """A warning when a `fitted.json` was fitted to another dataset than `ds` (its name, its
+    operating height where the file records one, or its runs differ), else None. Not an
+    error: a fit of one day's records may serve as the baseline of another's."""
+    try:
+        doc = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None  # fitted_values has said what is wrong with it
+    was = doc.get("dataset") if isinstance(doc, dict) else None
+    if not isinstance(was, dict):
+        return None
+    differ = []
+    if was.get("name") != ds.name:
+        differ.append(f"dataset {was.get('name')!r}, not {ds.name!r}")
+    h = was.get("operating_height_m")
+    if isinstance(h, int | float) and abs(h - ds.operating_height_m) > 1e-9:
+        differ.append(f"at {h:g} m, not {ds.operating_height_m:g} m")
+    runs = doc.get("runs")
+    if isinstance(runs, list):
+        had = {(r.get("id"), r.get("frequency_hz")) for r in runs if isinstance(r, dict)}
+        if had != {(r.id, r.frequency_hz) for r in ds.runs}:
+            differ.append("other runs (ids or frequencies)")
+    if not differ:
+        return None
+    return (
+        f"warning: {path} was fitted to {'; '.join(differ)}: the diagnosis takes its baseline"
+        " from that fit as it stands, so a gap it finds may be that difference"
+    )
+
+
 def baseline_fit(cfg, prep, W_fit, options, *, fitted=None, log=print,
                  free_offsets=False) -> Baseline:
     """The configured parameters fitted on the configured fit runs (in the diagnosis's
