@@ -68,6 +68,8 @@ def read_trace_csv(path: str | os.PathLike) -> tuple[np.ndarray, dict[str, np.nd
     if len(missing) == 1 + len(REQUIRED_CHANNELS):
         header = lines[header_line - 1]
         for sep, what in ((";", "semicolons"), ("\t", "tabs"), (None, "spaces")):
+            if sep is None and "," in header:
+                continue  # 't_s [s],ram_m [m]': units, not spaces, between the commas
             if "t_s" in [_clean_name(c) for c in header.split(sep)]:
                 raise InputError(
                     f"the columns are separated by {what}; a trace CSV separates them by"
