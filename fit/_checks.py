@@ -221,11 +221,83 @@ def check_frequencies(ds, warn) -> None:
                 )
 
 
+# A sample further from the middle of a channel's 0.5-99.5 percentile range than this many
+# half-ranges is a spike (a recorder glitch), not motion: a sinusoid reaches 1, sensor noise
+# alone (99.5 percentile at 2.6 sigma) about 2.
+SPIKE_HALF_RANGES = 5.0
+# A channel holding exactly its largest (or smallest) value in at least this share of its
+# samples, and in more of them than lie within 5 % of its range below (above) it, is flat-
+# topped: clipped by the recorder or the sensor. A quantised sinusoid holds its top level in
+# about sqrt(2 q / A) / pi of its samples (1.2 % at most in the shipped datasets), fewer than
+# the levels just below it; a staircase of fewer than CLIPPED_MIN_LEVELS values (a signal of
+# a few quantisation steps) is not judged.
+CLIPPED_SHARE = 0.02
+CLIPPED_MIN_LEVELS = 32
+
+
+def spikes(x) -> np.ndarray:
+    """Indices of the spikes in a channel's finite samples (`SPIKE_HALF_RANGES`)."""
+    ok = np.flatnonzero(np.isfinite(x))
+    if ok.size < MIN_CHANNEL_SAMPLES:
+        return ok[:0]
+    lo, hi = np.percentile(x[ok], [0.5, 99.5])
+    half = 0.5 * (hi - lo)
+    if not half > 0:
+        return ok[:0]
+    return ok[np.abs(x[ok] - 0.5 * (lo + hi)) > SPIKE_HALF_RANGES * half]
+
+
+def clipped(x) -> tuple[str, float, float] | None:
+    """('largest' or 'smallest', the value, the share of samples at it) for a flat-topped
+    channel (`CLIPPED_SHARE`), else None."""
+    y = x[np.isfinite(x)]
+    span = float(np.ptp(y)) if y.size else 0.0
+    if not span > 0 or np.unique(y).size < CLIPPED_MIN_LEVELS:
+        return None
+    for sign, side in ((1.0, "largest"), (-1.0, "smallest")):
+        z = sign * y
+        top = float(z.max())
+        at = z >= top - 1e-9 * span
+        near = (z >= top - 0.05 * span) & ~at
+        if at.mean() >= CLIPPED_SHARE and at.sum() > near.sum():
+            return side, sign * top, float(at.mean())
+    return None
+
+
+def check_artefacts(spec, ds, warn) -> None:
+    """Recorder artefacts the fit does not handle, as warnings naming run and channel:
+    spikes (single-sample glitches, which dominate a channel's signal RMS and so its gap)
+    in the ram and the fitted channels, and a flat-topped (clipped) ram or frame_m. A
+    head_rel_m trace is not judged for clipping: a head resting on a stop, recorded with
+    little noise, holds one value for a long time too."""
+    for r in ds.runs:
+        for c in ("ram_m", *spec.channels):
+            x = r.channel(c)
+            k = spikes(x)
+            if k.size:
+                j = k[np.argmax(np.abs(x[k] - np.nanmedian(x)))]
+                warn(
+                    f"warning: run {r.id!r}: channel {c} has {k.size} spike(s) far outside"
+                    f" the range of its other samples (the largest {x[j]:.4g} m at t ="
+                    f" {r.t_s[j]:.4g} s): recorder glitches? They dominate the channel's"
+                    " signal and its gap; blank them (empty cells are missing samples)"
+                )
+            flat = clipped(x) if c in ("ram_m", "frame_m") else None
+            if flat:
+                side, v, share = flat
+                warn(
+                    f"warning: run {r.id!r}: channel {c} sits at exactly its {side} value"
+                    f" ({v:.4g} m) in {100 * share:.0f} % of its samples: clipped by the"
+                    " recorder or the sensor? The fit takes the flat tops as motion"
+                )
+
+
 def check_dataset(cfg, spec, ds, warn) -> None:
     """Every plausibility check of a dataset for this fit; warnings go to `warn`."""
     check_height(cfg, ds, warn)
     check_runs(spec, ds)
     check_frequencies(ds, warn)
+    check_artefacts(spec, ds, warn)
     check_windows(spec, ds, cfg.path)
 
 

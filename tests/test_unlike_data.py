@@ -68,3 +68,51 @@ def test_a_baseline_fitted_to_another_dataset_is_a_warning(tiny, tmp_path):
     assert len(warnings) == 1, warnings
     assert "other.json" in warnings[0] and "'rig-b'" in warnings[0]
     assert "at 2.4 m, not 2 m" in warnings[0]
+
+
+class _Spec:
+    channels = ("frame_m", "head_rel_m")
+
+
+def _artefact_warnings(edit):
+    """check_artefacts' warnings on a 6 Hz run (frame 3 mm, head 1 mm, sensor noise, 12-bit
+    over 10 cm) after `edit(t, channels)`."""
+    from fit._checks import check_artefacts
+
+    rng = np.random.default_rng(5)
+    t = np.arange(1001) / 250.0
+    q = 0.1 / 4096
+    ch = {"ram_m": 0.0015 * np.sin(2 * np.pi * 6 * t),
+          "frame_m": 0.003 * np.sin(2 * np.pi * 6 * t - 0.7),
+          "head_rel_m": 0.001 * np.sin(2 * np.pi * 6 * t - 2.0)}
+    ch = {c: np.round((x + rng.normal(0, 1e-5, t.size)) / q) * q for c, x in ch.items()}
+    edit(t, ch)
+    run = pj.Run(id="r6", file=None, frequency_hz=6.0, amplitude_m=0.0015, t_s=t, channels=ch)
+    warnings = []
+    check_artefacts(_Spec, _Data(run), warnings.append)
+    return warnings
+
+
+def test_a_clean_quantised_record_has_no_artefact_warning():
+    assert _artefact_warnings(lambda t, ch: None) == []
+
+
+def test_spikes_are_a_warning_naming_run_channel_and_time():
+    """Five 0.3 m single-sample glitches in frame_m made its gap 1.0 in every band (they
+    are most of its signal RMS) with the parameters right, without a word."""
+    def edit(t, ch):
+        ch["frame_m"][[40, 300, 301, 650, 900]] = 0.3
+
+    (w,) = _artefact_warnings(edit)
+    assert "run 'r6'" in w and "frame_m has 5 spike(s)" in w and "0.3 m at t = 0.16 s" in w
+
+
+def test_a_clipped_frame_is_a_warning_a_coarse_staircase_is_not():
+    """frame_m clipped at +-2 mm (a recorder's range) went into the fit as motion."""
+    (w,) = _artefact_warnings(lambda t, ch: ch.update(frame_m=np.clip(ch["frame_m"], -1, 0.002)))
+    assert "run 'r6'" in w and "frame_m sits at exactly its largest value" in w
+    # a ram recorded to 1 mm (5 levels) is a staircase, not a clipped trace
+    assert _artefact_warnings(lambda t, ch: ch.update(ram_m=np.round(ch["ram_m"], 3))) == []
+    # a head resting on a stop holds one value too: head_rel_m is not judged for clipping
+    assert _artefact_warnings(lambda t, ch: ch.update(
+        head_rel_m=np.minimum(ch["head_rel_m"], 0.0))) == []
