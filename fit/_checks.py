@@ -264,6 +264,21 @@ def clipped(x) -> tuple[str, float, float] | None:
     return None
 
 
+# A ram whose mean lies further from zero than this share of its half-range of motion was
+# not zeroed at rest: a ram oscillates about its rest position (at most 0.13 of the half-
+# range in the shipped datasets and rigsim's variants, on a record of 1.6 cycles).
+RAM_OFFSET_HALF_RANGES = 0.5
+
+
+def ram_offset(x) -> tuple[float, float] | None:
+    """(the ram's mean, its half-range) when the mean is off zero by more than
+    `RAM_OFFSET_HALF_RANGES` half-ranges (0.5-99.5 percentiles), else None."""
+    y = x[np.isfinite(x)]
+    lo, hi = np.percentile(y, [0.5, 99.5])
+    half, mean = 0.5 * float(hi - lo), float(np.mean(y))
+    return (mean, half) if abs(mean) > RAM_OFFSET_HALF_RANGES * half else None
+
+
 def check_artefacts(spec, ds, warn) -> None:
     """Recorder artefacts the fit does not handle, as warnings naming run and channel:
     spikes (single-sample glitches, which dominate a channel's signal RMS and so its gap)
@@ -271,6 +286,14 @@ def check_artefacts(spec, ds, warn) -> None:
     head_rel_m trace is not judged for clipping: a head resting on a stop, recorded with
     little noise, holds one value for a long time too."""
     for r in ds.runs:
+        off = ram_offset(r.channel("ram_m"))
+        if off:
+            warn(
+                f"warning: run {r.id!r}: ram_m's mean is {1e3 * off[0]:.3g} mm, beyond half"
+                f" its half-range of motion ({1e3 * off[1]:.3g} mm): channels are changes"
+                " from static rest, so subtract the ram's reading at rest (the model takes"
+                " an offset ram as a static push on the head)"
+            )
         for c in ("ram_m", *spec.channels):
             x = r.channel(c)
             k = spikes(x)

@@ -162,10 +162,34 @@ def _fit(args, log, t_start, setup: _Setup) -> int:
     return 0
 
 
+def channel_gaps(result: FitResult) -> dict:
+    """Per fitted channel, residual RMS over signal RMS on the fit runs together (each run's
+    RMS values from fitted.json's runs, weighted alike)."""
+    out = {}
+    runs = [r for r in result.runs if r["role"] == "fit"]
+    for c in result.windows["channels"]:
+        pairs = [(r["channels"][c].get("rms_residual_m"), r["channels"][c].get("rms_signal_m"))
+                 for r in runs if c in r["channels"]]
+        pairs = [(a, b) for a, b in pairs if a is not None and b is not None]
+        signal = sum(b * b for _, b in pairs)
+        if signal > 0:
+            out[c] = (sum(a * a for a, _ in pairs) / signal) ** 0.5
+    return out
+
+
 def _warn(result: FitResult) -> None:
     for n, p in result.parameters.items():
         if p.stderr is None:
             print(f"warning: {n}: no standard error: {p.stderr_reason}", file=sys.stderr)
+    for c, gap in channel_gaps(result).items():
+        if gap > 1.0:
+            print(
+                f"warning: channel {c}: on the fit runs the fitted model misses it by more"
+                f" than its own signal (residual RMS {gap:.3g} x signal RMS): a model that"
+                " stayed at rest would do better; check the channel's name, sign, units and"
+                " zero (channels are changes from static rest)",
+                file=sys.stderr,
+            )
     if not result.optimiser["converged"]:
         print(f"warning: the fit did not converge: {result.optimiser['reason']}",
               file=sys.stderr)

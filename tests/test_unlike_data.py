@@ -116,3 +116,35 @@ def test_a_clipped_frame_is_a_warning_a_coarse_staircase_is_not():
     # a head resting on a stop holds one value too: head_rel_m is not judged for clipping
     assert _artefact_warnings(lambda t, ch: ch.update(
         head_rel_m=np.minimum(ch["head_rel_m"], 0.0))) == []
+
+
+def test_a_ram_not_zeroed_at_rest_is_a_warning():
+    """A ram recorded 10 mm off its rest (1.5 mm amplitude) took K_h to 95 900 N/m and every
+    gap above 2, with only 'weakly identified' to show for it."""
+    (w,) = _artefact_warnings(lambda t, ch: ch.update(ram_m=ch["ram_m"] + 0.01))
+    assert "run 'r6'" in w and "ram_m's mean is 10 mm" in w and "static rest" in w
+
+
+def _run_doc(role, **gaps):
+    return {"role": role, "channels": {c: {"rms_residual_m": g * 1e-3, "rms_signal_m": 1e-3}
+                                       for c, g in gaps.items()}}
+
+
+def test_a_channel_the_fit_misses_by_more_than_its_signal_is_a_warning(capsys):
+    """A head_rel_m of the wrong sign, frame_m and head_rel_m swapped, or a frame recorded
+    3 mm off its rest ended with gaps of 1.2-220 and no word on the likely cause."""
+    from types import SimpleNamespace as NS
+
+    from fit._job import _warn, channel_gaps
+
+    result = NS(parameters={}, optimiser={"converged": True},
+                windows={"channels": ["frame_m", "head_rel_m"]},
+                runs=[_run_doc("fit", frame_m=0.05, head_rel_m=1.4),
+                      _run_doc("fit", frame_m=0.02, head_rel_m=1.1),
+                      _run_doc("heldout", frame_m=3.0, head_rel_m=0.1)])
+    gaps = channel_gaps(result)
+    assert abs(gaps["head_rel_m"] - ((1.4**2 + 1.1**2) / 2) ** 0.5) < 1e-12
+    _warn(result)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("warning: channel head_rel_m:"), err
+    assert "sign" in err[0] and "1.26 x signal RMS" in err[0]
