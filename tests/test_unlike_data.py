@@ -148,3 +148,25 @@ def test_a_channel_the_fit_misses_by_more_than_its_signal_is_a_warning(capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("warning: channel head_rel_m:"), err
     assert "sign" in err[0] and "1.26 x signal RMS" in err[0]
+
+
+def test_design_refuses_a_dataset_height_the_linkage_cannot_reach(tiny, tmp_path, capsys):
+    """At 3.9 m (above the reachable 3.748 m) `fit design` simulated every candidate, failed
+    and blamed the amplitudes: 'no candidate run could be simulated within the sensors'
+    ranges; try smaller --amplitudes'."""
+    import shutil
+
+    import yaml
+    from conftest import refused
+
+    from fit.__main__ import main as fit_main
+
+    ds = tmp_path / "ds"
+    shutil.copytree(tiny["dataset"], ds)
+    doc = yaml.safe_load((ds / "manifest.yaml").read_text())
+    doc["operating_height_m"] = 3.9
+    (ds / "manifest.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
+    refused(capsys, fit_main, ["design", "--config", tiny["config"], "--data", ds, "--quiet",
+                               "--out", tmp_path / "plan"],
+            "manifest.yaml", "operating_height_m = 3.9 m", "reachable",
+            roots=[tmp_path, tiny["root"]])

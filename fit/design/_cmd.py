@@ -10,8 +10,10 @@ import numpy as np
 from pantojax import InputError, load_config, load_dataset
 from pantojax.cli import emit_json
 
+from .._checks import check_height
 from .._run import prepare, short_name
 from .._spec import parse_fit_spec
+from ..diagnose.baseline import fitted_elsewhere
 from ._candidates import DEFAULT_AMPLITUDES_M, candidates
 from ._identify import fixers_from, identifiability, predicted
 from ._information import (
@@ -166,6 +168,10 @@ def _setup(args):
         raise InputError(f"must be >= 0 s, got {args.settle_s:g}", where="--settle-s")
     out = _out_dir(args, spec, cfg)
     ds = load_dataset(spec.dataset)
+    # the plan is simulated at the dataset's height: one the linkage reaches and holds
+    check_height(cfg, ds, lambda m: print(m, file=sys.stderr))
+    if args.fitted and (note := fitted_elsewhere(args.fitted, ds)):
+        print(note, file=sys.stderr)
     point = design_point(args, spec, ds)
     prob, u = design_problem(cfg, spec, point, height=float(ds.operating_height_m))
     st = _Run(

@@ -116,8 +116,8 @@ def fitted_elsewhere(path: str, ds) -> str | None:
     if not differ:
         return None
     return (
-        f"warning: {path} was fitted to {'; '.join(differ)}: the diagnosis takes its baseline"
-        " from that fit as it stands, so a gap it finds may be that difference"
+        f"warning: {path} was fitted to {'; '.join(differ)}: its values are taken as they"
+        " stand, so what they leave unexplained here may be that difference"
     )
 
 
