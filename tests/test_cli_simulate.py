@@ -141,3 +141,18 @@ def test_solver_failure_writes_nothing(capsys, tmp_path):
     assert rc == 1 and not out.exists()
     assert json.loads(stdout)["status"] == "max_steps reached"
     assert "raise --max-steps" in one_error(err)
+
+
+def test_a_ram_trace_off_its_rest_is_a_warning(capsys, tmp_path):
+    """A trace recorded 10 mm off the ram's rest (a dataset run not zeroed) drove the rig
+    from rest with a 10 mm step at t = 0 without a word: 'head broke away: yes'."""
+    t = np.arange(201) / 200.0
+    trace = tmp_path / "ram.csv"
+    _write_trace(trace, t, 0.0015 * np.sin(2 * np.pi * 3.0 * t + 1.0))
+    rc, _, err = _run(capsys, "--ram-trace", str(trace), "--duration", "0.2")
+    assert rc == 0 and "warning" not in err, err
+    _write_trace(trace, t, 0.01 + 0.0015 * np.sin(2 * np.pi * 3.0 * t + 1.0))
+    rc, _, err = _run(capsys, "--ram-trace", str(trace), "--duration", "0.2")
+    assert rc == 0, err
+    (w,) = [s for s in err.splitlines() if s.startswith("warning")]
+    assert "--ram-trace" in w and "mean is 10" in w and "change from rest" in w

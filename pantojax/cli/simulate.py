@@ -121,6 +121,16 @@ def _simulate(args, cfg):
                     where="--duration",
                 )
             t, r = t[keep], r[keep]
+        lo, hi = np.percentile(r, [0.5, 99.5])
+        if abs(float(np.mean(r))) > 0.25 * float(hi - lo):  # mean beyond half the half-range
+            print(
+                f"warning: --ram-trace: its ram_m's mean is {1e3 * float(np.mean(r)):.3g} mm,"
+                f" off the middle of its {1e3 * float(hi - lo):.3g} mm range of motion: ram_m"
+                " is the change from rest and the run starts at rest, so the ram steps to"
+                " its first sample at t = 0 and pushes on the head throughout; subtract the"
+                " reading at rest",
+                file=sys.stderr,
+            )
         load, ts = pj.RamLoad(pj.trace(t, r)), t
         ram = f"trace {args.ram_trace}"
     else:
