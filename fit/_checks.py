@@ -63,9 +63,9 @@ def check_runs(spec, ds) -> None:
         fs = r.sample_rate_hz
         if not r.frequency_hz < fs / 2:
             hint = ""
-            if fs <= 5.0 and r.frequency_hz < 1000.0 * fs / 2:
-                # steps of a second or more between samples of a vibration test: t_s was
-                # written in milliseconds (the format wants seconds)
+            if fs <= 50.0 and r.frequency_hz < 1000.0 * fs / 2:
+                # steps of 20 ms or more between samples of a vibration test (a recorder
+                # at 50 kHz or less that wrote milliseconds; the format wants seconds)
                 hint = (
                     f"; t_s steps by {1.0 / fs:g} between samples: if it is in milliseconds,"
                     " divide it by 1000 (t_s is in seconds)"

@@ -170,3 +170,25 @@ def test_design_refuses_a_dataset_height_the_linkage_cannot_reach(tiny, tmp_path
                                "--out", tmp_path / "plan"],
             "manifest.yaml", "operating_height_m = 3.9 m", "reachable",
             roots=[tmp_path, tiny["root"]])
+
+
+def test_t_s_in_milliseconds_from_a_fast_recorder_is_named(tiny, tmp_path, capsys):
+    """A 12 kHz recorder writing milliseconds (steps of 0.083) got the Nyquist refusal
+    without the hint: it was given only for steps of 0.2 or more."""
+    import shutil
+
+    from conftest import refused
+
+    from fit.__main__ import main as fit_main
+
+    ds = tmp_path / "ds"
+    shutil.copytree(tiny["dataset"], ds)
+    for p in sorted(ds.glob("*.csv")):
+        t, ch = pj.read_trace_csv(p)
+        t = t / float(np.median(np.diff(t))) / 12.0  # 12 samples a unit of t_s
+        rows = [",".join([f"{t[i]:.12g}"] + [f"{ch[c][i]:.9g}" for c in ch])
+                for i in range(len(t))]
+        p.write_text("\n".join([",".join(["t_s", *ch]), *rows]) + "\n")
+    refused(capsys, fit_main, ["--config", tiny["config"], "--data", ds, "--quiet"],
+            "Nyquist", "(12 Hz sampling", "if it is in milliseconds, divide it by 1000",
+            roots=[tmp_path, tiny["root"]])
