@@ -63,9 +63,9 @@ def check_runs(spec, ds) -> None:
         fs = r.sample_rate_hz
         if not r.frequency_hz < fs / 2:
             hint = ""
-            if fs <= 5.0 and r.frequency_hz < 1000.0 * fs / 2:
-                # steps of a second or more between samples of a vibration test: t_s was
-                # written in milliseconds (the format wants seconds)
+            if fs <= 50.0 and r.frequency_hz < 1000.0 * fs / 2:
+                # steps of 20 ms or more between samples of a vibration test (a recorder
+                # at 50 kHz or less that wrote milliseconds; the format wants seconds)
                 hint = (
                     f"; t_s steps by {1.0 / fs:g} between samples: if it is in milliseconds,"
                     " divide it by 1000 (t_s is in seconds)"
@@ -185,8 +185,13 @@ def ram_peak_hz(run) -> float:
     y = y - np.polyval(np.polyfit(grid - grid[0], y, 1), grid - grid[0])
     X = np.abs(np.fft.rfft(y * np.hanning(y.size), 8 * y.size))
     f = np.fft.rfftfreq(8 * y.size, 1.0 / rate)
-    sel = f >= 2.0 / max(t[-1] - t[0], 1e-12)
+    sel = f >= peak_floor_hz(run)
     return float(f[sel][np.argmax(X[sel])]) if sel.any() else float("nan")
+
+
+def peak_floor_hz(run) -> float:
+    """The lowest frequency `ram_peak_hz` looks at: two cycles in the record."""
+    return 2.0 / max(float(run.t_s[-1] - run.t_s[0]), 1e-12)
 
 
 def check_frequencies(ds, warn) -> None:
@@ -195,18 +200,118 @@ def check_frequencies(ds, warn) -> None:
     frequency as the excitation's (the ram's smoothing searches near it, the diagnosis's
     harmonics are of it, the split is by frequency_hz), so a typo or a mislabelled run
     would silently mislead them. A chirp or multi-sine run may warn too; then the stated
-    frequency is what the run was labelled with, and the warning says what its ram shows."""
+    frequency is what the run was labelled with, and the warning says what its ram shows.
+    A record of fewer than about two cycles cannot show its own frequency: the spectrum is
+    searched above two cycles a record, so a peak near that floor may be the edge of a
+    lower one, and a stated frequency below such a peak is not judged."""
     for r in ds.runs:
         peak = ram_peak_hz(r)
         if not np.isfinite(peak) or peak <= 0:
             continue
+        at_floor = peak < FREQUENCY_RATIO * peak_floor_hz(r)
         for key, f in (("frequency_hz", r.frequency_hz),
                        ("actual_frequency_hz", r.actual_frequency_hz)):
-            if f is not None and not 1 / FREQUENCY_RATIO < peak / f < FREQUENCY_RATIO:
+            if f is None or (at_floor and f < peak):
+                continue
+            if not 1 / FREQUENCY_RATIO < peak / f < FREQUENCY_RATIO:
                 warn(
                     f"warning: run {r.id!r}: its ram's spectrum peaks at {peak:.4g} Hz, far"
                     f" from its {key} = {f:g} Hz in the manifest; the fit takes the stated"
                     " frequency as the excitation's: check the manifest"
+                )
+
+
+# A sample further from the middle of a channel's 0.5-99.5 percentile range than this many
+# half-ranges is a spike (a recorder glitch), not motion: a sinusoid reaches 1, sensor noise
+# alone (99.5 percentile at 2.6 sigma) about 2.
+SPIKE_HALF_RANGES = 5.0
+# A channel holding exactly its largest (or smallest) value in at least this share of its
+# samples, and in more of them than lie within 5 % of its range below (above) it, is flat-
+# topped: clipped by the recorder or the sensor. A quantised sinusoid holds its top level in
+# about sqrt(2 q / A) / pi of its samples (1.2 % at most in the shipped datasets), fewer than
+# the levels just below it; a staircase of fewer than CLIPPED_MIN_LEVELS values (a signal of
+# a few quantisation steps) is not judged.
+CLIPPED_SHARE = 0.02
+CLIPPED_MIN_LEVELS = 32
+
+
+def spikes(x) -> np.ndarray:
+    """Indices of the spikes in a channel's finite samples (`SPIKE_HALF_RANGES`)."""
+    ok = np.flatnonzero(np.isfinite(x))
+    if ok.size < MIN_CHANNEL_SAMPLES:
+        return ok[:0]
+    lo, hi = np.percentile(x[ok], [0.5, 99.5])
+    half = 0.5 * (hi - lo)
+    if not half > 0:
+        return ok[:0]
+    return ok[np.abs(x[ok] - 0.5 * (lo + hi)) > SPIKE_HALF_RANGES * half]
+
+
+def clipped(x) -> tuple[str, float, float] | None:
+    """('largest' or 'smallest', the value, the share of samples at it) for a flat-topped
+    channel (`CLIPPED_SHARE`), else None."""
+    y = x[np.isfinite(x)]
+    span = float(np.ptp(y)) if y.size else 0.0
+    if not span > 0 or np.unique(y).size < CLIPPED_MIN_LEVELS:
+        return None
+    for sign, side in ((1.0, "largest"), (-1.0, "smallest")):
+        z = sign * y
+        top = float(z.max())
+        at = z >= top - 1e-9 * span
+        near = (z >= top - 0.05 * span) & ~at
+        if at.mean() >= CLIPPED_SHARE and at.sum() > near.sum():
+            return side, sign * top, float(at.mean())
+    return None
+
+
+# A ram whose mean lies further from zero than this share of its half-range of motion was
+# not zeroed at rest: a ram oscillates about its rest position (at most 0.13 of the half-
+# range in the shipped datasets and rigsim's variants, on a record of 1.6 cycles).
+RAM_OFFSET_HALF_RANGES = 0.5
+
+
+def ram_offset(x) -> tuple[float, float] | None:
+    """(the ram's mean, its half-range) when the mean is off zero by more than
+    `RAM_OFFSET_HALF_RANGES` half-ranges (0.5-99.5 percentiles), else None."""
+    y = x[np.isfinite(x)]
+    lo, hi = np.percentile(y, [0.5, 99.5])
+    half, mean = 0.5 * float(hi - lo), float(np.mean(y))
+    return (mean, half) if abs(mean) > RAM_OFFSET_HALF_RANGES * half else None
+
+
+def check_artefacts(spec, ds, warn) -> None:
+    """Recorder artefacts the fit does not handle, as warnings naming run and channel:
+    spikes (single-sample glitches, which dominate a channel's signal RMS and so its gap)
+    in the ram and the fitted channels, and a flat-topped (clipped) ram or frame_m. A
+    head_rel_m trace is not judged for clipping: a head resting on a stop, recorded with
+    little noise, holds one value for a long time too."""
+    for r in ds.runs:
+        off = ram_offset(r.channel("ram_m"))
+        if off:
+            warn(
+                f"warning: run {r.id!r}: ram_m's mean is {1e3 * off[0]:.3g} mm, beyond half"
+                f" its half-range of motion ({1e3 * off[1]:.3g} mm): channels are changes"
+                " from static rest, so subtract the ram's reading at rest (the model takes"
+                " an offset ram as a static push on the head)"
+            )
+        for c in ("ram_m", *spec.channels):
+            x = r.channel(c)
+            k = spikes(x)
+            if k.size:
+                j = k[np.argmax(np.abs(x[k] - np.nanmedian(x)))]
+                warn(
+                    f"warning: run {r.id!r}: channel {c} has {k.size} spike(s) far outside"
+                    f" the range of its other samples (the largest {x[j]:.4g} m at t ="
+                    f" {r.t_s[j]:.4g} s): recorder glitches? They dominate the channel's"
+                    " signal and its gap; blank them (empty cells are missing samples)"
+                )
+            flat = clipped(x) if c in ("ram_m", "frame_m") else None
+            if flat:
+                side, v, share = flat
+                warn(
+                    f"warning: run {r.id!r}: channel {c} sits at exactly its {side} value"
+                    f" ({v:.4g} m) in {100 * share:.0f} % of its samples: clipped by the"
+                    " recorder or the sensor? The fit takes the flat tops as motion"
                 )
 
 
@@ -215,6 +320,7 @@ def check_dataset(cfg, spec, ds, warn) -> None:
     check_height(cfg, ds, warn)
     check_runs(spec, ds)
     check_frequencies(ds, warn)
+    check_artefacts(spec, ds, warn)
     check_windows(spec, ds, cfg.path)
 
 
