@@ -14,6 +14,7 @@ from ._checkpoint import CHECKPOINT, fingerprint, read_checkpoint, write_checkpo
 from ._fitting import FitInputs, fit_figures, fit_result, solve
 from ._report import make_results_dir, plan_results_dir, summary_lines
 from ._result import FitResult
+from ._run import missed_channel_warning
 
 
 def add_common_options(p: argparse.ArgumentParser, out_what: str = "results folder") -> None:
@@ -183,13 +184,7 @@ def _warn(result: FitResult) -> None:
             print(f"warning: {n}: no standard error: {p.stderr_reason}", file=sys.stderr)
     for c, gap in channel_gaps(result).items():
         if gap > 1.0:
-            print(
-                f"warning: channel {c}: on the fit runs the fitted model misses it by more"
-                f" than its own signal (residual RMS {gap:.3g} x signal RMS): a model that"
-                " stayed at rest would do better; check the channel's name, sign, units and"
-                " zero (channels are changes from static rest)",
-                file=sys.stderr,
-            )
+            print(missed_channel_warning(c, gap), file=sys.stderr)
     if not result.optimiser["converged"]:
         print(f"warning: the fit did not converge: {result.optimiser['reason']}",
               file=sys.stderr)

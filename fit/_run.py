@@ -260,3 +260,25 @@ def total_gap(ev: Evaluation) -> float:
 def loss_per_sample(prob, u, V, W: WindowSet) -> float:
     r, ok = residuals(prob, jnp.asarray(u), jnp.asarray(V), window_arrays(W))
     return float(np.sum(np.asarray(r) ** 2) / max(W.mask.sum(), 1))
+
+
+def missed_channel_warning(channel: str, gap: float) -> str:
+    """The warning for a channel the fitted model misses by more than its own signal on the
+    fit runs (`gap` = residual RMS over signal RMS > 1)."""
+    return (
+        f"warning: channel {channel}: on the fit runs the fitted model misses it by more"
+        f" than its own signal (residual RMS {gap:.3g} x signal RMS): a model that"
+        " stayed at rest would do better; check the channel's name, sign, units and"
+        " zero (channels are changes from static rest)"
+    )
+
+
+def channel_gaps_of(ev: Evaluation, ids) -> dict:
+    """Per channel, residual RMS over signal RMS pooled over the runs `ids` of an
+    evaluation (each run's RMS values weighted alike, as `fit._job.channel_gaps`)."""
+    res, sig = {}, {}
+    for rid in ids:
+        for c, s in ev.per_run.get(rid, {}).items():
+            res[c] = res.get(c, 0.0) + s["rms_residual_m"] ** 2
+            sig[c] = sig.get(c, 0.0) + s["rms_signal_m"] ** 2
+    return {c: math.sqrt(res[c] / sig[c]) for c in res if sig[c] > 0}

@@ -3,6 +3,7 @@ recorder artefacts): what the checks at the edge say about them. Each test names
 tool did before."""
 
 import numpy as np
+import pytest
 
 import pantojax as pj
 from fit._checks import check_frequencies
@@ -192,3 +193,37 @@ def test_t_s_in_milliseconds_from_a_fast_recorder_is_named(tiny, tmp_path, capsy
     refused(capsys, fit_main, ["--config", tiny["config"], "--data", ds, "--quiet"],
             "Nyquist", "(12 Hz sampling", "if it is in milliseconds, divide it by 1000",
             roots=[tmp_path, tiny["root"]])
+
+
+@pytest.mark.slow  # two baselines and score tests: about a minute
+def test_the_diagnosis_names_a_channel_it_misses_by_more_than_its_signal(tmp_path,
+                                                                        monkeypatch):
+    """A frame recorded 3 mm off its rest: the diagnosis took it as physics to explain
+    (baseline K_h 3093 against 9963, `unexplained`, nothing in `where` on the cause); its
+    baseline now names the channel and the warning says what to check."""
+    from test_diagnose import _config, _dataset
+
+    import fit._loss
+    from fit._spec import parse_fit_spec
+    from fit.diagnose.diagnosis import diagnose
+    from fit.diagnose.options import parse_options
+
+    monkeypatch.setattr(fit._loss, "CHUNK", 4)  # four windows: no padding to 16
+    good = pj.load_dataset(_dataset(tmp_path / "good", seed=4))
+    runs = [dict(id=r.id, frequency_hz=r.frequency_hz, t_s=r.t_s,
+                 channels={**r.channels, "frame_m": r.channel("frame_m") + 3e-3})
+            for r in good.runs]
+    data = pj.write_dataset(tmp_path / "off", "frame-off", runs, description="frame +3 mm",
+                            synthetic=True, provenance="tests", operating_height_m=2.0)
+    cfg = pj.load_config(str(_config(tmp_path, data)))
+    lines = []
+    doc = diagnose(cfg, parse_fit_spec(cfg), pj.load_dataset(data), opts=parse_options(cfg),
+                   log=lines.append, refit=False)
+    assert list(doc["baseline"]["missed_channels"]) == ["frame_m"]
+    warn = [m for m in lines if m.startswith("warning: channel frame_m:")]
+    assert len(warn) == 1 and "zero" in warn[0]
+    # the same records as recorded: nothing named
+    cfg = pj.load_config(str(_config(tmp_path, good.root)))
+    doc = diagnose(cfg, parse_fit_spec(cfg), good, opts=parse_options(cfg),
+                   log=lambda m: None, refit=False)
+    assert doc["baseline"]["missed_channels"] == {}

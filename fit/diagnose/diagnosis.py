@@ -29,6 +29,8 @@ from pantojax import InputError
 
 from .._run import (
     band_gaps,
+    channel_gaps_of,
+    missed_channel_warning,
     prepare,
     short_name,
     total_gap,
@@ -325,6 +327,9 @@ def _baseline_doc(b: _Fitted, spec: FitSpec) -> dict:
         "ill_conditioned": base.ill_conditioned,
         "note": base.note,
         "by_band_all_runs": band_gaps(spec, b.ds, b.ev_all),
+        # channels the baseline misses by more than their own signal on the fit runs
+        "missed_channels": {c: g for c, g in channel_gaps_of(b.ev_all, b.prep.fit_ids).items()
+                            if g > 1.0},
     }
 
 
@@ -346,6 +351,9 @@ def diagnose(
     t_start = time.perf_counter()
     opts = DEFAULTS if opts is None else DiagnoseOptions.from_mapping(opts)
     b = _fitted_baseline(cfg, spec, ds, opts, fitted=fitted, log=log)
+    missed = {c: g for c, g in channel_gaps_of(b.ev_all, b.prep.fit_ids).items() if g > 1.0}
+    for c, g in missed.items():  # a wrong name, sign, unit or zero, not physics
+        log(missed_channel_warning(c, g))
     sc = _scores(b, spec, opts, only, log)
     scale = np.asarray(b.prep.scale)
     roles = {r: "fit" for r in b.prep.fit_ids} | {r: "heldout" for r in b.prep.heldout_ids}
