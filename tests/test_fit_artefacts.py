@@ -81,6 +81,7 @@ def test_pickup_is_taken_out_and_drift_seen_in_the_records(drifting):
                 assert np.std(left - drift) < 0.1 * np.std(line), (r.id, c)
 
 
+@pytest.mark.slow  # the whole fit: ~40 s (CI's slow step runs it)
 def test_the_fit_on_drifting_records_recovers_the_parameters(drifting, capsys):
     rc = main(["--config", str(drifting["config"]), "--json", "--quiet", "--no-figures"])
     out = capsys.readouterr()
