@@ -63,8 +63,9 @@ def test_pickup_is_taken_out_and_drift_seen_in_the_records(drifting):
     for e in a.lines:
         assert e["frequency_hz"] == pytest.approx(LINE_HZ, abs=0.02)
         assert e["amplitude_m"] == pytest.approx(LINE_M, rel=0.1)
-        # a 4 Hz run's 25th harmonic of f / 2 and a 9 Hz run's 11th lie on the line: those
-        # runs cannot tell it from the rig's response and keep it
+        # a 4 Hz run's 25th harmonic of f / 2 lies on the line, and a 9 Hz run's 11th (a
+        # strong one, 5.5 f) within 2 / T: those runs cannot tell it from the rig's
+        # response and keep it
         assert set(e["runs"]) == {"f06", "f12", "f07"}
     assert a.drift and a.free_offsets and not a.filtered
     doc = a.to_json()

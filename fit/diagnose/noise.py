@@ -152,12 +152,12 @@ def line_frequencies(rate):
 
 
 def _separable(f, fl, T):
-    """A line at fl can be told from the run's harmonics of f / 2 when none lies within
-    2 / T of it: those up to 8 f (the response's strong ones) and those within `_NEAR_HZ`
-    of fl (columns of the line's regression, where a coincident one would take the line:
-    a 4 Hz run's 25th harmonic of f / 2 is 50 Hz)."""
+    """A line at fl can be told from the run's harmonics of f / 2 when none of the strong
+    ones (up to 8 f) lies within 2 / T of it, and none of the others within `_NEAR_HZ` (the
+    line regression's columns) within 1 / T, the record's resolution: a coincident one
+    would take the line (a 4 Hz run's 25th harmonic of f / 2 is 50 Hz)."""
     top = max(16, int((fl + _NEAR_HZ) / (f / 2)) + 1)
-    return all(abs(k * f / 2 - fl) > 2.0 / T for k in range(1, top + 1))
+    return all(abs(k * f / 2 - fl) > (2.0 if k <= 16 else 1.0) / T for k in range(1, top + 1))
 
 
 def line_amplitude(t, x, f, fl, rate, cache=None):
