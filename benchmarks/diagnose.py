@@ -299,19 +299,9 @@ def main(argv=None) -> int:
         default=min(2, os.cpu_count() or 1),
         help="worker processes (default: %(default)s)",
     )
-    p.add_argument(
-        "--cluster",
-        metavar="SPEC",
-        help="run the cases as tasks on a Dask cluster instead: local, local:N or the "
-        "address tcp://HOST:PORT of a scheduler (pip install 'pantojax[cluster]')",
-    )
-    p.add_argument(
-        "--cluster-timeout",
-        type=float,
-        default=10.0,
-        metavar="S",
-        help="seconds to wait for the scheduler and its first worker (default: %(default)s)",
-    )
+    from pantojax.cli import cluster_option
+
+    cluster_option(p, "the cases instead of --jobs")
     p.add_argument("--json", metavar="FILE", help="write every case's result to FILE (new file)")
     p.add_argument("--keep", metavar="DIR", help="keep the datasets in DIR (new folder)")
     p.add_argument(

@@ -97,12 +97,8 @@ def with_recorder(artefacts: Artefacts, prep):
     sets (the model's response channels are seen through it)."""
     if artefacts.mode == "none":
         return artefacts, prep
-    records = [
-        (prep.dataset.run(rid).channel("ram_m"), rf)
-        for W in (prep.W_fit, prep.W_held) if W is not None
-        for rid, rf in zip(W.run_ids, W.ram_fits)
-    ]  # fmt: skip
-    arte = dataclasses.replace(artefacts, recorder=_recorder.detect(records))
+    rec = _recorder.detect_in(prep.dataset, prep.W_fit, prep.W_held)
+    arte = dataclasses.replace(artefacts, recorder=rec)
     if not arte.filtered:
         return arte, prep
     freqs = _freqs(prep.dataset)

@@ -100,10 +100,7 @@ def _fitted_baseline(cfg, spec: FitSpec, ds, opts, *, fitted, log) -> _Fitted:
     rate = spec.rate_hz or float(min(r.sample_rate_hz for r in ds.runs))
     W_fit = _cut(spec, ds, prep.fit_ids, rate, burn)
     W_held = _cut(spec, ds, prep.heldout_ids, rate, burn)
-    recorder = _recorder.detect([
-        (ds.run(rid).channel("ram_m"), rf)
-        for W in (W_fit, W_held) if W is not None for rid, rf in zip(W.run_ids, W.ram_fits)
-    ])  # fmt: skip
+    recorder = _recorder.detect_in(ds, W_fit, W_held)
     if recorder is not None and recorder.detected:
         log(f"recorder filter in the ram's noise: power {recorder.top_gain2:.2g} of its"
             f" passband at the top of the band; sensor noise coloured by it"
@@ -328,8 +325,7 @@ def _baseline_doc(b: _Fitted, spec: FitSpec) -> dict:
         "note": base.note,
         "by_band_all_runs": band_gaps(spec, b.ds, b.ev_all),
         # channels the baseline misses by more than their own signal on the fit runs
-        "missed_channels": {c: g for c, g in channel_gaps_of(b.ev_all, b.prep.fit_ids).items()
-                            if g > 1.0},
+        "missed_channels": _missed(b),
     }
 
 
@@ -351,8 +347,7 @@ def diagnose(
     t_start = time.perf_counter()
     opts = DEFAULTS if opts is None else DiagnoseOptions.from_mapping(opts)
     b = _fitted_baseline(cfg, spec, ds, opts, fitted=fitted, log=log)
-    missed = {c: g for c, g in channel_gaps_of(b.ev_all, b.prep.fit_ids).items() if g > 1.0}
-    for c, g in missed.items():  # a wrong name, sign, unit or zero, not physics
+    for c, g in _missed(b).items():  # a wrong name, sign, unit or zero, not physics
         log(missed_channel_warning(c, g))
     sc = _scores(b, spec, opts, only, log)
     scale = np.asarray(b.prep.scale)
@@ -425,6 +420,12 @@ def diagnose(
         "freqs": b.freqs,
     }
     return doc
+
+
+def _missed(b: _Fitted) -> dict:
+    """Channel -> gap on the fit runs, for the channels the baseline misses by more than
+    their own signal."""
+    return {c: g for c, g in channel_gaps_of(b.ev_all, b.prep.fit_ids).items() if g > 1.0}
 
 
 def _pooled_gap(ev, ids):

@@ -104,6 +104,15 @@ def _periodogram(x):
     return np.abs(np.fft.rfft(x * w)) ** 2 / float(np.sum(w * w))
 
 
+def detect_in(ds, *window_sets) -> RecorderFilter | None:
+    """`detect` on the recorded ram of every run in the window sets (None entries skipped),
+    with the ram fits the windows were cut with."""
+    return detect([
+        (ds.run(rid).channel("ram_m"), rf)
+        for W in window_sets if W is not None for rid, rf in zip(W.run_ids, W.ram_fits)
+    ])  # fmt: skip
+
+
 def detect(records) -> RecorderFilter | None:
     """The recorder filter from the ram record (see the module docstring), or None when no
     run's ram was smoothed as periodic (nothing then separates the ram's noise from it).

@@ -12,11 +12,13 @@ from ._parser import guarded as guarded
 from ._parser import run_main as run_main
 from ._registry import COMMANDS as COMMANDS
 from ._registry import main as main
+from ._study_parser import cluster_option as cluster_option
 
 # The public API (what the API reference documents): every name imported above.
 __all__ = [
     "Parser",
     "add_common",
+    "cluster_option",
     "check_new_file",
     "emit_json",
     "guarded",

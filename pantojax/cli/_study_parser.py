@@ -81,11 +81,12 @@ def batch_option(p):
     )
 
 
-def cluster_option(p):
+def cluster_option(p, what: str = "the chunks"):
+    """--cluster SPEC and --cluster-timeout S: `what` runs as tasks on a Dask cluster."""
     p.add_argument(
         "--cluster",
         metavar="SPEC",
-        help="run the chunks as tasks on a Dask cluster: local (one worker process per "
+        help=f"run {what} as tasks on a Dask cluster: local (one worker process per "
         "core, started and closed by the command), local:N, or a running scheduler's "
         "address tcp://HOST:PORT (needs the cluster extra: pip install "
         '"pantojax[cluster]"); results identical to the run without it',
