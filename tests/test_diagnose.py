@@ -332,6 +332,7 @@ def test_planted_effect_is_explained_end_to_end(planted_case):
     assert top["fitted"]["f_l"]["value"] == pytest.approx(14.0, rel=0.1)
 
 
+@pytest.mark.slow  # about 40 s each on 2 cores
 @pytest.mark.parametrize("height, amplitude", [(1.2, 0.003), (2.6, 0.0008)])
 def test_any_height_and_amplitude(tmp_path, height, amplitude):
     """Nothing assumes 2.0 m or a given amplitude: at 1.2 m with 3 mm and at 2.6 m with

@@ -200,6 +200,7 @@ def test_a_variant_is_recorded_as_asked_and_its_rebuild_command_says_so(tmp_path
     assert cfg["diagnose"]["test_hz"] == [9.0]
 
 
+@pytest.mark.slow  # about 25 s on 2 cores
 def test_commanded_runs_agree_with_pantojax():
     """Runs driven by a stated command (a sine from rest, no fade-in; a sampled trace
     through its spline), as the test-design benchmark drives them: rigsim and pantojax's
