@@ -14,9 +14,11 @@ records alone, without the model (docs/diagnose.md, "Measurement artefacts"):
    constant per channel (`fit._loss.Problem.free_offsets`): over a window of a fraction of
    a second a sensor's drift is its offset, and only the model can tell an offset from the
    rig's mean position;
-3. the recorder's filter, seen in the ram's noise (`fit.diagnose.recorder.detect`): every
-   window's model responses are seen through it (`WindowSet.response_filter`), since the
-   model is driven by the filtered ram and only the linear part of the rig commutes with it.
+3. the recorder's filter, seen in the ram's noise (`fit.diagnose.recorder.detect`): the
+   model is driven by the ram with the filter taken out, and its responses are seen
+   through the filter (`fit.diagnose.recorder.through_recorder`,
+   `WindowSet.response_filter`), as the rig's were; only the linear part of a rig
+   commutes with a filter, so filtering the drive alone is not the same.
 
 Records without artefacts come through unchanged: nothing is found, and the fit is the one
 it was (bit for bit).

@@ -97,6 +97,9 @@ class RamFit:
     error_sd_m: float = 0.0
     risk: dict = dataclasses.field(default_factory=dict)
     coef: np.ndarray | None = None  # periodic: the model's coefficients
+    # periodic: complex factors applied to harmonics 1..harmonics after the least-squares fit
+    # (a recorder filter taken out of the ram, `fit.diagnose.recorder.unfiltered_ram`)
+    unfilter: np.ndarray | None = None
 
     def apply(self, x: np.ndarray) -> np.ndarray:
         """The same linear smoother applied to another series on `t` (e.g. a noise draw)."""
@@ -104,10 +107,20 @@ class RamFit:
         if self.method == "periodic":
             X = _design(self.t, self.base_hz, self.harmonics)
             coef = lsq(X, x)
+            if self.unfilter is not None:
+                coef = scale_harmonics(coef, self.unfilter)
             return X @ coef
         if self.method == "local":
             return _local_smooth_segments(self.t, x, self.window)
         return x
+
+    def unfiltered(self, factors: np.ndarray) -> RamFit:
+        """A periodic fit with its harmonics scaled by `factors` (complex, one per harmonic),
+        here and in `apply`: the drive before a filter whose response is 1 / factors."""
+        coef = scale_harmonics(self.coef, factors)
+        X = _design(self.t, self.base_hz, self.harmonics)
+        return dataclasses.replace(self, coef=coef, smoothed=X @ coef,
+                                   unfilter=np.asarray(factors, dtype=complex))
 
     def at(self, tw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The smoothed ram and its rate at times tw (within the run): the periodic model
@@ -130,6 +143,15 @@ class RamFit:
             "window_samples": self.window,
             "error_sd_m": self.error_sd_m,
         }
+
+
+def scale_harmonics(coef, factors) -> np.ndarray:
+    """Periodic coefficients (`_design`'s columns) with harmonic k's complex amplitude
+    a_k - i b_k (of a_k cos + b_k sin) multiplied by factors[k - 1]."""
+    c = np.array(coef, dtype=float)
+    z = (c[3::2] - 1j * c[4::2]) * np.asarray(factors)
+    c[3::2], c[4::2] = z.real, -z.imag
+    return c
 
 
 def lsq(X, y):

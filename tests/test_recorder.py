@@ -161,9 +161,10 @@ def test_minimum_phase_is_the_butterworth_phase():
 
 
 def test_windows_carry_the_correction_into_the_model_channels(tiny):
-    """`through_recorder` gives every window its run's map; the residual is the simulated
-    response channels seen through it (the ram is not touched); window sets
-    are stacked with their maps, and one with a map is not stacked with one without."""
+    """`through_recorder` gives every window its run's map (the whole filter where the ram
+    is smoothed as periodic, which then drives the model with the filter taken out; the
+    filter less the fundamental's delay on the recorded ram otherwise); the residual is the
+    simulated response channels seen through it."""
     import dataclasses
 
     import jax.numpy as jnp
@@ -183,16 +184,26 @@ def test_windows_carry_the_correction_into_the_model_channels(tiny):
     freqs = {rid: 5.0 + i for i, rid in enumerate(W.run_ids)}
     Wf = R.through_recorder(W, filt, freqs)
     n, dt = W.t.shape[1], float(W.t[0, 1] - W.t[0, 0])
+    periodic = [rf.method == "periodic" for rf in W.ram_fits]
+    assert any(periodic)
     for k in range(W.n_windows):
-        want = R.correction(sh, n, freqs[W.run_ids[W.run[k]]] * dt)
+        ri = W.run[k]
+        want = R.correction(sh, n, freqs[W.run_ids[ri]] * dt, whole=periodic[ri])
         np.testing.assert_allclose(Wf.response_filter[k], want, rtol=0, atol=1e-15)
+        if periodic[ri]:
+            un = R.unfiltered_ram(W.ram_fits[ri], sh)
+            np.testing.assert_allclose(Wf.ram[k], un.at(W.t[k])[0], rtol=0, atol=1e-15)
+            assert np.max(np.abs(Wf.ram[k] - W.ram[k])) > 1e-6  # the filter's lag taken out
+        else:
+            np.testing.assert_array_equal(Wf.ram[k], W.ram[k])
     assert R.through_recorder(W, dataclasses.replace(filt, detected=False), freqs) is W
     prob, start = build_problem(cfg, prep)
     u = prob.from_params(jnp.asarray(start))
     V = jnp.asarray(start_nuisance(W, False))
     scale = np.asarray(prob.scale)[None, :, None]
     shape = (W.n_windows, len(prob.channels), n)
-    r, _ = residuals(prob, u, V, window_arrays(W))
+    bare = dataclasses.replace(Wf, response_filter=None)  # its drive, without the map
+    r, _ = residuals(prob, u, V, window_arrays(bare))
     rf, _ = residuals(prob, u, V, window_arrays(Wf))
     assert np.all(W.mask == 1)
     sim = np.asarray(r).reshape(shape) / scale + W.target
@@ -204,3 +215,51 @@ def test_windows_carry_the_correction_into_the_model_channels(tiny):
     assert both.response_filter.shape == (2 * W.n_windows, n, n)
     with pytest.raises(ValueError, match="recorder"):
         concat_windows(Wf, W)
+
+
+@pytest.mark.parametrize("f0_hz", [3.0, 13.0, 18.0])
+def test_unfiltered_ram_is_the_drive_before_the_filter(f0_hz):
+    """A drive with 2nd and 3rd harmonics, recorded through a 4th-order Butterworth at a
+    fifth of the rate (closed form, harmonic by harmonic) with 10 um of white noise: the
+    periodic smoother with the filter taken out (`unfiltered_ram`) gives the drive itself to
+    within the smoother's noise (the recorded ram is off by the filter's lag: up to 1 mm at
+    18 Hz), in `at` and in `apply` alike."""
+    corner = 0.2
+    sh = R.FilterShape(corner, 4.0, 1.0, 0.0, R._min_phase(corner, 4.0))
+    t = np.arange(int(4.5 * RATE) + 1) / RATE
+    amp, ph = np.array([1.5e-3, 6e-5, 3e-5]), np.array([0.3, 1.0, -2.0])
+    k = np.arange(1, 4)
+    H = _analog_butterworth(k * f0_hz / RATE, corner, 4)
+    drive = sum(a * np.cos(2 * np.pi * kk * f0_hz * t + p) for a, kk, p in zip(amp, k, ph))
+    rec = sum(a * abs(h) * np.cos(2 * np.pi * kk * f0_hz * t + p + np.angle(h))
+              for a, kk, p, h in zip(amp, k, ph, H))  # fmt: skip
+    noise = np.random.default_rng(5).normal(0.0, 1e-5, t.size)
+    rf = fit_ram(t, rec + noise, f0_hz, mode="periodic")
+    un = R.unfiltered_ram(rf, sh)
+    assert un is not None and un.harmonics >= 3
+    inner = slice(50, -50)
+    lag = np.sqrt(np.mean((rf.smoothed - drive)[inner] ** 2))
+    err = np.sqrt(np.mean((un.smoothed - drive)[inner] ** 2))
+    assert err < 3 * rf.error_sd_m
+    assert lag > 30 * err or f0_hz < 5  # the filter's lag is what was taken out
+    np.testing.assert_allclose(un.at(t[inner])[0], un.smoothed[inner], atol=1e-12)
+    np.testing.assert_allclose(un.apply(rec + noise), un.smoothed, atol=1e-12)
+    assert R.unfiltered_ram(fit_ram(t, rec + noise, f0_hz, mode="local"), sh) is None
+
+
+def test_whole_correction_is_the_filter_itself():
+    """`correction(whole=True)` shows a sine-driven response with harmonics as the filter
+    (analog Butterworth, closed form) does, delay included, to 5 % of the change it makes."""
+    n, corner, f0 = 250, 83.0 / 500.0, 15.5 / 500.0  # 500 Hz records
+    sh = R.FilterShape(corner, 4.0, 1.0, 0.0, R._min_phase(corner, 4.0))
+    F = R.correction(sh, n, f0, whole=True)
+    s, k = np.arange(n), np.arange(1, 6)
+    amp = np.array([1.0, 0.3, 0.2, 0.1, 0.06])
+    ph = np.random.default_rng(3).uniform(-np.pi, np.pi, k.size)
+    H = _analog_butterworth(k * f0, corner, 4)
+    x = sum(a * np.cos(2 * np.pi * kk * f0 * s + p) for a, kk, p in zip(amp, k, ph))
+    want = sum(a * abs(h) * np.cos(2 * np.pi * kk * f0 * s + p + np.angle(h))
+               for a, kk, p, h in zip(amp, k, ph, H))  # fmt: skip
+    change = np.sqrt(np.mean((x - want) ** 2))
+    assert change > 0.1  # the fundamental's delay is kept
+    assert np.sqrt(np.mean((F @ x - want) ** 2)) < 0.05 * change

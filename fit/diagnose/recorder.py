@@ -43,12 +43,16 @@ response to G, the Butterworth family A / (1 + (f / f_c)^(2 N)) (real order N) o
 floor, and `FilterShape` takes the minimum-phase response of that magnitude (the classic
 analog anti-alias filters, Butterworth, Bessel, Chebyshev, elliptic, are minimum-phase:
 their phase follows from their magnitude; a linear-phase digital decimation filter is
-not). `correction` then gives the
-linear map that shows a window of the model's response channels as the recorder would:
-C(f) = H(f) / |H(f_0)| e^(i 2 pi f tau_0), tau_0 = -arg H(f_0) / (2 pi f_0) the filter's
-phase delay at the run's excitation f_0, which the recorded ram, and so the model, already
-carries (for the fundamental C = 1; the harmonics k f_0 of a sine-driven rig get the
-filter's gain and the phase by which it departs from a delay).
+not). `through_recorder` then puts the model where the rig is: where a run's ram is smoothed
+as periodic, the filter is taken out of it (`unfiltered_ram`: harmonic k f_b of the
+smoothed ram divided by H(k f_b)), the model is driven by that, and its response channels
+are seen through the whole filter (`correction(whole=True)`), which holds for any rig,
+linear or not. Where the ram is not periodic, the model keeps the recorded ram and its
+responses are seen through C(f) = H(f) / |H(f_0)| e^(i 2 pi f tau_0), tau_0 = -arg H(f_0) /
+(2 pi f_0) the filter's phase delay at the run's excitation f_0, which the recorded ram, and
+so the model, already carries (for the fundamental C = 1; the harmonics k f_0 of a
+sine-driven rig get the filter's gain and the phase by which it departs from a delay; the
+ram's own harmonics get the filter twice).
 """
 
 from __future__ import annotations
@@ -211,10 +215,20 @@ class FilterShape:
 
 
 def _min_phase(corner, order):
-    fg = np.linspace(0.0, _MP_SPAN * corner, _MP_POINTS // 2 + 1)
-    c = np.fft.irfft(-0.5 * np.log1p((fg / corner) ** (2 * order)), _MP_POINTS)
-    w = np.zeros(_MP_POINTS)
-    w[0], w[1 : _MP_POINTS // 2], w[_MP_POINTS // 2] = 1.0, 2.0, 1.0
+    """The minimum phase of `gain2` on 0 .. `_MP_SPAN` corners. The folded cepstrum of ln |H|
+    on a grid cut at F corners is off by a pure delay proportional to 1 / F (the magnitude
+    beyond F left out); two grids, F and 2 F, extrapolated (Richardson), leave 1e-3 rad
+    against the Butterworth's closed form, where one left 0.2-0.6 rad at half the rate."""
+    fg, ph = _cepstral_phase(corner, order, _MP_SPAN, _MP_POINTS)
+    f2, ph2 = _cepstral_phase(corner, order, 2 * _MP_SPAN, 2 * _MP_POINTS)
+    return fg, 2.0 * np.interp(fg, f2, ph2) - ph
+
+
+def _cepstral_phase(corner, order, span, points):
+    fg = np.linspace(0.0, span * corner, points // 2 + 1)
+    c = np.fft.irfft(-0.5 * np.log1p((fg / corner) ** (2 * order)), points)
+    w = np.zeros(points)
+    w[0], w[1 : points // 2], w[points // 2] = 1.0, 2.0, 1.0
     return fg, np.unwrap(np.angle(np.exp(np.fft.rfft(c * w))))
 
 
@@ -262,20 +276,40 @@ def fit_shape(freq, G, lo=PASSBAND[0]) -> FilterShape | None:
     return FilterShape(corner, order, level, floor, _min_phase(corner, order))
 
 
-def correction(shape: FilterShape, n: int, f0_rel: float) -> np.ndarray:
+def correction(shape: FilterShape, n: int, f0_rel: float, *, whole: bool = False) -> np.ndarray:
     """The (n, n) map that shows n samples of a model response channel as the recorder
     does: C(f) = H(f) / |H(f0)| e^(i 2 pi f tau0), tau0 = -arg H(f0) / (2 pi f0) (see the
-    module docstring), applied by FFT to the window extended on both sides (`_extension`)
-    and cut back to the window."""
+    module docstring), or with `whole` H(f) itself (for a model driven by the ram with the
+    filter taken out, `unfiltered_ram`), applied by FFT to the window extended on both sides
+    (`_extension`) and cut back to the window."""
     pad = n - 1
     m = n + 2 * pad
     f = np.fft.rfftfreq(m)
-    h0 = shape.response(np.array([f0_rel]))[0]
-    tau0 = -float(np.angle(h0)) / (2 * np.pi * f0_rel)
-    C = shape.response(f) * np.exp(2j * np.pi * f * tau0) / abs(h0)
+    if whole:
+        C = shape.response(f)
+    else:
+        h0 = shape.response(np.array([f0_rel]))[0]
+        tau0 = -float(np.angle(h0)) / (2 * np.pi * f0_rel)
+        C = shape.response(f) * np.exp(2j * np.pi * f * tau0) / abs(h0)
     ext = _extension(n, pad, f0_rel)  # (m, n)
     y = np.fft.irfft(np.fft.rfft(ext, axis=0) * C[:, None], m, axis=0)
     return np.ascontiguousarray(y[pad : pad + n])
+
+
+INVERT_FROM = 0.25  # |H|^2: harmonics of the ram where the filter keeps less are left as they are
+
+
+def unfiltered_ram(rf, shape: FilterShape):
+    """The run's smoothed ram with the recorder's filter taken out (`fit._ram.RamFit`), or
+    None when its smoother is not periodic. The recorded ram is the drive seen through the
+    filter: its harmonic k f_b, divided by H(k f_b), is the drive itself (where |H|^2 >=
+    `INVERT_FROM`; above, at the noise level of any smooth ram, it is left as it is)."""
+    if rf.method != "periodic" or rf.coef is None or rf.harmonics < 1:
+        return None
+    dt = float(np.median(np.diff(rf.t)))
+    H = shape.response(np.arange(1, rf.harmonics + 1) * rf.base_hz * dt)
+    keep = np.abs(H) ** 2 >= INVERT_FROM
+    return rf.unfiltered(np.where(keep, 1.0 / np.where(keep, H, 1.0), 1.0))
 
 
 def _extension(n, pad, f0_rel):
@@ -306,12 +340,34 @@ def _extension(n, pad, f0_rel):
 
 
 def through_recorder(W, filt: RecorderFilter | None, freqs: dict):
-    """The window set with the recorder filter's `correction` of every window's run attached
-    (`WindowSet.response_filter`: the model's response channels are seen through it), or W
-    as it is when no filter was detected."""
+    """The window set seen through the recorder filter, or W as it is when no filter was
+    detected. Per run whose ram is smoothed as periodic, the model is driven by the ram with
+    the filter taken out (`unfiltered_ram`), its start positions are the records' one phase
+    delay of the fundamental later (what the filter showed then), and its response channels
+    are seen through the whole filter (`correction(whole=True)`); other runs keep the
+    recorded ram and see the filter less the fundamental's delay (`correction`).
+    `WindowSet.response_filter` holds each window's map."""
     if W is None or filt is None or not filt.detected or filt.shape is None:
         return W
     n = W.t.shape[1]
     dt = float(np.median(np.diff(W.t[0])))
-    per_run = [correction(filt.shape, n, freqs[rid] * dt) for rid in W.run_ids]
-    return dataclasses.replace(W, response_filter=np.stack([per_run[r] for r in W.run]))
+    ram = W.ram.copy()
+    ram_rate = None if W.ram_rate is None else W.ram_rate.copy()
+    pos0, fits, maps = W.pos0.copy(), list(W.ram_fits), []
+    cols = [W.channels.index(c) if c in W.channels else None for c in ("frame_m", "head_rel_m")]
+    for ri, rid in enumerate(W.run_ids):
+        f0 = freqs[rid] * dt
+        rf = unfiltered_ram(fits[ri], filt.shape) if fits and ram_rate is not None else None
+        maps.append(correction(filt.shape, n, f0, whole=rf is not None))
+        if rf is None:
+            continue
+        fits[ri] = rf
+        tau0 = -float(np.angle(filt.shape.response(np.array([f0]))[0])) / (2 * np.pi * f0)
+        for k in np.flatnonzero(W.run == ri):
+            ram[k], ram_rate[k] = rf.at(W.t[k])
+            for j, c in enumerate(cols):
+                m = None if c is None else W.mask[k, c] > 0
+                if m is not None and m[: int(tau0) + 3].all():
+                    pos0[k, j] = np.interp(tau0, np.arange(n), W.target[k, c])
+    return dataclasses.replace(W, ram=ram, ram_rate=ram_rate, pos0=pos0, ram_fits=tuple(fits),
+                               response_filter=np.stack([maps[r] for r in W.run]))
