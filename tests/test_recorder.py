@@ -197,6 +197,7 @@ def test_windows_carry_the_correction_into_the_model_channels(tiny):
         else:
             np.testing.assert_array_equal(Wf.ram[k], W.ram[k])
     assert R.through_recorder(W, dataclasses.replace(filt, detected=False), freqs) is W
+    assert R.through_recorder(Wf, filt, freqs) is Wf  # not twice
     prob, start = build_problem(cfg, prep)
     u = prob.from_params(jnp.asarray(start))
     V = jnp.asarray(start_nuisance(W, False))
@@ -244,6 +245,7 @@ def test_unfiltered_ram_is_the_drive_before_the_filter(f0_hz):
     assert lag > 30 * err or f0_hz < 5  # the filter's lag is what was taken out
     np.testing.assert_allclose(un.at(t[inner])[0], un.smoothed[inner], atol=1e-12)
     np.testing.assert_allclose(un.apply(rec + noise), un.smoothed, atol=1e-12)
+    assert R.unfiltered_ram(un, sh) is un  # not twice
     assert R.unfiltered_ram(fit_ram(t, rec + noise, f0_hz, mode="local"), sh) is None
 
 

@@ -306,6 +306,8 @@ def unfiltered_ram(rf, shape: FilterShape):
     `INVERT_FROM`; above, at the noise level of any smooth ram, it is left as it is)."""
     if rf.method != "periodic" or rf.coef is None or rf.harmonics < 1:
         return None
+    if rf.unfilter is not None:  # already taken out
+        return rf
     dt = float(np.median(np.diff(rf.t)))
     H = shape.response(np.arange(1, rf.harmonics + 1) * rf.base_hz * dt)
     keep = np.abs(H) ** 2 >= INVERT_FROM
@@ -348,6 +350,8 @@ def through_recorder(W, filt: RecorderFilter | None, freqs: dict):
     recorded ram and see the filter less the fundamental's delay (`correction`).
     `WindowSet.response_filter` holds each window's map."""
     if W is None or filt is None or not filt.detected or filt.shape is None:
+        return W
+    if W.response_filter is not None:  # already seen through it
         return W
     n = W.t.shape[1]
     dt = float(np.median(np.diff(W.t[0])))
