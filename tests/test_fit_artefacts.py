@@ -64,9 +64,14 @@ def test_pickup_is_taken_out_and_drift_seen_in_the_records(drifting):
         assert e["frequency_hz"] == pytest.approx(LINE_HZ, abs=0.02)
         assert e["amplitude_m"] == pytest.approx(LINE_M, rel=0.1)
         # a 4 Hz run's 25th harmonic of f / 2 lies on the line, and a 9 Hz run's 11th (a
-        # strong one, 5.5 f) within 2 / T: those runs cannot tell it from the rig's
-        # response and keep it
-        assert set(e["runs"]) == {"f06", "f12", "f07"}
+        # strong one, 5.5 f) within 2 / T: a channel that shows half harmonics there (the
+        # responses' start from rest) cannot tell the line from the rig and keeps it; the
+        # ram, a sine, has none, and the line is told from the harmonics of f
+        # (fit.diagnose.noise._line_base)
+        assert {"f06", "f12", "f07"} <= set(e["runs"])
+        if e["channel"] == "ram_m":
+            assert set(e["runs"]) == {"f04", "f06", "f12", "f07", "f09"}
+    runs_of = {e["channel"]: set(e["runs"]) for e in a.lines}
     assert a.drift and a.free_offsets and not a.filtered
     doc = a.to_json()
     assert doc["mode"] == "auto" and doc["offsets_profiled"] is True
@@ -76,7 +81,7 @@ def test_pickup_is_taken_out_and_drift_seen_in_the_records(drifting):
         for c in ("head_rel_m", "frame_m"):
             left = r.channel(c) - drifting["clean"].run(r.id).channel(c)
             line, drift = drifting["added"][r.id, c]
-            if r.id in ("f04", "f09"):
+            if r.id not in runs_of[c]:
                 np.testing.assert_allclose(left, line + drift, rtol=0, atol=2e-11)  # %.9g
             else:
                 assert np.std(left - drift) < 0.1 * np.std(line), (r.id, c)

@@ -1,6 +1,7 @@
 """fit.diagnose.noise and .drift: the sensor noise's spectrum, mains lines, drift and sensor
 offsets (recorder artefacts)."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -50,17 +51,19 @@ def test_median_of_exponentials():
         assert N.median_exp(k) == pytest.approx(m, rel=0.01)
 
 
-def _runs(rng, *, line=None, drift=None, n_runs=4, duration=4.5):
-    """Periodic 'recorded' channels (harmonics of each run's f), white noise, and optionally
-    a mains line (Hz, m, channels) and a drift (m, channel, run index)."""
+def _runs(rng, *, line=None, drift=None, n_runs=4, duration=4.5, freqs_hz=None, halves=0.0):
+    """Periodic 'recorded' channels (harmonics of each run's f; with `halves`, that share of
+    f / 2 too: a period-doubled response), white noise, and optionally a mains line (Hz, m,
+    channels) and a drift (m, channel, run index); `freqs_hz`: the runs' frequencies."""
     t = np.arange(int(duration * RATE) + 1) / RATE
     runs, freqs = [], {}
     for i in range(n_runs):
-        f = 3.0 + 4.7 * i + rng.uniform(-0.1, 0.1)
+        f = 3.0 + 4.7 * i + rng.uniform(-0.1, 0.1) if freqs_hz is None else freqs_hz[i]
         ch = {}
         for c, a in (("frame_m", 1e-3), ("head_rel_m", 5e-4)):
             w = 2 * np.pi * f * t
-            x = a * (np.sin(w + i) + 0.1 * np.sin(2 * w) + 0.05 * np.cos(3 * w))
+            x = a * (np.sin(w + i) + 0.1 * np.sin(2 * w) + 0.05 * np.cos(3 * w)
+                     + halves * np.sin(w / 2 + 1))
             ch[c] = x + rng.normal(0, 1.5e-5, t.size)
         if line is not None:
             fl, amp, chans = line
@@ -254,6 +257,27 @@ def test_no_record_drift_in_a_short_settling_record():
                     operating_height_m=2.0, runs=tuple(runs))
     entries, corr, seen = D.find_drift(ds, freqs, channels=CHANNELS, skip_s=1.2)
     assert (entries, corr, seen) == ([], {}, set())
+
+
+@pytest.mark.parametrize("halves", [0.0, 0.05])
+def test_line_on_a_half_harmonic_of_a_run_that_does_not_period_double(halves):
+    """60 Hz pickup and an 8 Hz run: the line is the 15th harmonic of f / 2. A run that does
+    not period-double has nothing there, so its line is estimated and removed too; one whose
+    response carries f / 2 keeps it (the rig's half harmonics could be there)."""
+    rng = np.random.default_rng(8)
+    ds, freqs = _runs(rng, line=(60.0, 2e-5, ("frame_m",)), freqs_hz=(3.1, 8.0, 12.7, 17.3),
+                      halves=halves)
+    ds = dataclasses.replace(ds, runs=tuple(
+        dataclasses.replace(r, channels={**r.channels, "frame_m": r.channels["frame_m"] - (
+            0.0 if r.id == "r1" else halves * 1e-3 * np.sin(2 * np.pi * freqs[r.id] / 2
+                                                            * r.t_s + 1))})
+        for r in ds.runs))  # f / 2 in r1 alone  # fmt: skip
+    entries, corr = N.find_lines(ds, freqs, channels=CHANNELS)
+    assert len(entries) == 1 and entries[0]["frequency_hz"] == pytest.approx(60.0, abs=0.01)
+    assert ("r1" in entries[0]["runs"]) == (halves == 0.0)
+    r1 = N.clean_dataset(ds, corr).run("r1")
+    amp, *_ = N.line_amplitude(r1.t_s, r1.channel("frame_m"), 16.0, 60.0, RATE)  # f's harmonics
+    assert (amp < 3e-6) == (halves == 0.0)
 
 
 def test_line_on_a_harmonic_is_not_separable():

@@ -254,19 +254,54 @@ def find_lines(ds, freqs, *, channels, alpha=0.01):
     return entries, corr
 
 
+SUBHARMONIC_P = 1e-3  # the odd harmonics of f / 2 to 7 f / 2 jointly significant: period doubling
+
+
+def _subharmonic(t, x, f, rate) -> bool:
+    """Whether the series carries the odd harmonics of f / 2 (f / 2 to 7 f / 2) beside f's
+    (to 4 f) and a cubic trend: a chi2_8 test of their least-squares fit at SUBHARMONIC_P,
+    with the noise level from what the fit leaves."""
+    even = _harmonic_cols(t, 2 * f, rate, top=4) + _legendre(t, DRIFT_DEGREE)
+    odd = []
+    for k in (1, 3, 5, 7):
+        if k * f / 2 < 0.45 * rate:
+            w = 2 * np.pi * k * f / 2 * (t - t[0])
+            odd += [np.cos(w), np.sin(w)]
+    _, r0 = _fit(t, x, even)
+    _, r1 = _fit(t, x, even + odd)
+    dof = t.size - 1 - len(even) - len(odd)
+    s2 = float(r1 @ r1) / max(dof, 1)
+    return chi2_sf((float(r0 @ r0) - float(r1 @ r1)) / max(s2, 1e-300), len(odd)) < SUBHARMONIC_P
+
+
+def _line_base(d, f, fl, rate):
+    """The frequency whose halves are the run's harmonics in a line's regression, with the
+    columns' cache: f (harmonics of f / 2, a period-doubled response allowed) when the line
+    is separable from those; else 2 f (harmonics of f only) when it is separable from them
+    and the run's channel shows no odd harmonic of f / 2 (an 8 Hz run's 15th harmonic of
+    4 Hz is 60 Hz, but a run that does not period-double has nothing there); else None."""
+    T = d[1][-1] - d[1][0]
+    if _separable(f, fl, T):
+        return f, d[4]
+    if _separable(2 * f, fl, T) and not _subharmonic(d[1], d[2], f, rate):
+        return 2 * f, d[4].setdefault("base f", {})
+    return None
+
+
 def _one_line(data, freqs, fl0, rate, level, corr, c):
     """Search, test and (when significant) record the corrections of one candidate line."""
-    sep = [d for d in data if _separable(freqs[d[0].id], fl0, d[1][-1] - d[1][0])]
+    based = [(d, _line_base(d, freqs[d[0].id], fl0, rate)) for d in data]
+    sep = [(d, *b) for d, b in based if b is not None]
     if not sep:
         return None
-    fl = refine_line([d[1] for d in sep], [d[2] for d in sep], [freqs[d[0].id] for d in sep],
-                     fl0, rate, caches=[d[4] for d in sep])
-    sep = [d for d in sep if _separable(freqs[d[0].id], fl, d[1][-1] - d[1][0])]
+    fl = refine_line([d[1] for d, *_ in sep], [d[2] for d, *_ in sep], [b for _, b, _ in sep],
+                     fl0, rate, caches=[cc for *_, cc in sep])
+    sep = [(d, b, cc) for d, b, cc in sep if _separable(b, fl, d[1][-1] - d[1][0])]
     if not sep:
         return None
-    fits = [(d, *line_amplitude(d[1], d[2], freqs[d[0].id], fl, rate, d[4])) for d in sep]
+    fits = [((d, b), *line_amplitude(d[1], d[2], b, fl, rate, cc)) for d, b, cc in sep]
     # the frequency was searched: Bonferroni over the independent frequencies there
-    n_freq = max(1.0, 2 * LINE_SEARCH_HZ * max(d[1][-1] - d[1][0] for d in sep))
+    n_freq = max(1.0, 2 * LINE_SEARCH_HZ * max(d[1][-1] - d[1][0] for d, *_ in sep))
     p = min(1.0, chi2_sf(sum(x[2] for x in fits), 2 * len(fits)) * n_freq)
     # pickup is in every run: at least half of them must show it on their own (p < 0.01),
     # and it must matter: at least MIN_LINE_TO_NOISE of the noise's sd
@@ -277,9 +312,9 @@ def _one_line(data, freqs, fl0, rate, level, corr, c):
         or amp < MIN_LINE_TO_NOISE * float(np.median([x[3] for x in fits]))
     ):
         return None
-    for (r, t, x, ok, _c), *_ in fits:
+    for ((r, t, x, ok, _c), b), *_ in fits:
         full = np.zeros(r.t_s.size)
-        full[ok] = line_series(t, x, freqs[r.id], fl, rate)
+        full[ok] = line_series(t, x, b, fl, rate)
         corr[r.id, c] = corr.get((r.id, c), 0.0) + full
     return {
         "kind": "artefact",
@@ -287,7 +322,7 @@ def _one_line(data, freqs, fl0, rate, level, corr, c):
         "frequency_hz": round(fl, 3),
         "channel": c,
         "amplitude_m": amp,
-        "runs": [x[0][0].id for x in fits],
+        "runs": [x[0][0][0].id for x in fits],
         "p_value": p,
     }
 
