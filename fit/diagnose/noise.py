@@ -261,17 +261,14 @@ def _subharmonic(t, x, f, rate) -> bool:
     """Whether the series carries the odd harmonics of f / 2 (f / 2 to 7 f / 2) beside f's
     (to 4 f) and a cubic trend: a chi2_8 test of their least-squares fit at SUBHARMONIC_P,
     with the noise level from what the fit leaves."""
-    even = _harmonic_cols(t, 2 * f, rate, top=4) + _legendre(t, DRIFT_DEGREE)
-    odd = []
-    for k in (1, 3, 5, 7):
-        if k * f / 2 < 0.45 * rate:
-            w = 2 * np.pi * k * f / 2 * (t - t[0])
-            odd += [np.cos(w), np.sin(w)]
+    trend = _legendre(t, DRIFT_DEGREE)
+    even = _harmonic_cols(t, 2 * f, rate, top=4) + trend  # f to 4 f
+    both = _harmonic_cols(t, f, rate, top=8) + trend  # f / 2 to 4 f
     _, r0 = _fit(t, x, even)
-    _, r1 = _fit(t, x, even + odd)
-    dof = t.size - 1 - len(even) - len(odd)
-    s2 = float(r1 @ r1) / max(dof, 1)
-    return chi2_sf((float(r0 @ r0) - float(r1 @ r1)) / max(s2, 1e-300), len(odd)) < SUBHARMONIC_P
+    _, r1 = _fit(t, x, both)
+    s2 = float(r1 @ r1) / max(t.size - 1 - len(both), 1)
+    n_odd = len(both) - len(even)
+    return chi2_sf((float(r0 @ r0) - float(r1 @ r1)) / max(s2, 1e-300), n_odd) < SUBHARMONIC_P
 
 
 def _line_base(d, f, fl, rate):
@@ -299,20 +296,21 @@ def _one_line(data, freqs, fl0, rate, level, corr, c):
     sep = [(d, b, cc) for d, b, cc in sep if _separable(b, fl, d[1][-1] - d[1][0])]
     if not sep:
         return None
-    fits = [((d, b), *line_amplitude(d[1], d[2], b, fl, rate, cc)) for d, b, cc in sep]
+    # per run: (data, base, amplitude, chi2_2, local noise sd)
+    fits = [(d, b, *line_amplitude(d[1], d[2], b, fl, rate, cc)) for d, b, cc in sep]
     # the frequency was searched: Bonferroni over the independent frequencies there
     n_freq = max(1.0, 2 * LINE_SEARCH_HZ * max(d[1][-1] - d[1][0] for d, *_ in sep))
-    p = min(1.0, chi2_sf(sum(x[2] for x in fits), 2 * len(fits)) * n_freq)
+    p = min(1.0, chi2_sf(sum(x[3] for x in fits), 2 * len(fits)) * n_freq)
     # pickup is in every run: at least half of them must show it on their own (p < 0.01),
     # and it must matter: at least MIN_LINE_TO_NOISE of the noise's sd
-    amp = float(np.median([x[1] for x in fits]))
+    amp = float(np.median([x[2] for x in fits]))
     if (
         p > level
-        or sum(x[2] > 9.21 for x in fits) < 0.5 * len(fits)
-        or amp < MIN_LINE_TO_NOISE * float(np.median([x[3] for x in fits]))
+        or sum(x[3] > 9.21 for x in fits) < 0.5 * len(fits)
+        or amp < MIN_LINE_TO_NOISE * float(np.median([x[4] for x in fits]))
     ):
         return None
-    for ((r, t, x, ok, _c), b), *_ in fits:
+    for (r, t, x, ok, _c), b, *_ in fits:
         full = np.zeros(r.t_s.size)
         full[ok] = line_series(t, x, b, fl, rate)
         corr[r.id, c] = corr.get((r.id, c), 0.0) + full
@@ -322,7 +320,7 @@ def _one_line(data, freqs, fl0, rate, level, corr, c):
         "frequency_hz": round(fl, 3),
         "channel": c,
         "amplitude_m": amp,
-        "runs": [x[0][0][0].id for x in fits],
+        "runs": [d[0].id for d, *_ in fits],
         "p_value": p,
     }
 

@@ -289,11 +289,16 @@ def correction(shape: FilterShape, n: int, f0_rel: float, *, whole: bool = False
         C = shape.response(f)
     else:
         h0 = shape.response(np.array([f0_rel]))[0]
-        tau0 = -float(np.angle(h0)) / (2 * np.pi * f0_rel)
-        C = shape.response(f) * np.exp(2j * np.pi * f * tau0) / abs(h0)
+        C = shape.response(f) * np.exp(2j * np.pi * f * phase_delay(shape, f0_rel)) / abs(h0)
     ext = _extension(n, pad, f0_rel)  # (m, n)
     y = np.fft.irfft(np.fft.rfft(ext, axis=0) * C[:, None], m, axis=0)
     return np.ascontiguousarray(y[pad : pad + n])
+
+
+def phase_delay(shape: FilterShape, f0_rel: float) -> float:
+    """The filter's phase delay at f0 (both in units of the sample rate): -arg H(f0) / (2 pi
+    f0), in samples."""
+    return -float(np.angle(shape.response(np.array([f0_rel]))[0])) / (2 * np.pi * f0_rel)
 
 
 INVERT_FROM = 0.25  # |H|^2: harmonics of the ram where the filter keeps less are left as they are
@@ -366,12 +371,11 @@ def through_recorder(W, filt: RecorderFilter | None, freqs: dict):
         if rf is None:
             continue
         fits[ri] = rf
-        tau0 = -float(np.angle(filt.shape.response(np.array([f0]))[0])) / (2 * np.pi * f0)
+        tau0 = phase_delay(filt.shape, f0)  # samples
         for k in np.flatnonzero(W.run == ri):
             ram[k], ram_rate[k] = rf.at(W.t[k])
             for j, c in enumerate(cols):
-                m = None if c is None else W.mask[k, c] > 0
-                if m is not None and m[: int(tau0) + 3].all():
+                if c is not None and np.all(W.mask[k, c, : int(tau0) + 3] > 0):
                     pos0[k, j] = np.interp(tau0, np.arange(n), W.target[k, c])
     return dataclasses.replace(W, ram=ram, ram_rate=ram_rate, pos0=pos0, ram_fits=tuple(fits),
                                response_filter=np.stack([maps[r] for r in W.run]))
