@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from pantojax import InputError, check_output_dir, remove_empty, write_json
+from pantojax import InputError, check_output_dir, load_config, remove_empty, write_json
 from pantojax.cli import emit_json
 
 from ._checkpoint import CHECKPOINT, fingerprint, read_checkpoint, write_checkpoint
@@ -15,6 +15,7 @@ from ._fitting import FitInputs, fit_figures, fit_result, solve
 from ._report import make_results_dir, plan_results_dir, summary_lines
 from ._result import FitResult
 from ._run import missed_channel_warning
+from ._spec import parse_fit_spec
 
 
 def add_common_options(p: argparse.ArgumentParser, out_what: str = "results folder") -> None:
@@ -69,8 +70,18 @@ class _Setup:
 def _setup(args, log) -> _Setup:
     """Everything checked before any work: config, dataset, plausibility, windows, output
     folder, checkpoint."""
+    cfg = load_config(str(args.config))
+    if args.resume:
+        outdir = Path(args.resume)
+        if outdir.exists() and not outdir.is_dir():
+            raise InputError(f"{args.resume} is not a folder", where="--resume")
+        check_output_dir(outdir, what="--resume", overwrite=True)
+    else:  # the results folder is checked before the dataset is read or searched
+        spec = parse_fit_spec(cfg, dataset_override=None if args.data is None else str(args.data))
+        planned = plan_results_dir(spec.output, Path(cfg.path).stem, args.out, args.overwrite,
+                                   where=cfg.path)
     inputs = FitInputs.load(
-        args.config,
+        cfg,
         dataset=args.data,
         max_iterations=args.max_iterations,
         warn=lambda m: print(m, file=sys.stderr, flush=True),
@@ -79,22 +90,16 @@ def _setup(args, log) -> _Setup:
     fp = fingerprint(cfg, spec, ds)
     state = None
     if args.resume:
-        outdir = Path(args.resume)
-        if outdir.exists() and not outdir.is_dir():
-            raise InputError(f"{args.resume} is not a folder", where="--resume")
         state = read_checkpoint(
             outdir / CHECKPOINT,
             fp,
             n_params=len(spec.parameters),
             n_windows=inputs.prepared.W_fit.n_windows,
         )
-        check_output_dir(outdir, what="--resume", overwrite=True)
         log(f"resuming from {outdir / CHECKPOINT} at iteration {state.iteration}")
         out = _Output(outdir, None)
     else:
-        stem = Path(cfg.path).stem
-        planned = plan_results_dir(spec.output, stem, args.out, args.overwrite, where=cfg.path)
-        out = _Output(planned, None if args.out else stem)
+        out = _Output(planned, None if args.out else Path(cfg.path).stem)
     return _Setup(inputs, out, state, fp)
 
 
