@@ -81,17 +81,28 @@ def test_recovers_parameters_from_30_percent_off(selfmade, capsys):
     assert not (folder / "checkpoint.json").exists()
 
 
-def test_never_overwrites_an_earlier_results_folder(selfmade, capsys):
+@pytest.mark.slow  # about 25 s on 2 cores (two runs of the command)
+def test_never_overwrites_an_earlier_results_folder(selfmade):
     args = ["--config", str(selfmade["config"]), "--quiet", "--no-figures", "--max-iterations", "0"]
     assert main(args) == 0
     assert main(args) == 0
     names = sorted(p.name for p in (selfmade["root"] / "results").iterdir())
     assert names[-2:] == ["selfmade-2", "selfmade-3"] or names == ["selfmade", "selfmade-2"]
+
+
+def test_a_non_empty_out_folder_is_refused_before_any_work(selfmade, capsys, monkeypatch):
+    import fit._fitting
+
     out = selfmade["root"] / "mine"
     out.mkdir()
     (out / "notes.txt").write_text("keep me")
-    capsys.readouterr()
-    assert main(args + ["--out", str(out)]) == 2
+    args = ["--config", str(selfmade["config"]), "--quiet", "--no-figures", "--out", str(out)]
+
+    def no_work(*a, **k):
+        raise AssertionError("the fit started before the --out check")
+
+    monkeypatch.setattr(fit._fitting, "prepare", no_work)
+    assert main(args) == 2
     err = capsys.readouterr().err
     assert "--out" in err and "not empty" in err and "Traceback" not in err
     assert (out / "notes.txt").read_text() == "keep me"
@@ -104,6 +115,7 @@ def _small_problem(selfmade):
     return cfg, spec, prep
 
 
+@pytest.mark.slow  # about 25 s on 2 cores (8 LM iterations)
 def test_interrupt_keeps_a_checkpoint_and_resume_finishes_identically(selfmade):
     cfg, spec, prep = _small_problem(selfmade)
     spec = dataclasses.replace(spec, max_iterations=4)
