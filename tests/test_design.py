@@ -410,6 +410,7 @@ def _quick(cfg, *extra):
     ]
 
 
+@pytest.mark.slow  # about 25 s on 2 cores
 def test_design_writes_plan_json_and_figure_and_never_overwrites(tiny_config, capsys):
     root, cfg = tiny_config
     out = root / "d1"
@@ -505,6 +506,7 @@ def test_design_on_the_shipped_sweep_predicts_the_fits_stderr(tmp_path, capsys):
         assert white == pytest.approx(e["stderr"], rel=0.01)
 
 
+@pytest.mark.slow  # about 20 s on 2 cores
 def test_effects_detectability_is_reported(tiny_config, capsys):
     """--effects: the smallest ram delay the score test would see, for plan and data in
     hand; more information means a smaller detectable delay."""

@@ -109,6 +109,7 @@ def _run_diagnose(cfg_path, **kw):
     return diagnose(cfg, spec, ds, opts=parse_options(cfg), log=lambda m: None, **kw)
 
 
+@pytest.mark.slow  # about 50 s on 2 cores (a baseline fit and the score test)
 def test_score_test_ranks_planted_effect_first(planted_case):
     cfg_path, _ = planted_case
     doc = _run_diagnose(cfg_path, refit=False)

@@ -77,6 +77,7 @@ def test_dahl_bristle_is_rate_independent():
     np.testing.assert_allclose(one, two, rtol=1e-12)
 
 
+@pytest.mark.slow  # about 45 s on 2 cores (a rigsim sweep and a pantojax sweep)
 def test_null_rig_agrees_with_pantojax():
     """Same ram (the benchmark's command: fade-in, harmonics, off-nominal frequency), no
     effect: the two simulators agree to far below the sensor noise (15-20 um)."""
