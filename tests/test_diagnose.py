@@ -302,6 +302,62 @@ def test_step_entry_shares_and_margin():
     assert not _entry([cand], cand, col, o, **kw, opts=share)["margin_ok"]
 
 
+def test_pair_entry_needs_each_member_beside_the_other():
+    """Two effects refitted together: the pair counts only where it beats the model before
+    it and each member's own refit, each time by the noise margin and with a positive
+    penalised improvement for the other member's parameters; it may do so where each alone
+    made the held-out fit worse."""
+    from types import SimpleNamespace as NS
+
+    from fit.diagnose.verdict import pair_entry, select_effect
+
+    def cand(name):
+        return E.Candidate(name, "t", "p", E.Leaf("effects[{i}].x", "d", "s", 0.0, 1e-3, 1.0,
+                                                  True))
+
+    a, b = cand("ram_delay"), cand("time_base")
+    W = NS(n_windows=2, run_ids=("a",), run=np.zeros(2, int), target=np.ones((2, 2, 5)))
+    before = prev = NS(rss=300.0, gap=0.3)
+    keymap = {"ram_delay": (((a.amplitude, "effects[0].x"),), None),
+              "time_base": (((b.amplitude, "effects[1].x"),), None)}
+    o = NS(rss=110.0, gap=0.1, n=1000, params={"effects[0].x": 0.5, "effects[1].x": 0.5},
+           keymap=keymap, V=None)
+    worse = {"ram_delay": NS(rss=320.0), "time_base": NS(rss=340.0)}  # each alone: worse
+    kw = dict(prev=prev, before=before, noise_rss=100.0, W_test=W, freqs={"a": 5.0},
+              opts=DiagnoseOptions())
+    e = pair_entry(["ram_delay", "time_base"], [a, b], o, worse, **kw)
+    assert e["effect"] == "ram_delay+time_base" and e["members"] == ["ram_delay", "time_base"]
+    assert e["explained_fraction"] == pytest.approx((200 - 10) / 200)
+    assert e["penalised_improvement"] == pytest.approx(1000 * math.log(300 / 110)
+                                                       - 2 * math.log(1000))
+    assert e["margin_ok"] and e["valid"] and select_effect([e]) is e
+    # one member's own refit already as good as the pair: the other adds nothing
+    as_good = dict(worse, time_base=NS(rss=112.0))
+    assert not pair_entry(["ram_delay", "time_base"], [a, b], o, as_good, **kw)["margin_ok"]
+    # a failed own refit is judged against the model before the pair
+    e3 = pair_entry(["ram_delay", "time_base"], [a, b], o, {"ram_delay": NS(rss=320.0)}, **kw)
+    assert e3["margin_ok"]
+    # chosen: both effects, the first with its own refit's (negative) share, the shares
+    # adding up to the pair's explained fraction
+    from fit.diagnose.verdict import _pair_effects
+
+    def entry(name, pi, rss):
+        return {"effect": name, "title": "t", "score": 9.0, "refitted": True,
+                "penalised_improvement": pi, "share_of_excess": (300 - rss) / 200,
+                "explained_fraction": (300 - rss) / 200}
+
+    ranking = [entry("ram_delay", -5.0, 320.0), entry("time_base", -9.0, 340.0)]
+    own = {"ram_delay": NS(gap=0.35, keymap={"ram_delay": keymap["ram_delay"]},
+                           params=o.params), "time_base": NS(gap=0.4, keymap={}, params={})}
+    docs = _pair_effects(e, ranking, own, o, 0, before, 100.0)
+    assert [d["effect"] for d in docs] == ["ram_delay", "time_base"]
+    assert [d["joint_with"] for d in docs] == ["time_base", "ram_delay"]
+    assert docs[0]["share_of_excess"] == pytest.approx(-0.1)
+    assert docs[0]["heldout_gap_after"] == 0.35 and docs[1]["heldout_gap_after"] == 0.1
+    assert sum(d["share_of_excess"] for d in docs) == pytest.approx(e["explained_fraction"])
+    assert docs[1]["explained_fraction"] == e["explained_fraction"]
+
+
 def test_unexplained_verdict_says_how_far_the_best_refit_got():
     from fit.diagnose.report import verdict_text
 

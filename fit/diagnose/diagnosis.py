@@ -203,6 +203,7 @@ class _Refits:
     steps: list = dataclasses.field(default_factory=list)
     effects: list = dataclasses.field(default_factory=list)
     final: object = None
+    pairs: list = dataclasses.field(default_factory=list)  # per step: the pairs' entries
 
 
 def _refits(b: _Fitted, sc: _Scores, spec: FitSpec, opts, *, run: bool, log) -> _Refits:
@@ -236,9 +237,10 @@ def _refits(b: _Fitted, sc: _Scores, spec: FitSpec, opts, *, run: bool, log) -> 
         W_all=b.W_all, noise=b.noise, ds=ds, opts=opts, options=b.options, freqs=freqs,
         base_values=b.base.values,
     )
-    steps, effects, final = sequential(ctx, sc.ranked, sc.Et, sc.cands, before,
-                                       noise_rss_test, log)
-    return _Refits(train_ids, test_ids, W_test, before, noise_rss_test, steps, effects, final)
+    steps, pairs, effects, final = sequential(ctx, sc.ranked, sc.Et, sc.cands, before,
+                                              noise_rss_test, log)
+    return _Refits(train_ids, test_ids, W_test, before, noise_rss_test, steps, effects, final,
+                   pairs)
 
 
 def _ranking(sc: _Scores, rf: _Refits, spec: FitSpec, opts, freqs) -> list:
@@ -283,10 +285,10 @@ def _where_doc(artefacts: list, where_all: list) -> list:
 
 
 _EFFECT_KEYS = ("effect", "share_of_excess", "heldout_gap_after", "title", "step", "score",
-                "explained_fraction", "penalised_improvement", "fitted", "aliases")
+                "explained_fraction", "penalised_improvement", "fitted", "aliases", "joint_with")
 _STEP_KEYS = ("effect", "score", "significant", "refitted", "valid", "share_of_excess",
               "explained_fraction", "heldout_gap_after", "penalised_improvement", "margin_ok",
-              "invalid_because")
+              "invalid_because", "members")
 
 
 def _heldout_doc(rf: _Refits, after, excess_before, scale) -> dict:
@@ -382,7 +384,8 @@ def diagnose(
         "effects": [{k: e[k] for k in _EFFECT_KEYS} for e in rf.effects],
         "steps": [
             [{k: e.get(k) for k in _STEP_KEYS} for e in rk if e["significant"] or e["refitted"]]
-            for rk in rf.steps
+            + [{k: e.get(k) for k in _STEP_KEYS} for e in pairs]
+            for rk, pairs in zip(rf.steps, rf.pairs or [[]] * len(rf.steps))
         ],
         "heldout_gap_before": before.gap if before is not None else None,
         "heldout_gap_after": (after or before).gap if before is not None else None,

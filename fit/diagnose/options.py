@@ -50,6 +50,13 @@ class DiagnoseOptions:
     test_hz: tuple | None = None
     # sequential selection: at most this many effects are added, one after another
     max_effects: int = 4
+    # where no single refit of a step removes `explained_fraction` of the excess, the pairs
+    # of this many leading candidates are also refitted together, and a pair that the
+    # held-out runs confirm both ways (`verdict.pair_entry`) is added in one step: a ram
+    # delay beside impact damping each made the held-out fit worse alone (the baseline's
+    # parameters dragged to stand in for the other) and explained 0.97 of it together
+    # (benchmarks/README_diagnose.md; 0 or 1: off)
+    pair_refits: int = 3
     # an added effect must lower the held-out residual power by at least this share of the
     # noise model's power on the held-out windows (the noise power is estimated to ~10 %:
     # a smaller drop cannot be told from an error of the noise floor)
@@ -144,6 +151,8 @@ def parse_options(cfg) -> DiagnoseOptions:
             continue
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
             raise InputError(f"diagnose.{k} must be a number, got {v!r}", where=where)
+        if k == "pair_refits" and (int(v) != v or v < 0):
+            raise InputError(f"diagnose.{k} must be a whole number >= 0, got {v!r}", where=where)
         if k in _INT_KEYS and (int(v) != v or v < 1):
             raise InputError(f"diagnose.{k} must be a whole number >= 1, got {v!r}", where=where)
         if k in (
@@ -162,5 +171,5 @@ def parse_options(cfg) -> DiagnoseOptions:
             raise InputError(f"diagnose.{k} must be >= 0, got {v!r}", where=where)
         if k == "grid_ratio" and not v > 1.01:
             raise InputError(f"diagnose.grid_ratio must exceed 1.01, got {v!r}", where=where)
-        out[k] = int(v) if k in _INT_KEYS else float(v)
+        out[k] = int(v) if k in (*_INT_KEYS, "pair_refits") else float(v)
     return DiagnoseOptions(**out)

@@ -243,8 +243,10 @@ def _effects_md(doc) -> list[str]:
                 f"{k} = {val['value']:.4g} {val['unit']}"
                 for leaves in e["fitted"].values() for k, val in leaves.items()
             )
+            name = e["effect"] + (f" (together with {e['joint_with']})"
+                                  if e.get("joint_with") else "")
             L.append(
-                f"| {e['step']} | {e['effect']} | {e['share_of_excess']:.2f}"
+                f"| {e['step']} | {name} | {e['share_of_excess']:.2f}"
                 f" | {e['explained_fraction']:.2f} | {e['heldout_gap_after']:.4f} | {fitted} |"
             )
     return L

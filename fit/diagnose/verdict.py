@@ -139,50 +139,96 @@ def rescore(o, cands, W_all, noise, freqs, opts, log):
     return rank_families(cols, cands), Et
 
 
-def refit_all(todo, parts, ctx, base_vals, log) -> dict:
-    """The refits of one step, each (candidate, score column) of `todo` joined to the effects
-    chosen so far (`parts`), run in a thread per core: a refit spends most of its time tracing and
-    compiling its own programs (one Python thread each) while the others' solves run on the
-    host devices. Each refit is independent, so the outcomes are those of running them one
-    after another; their log lines come in `todo` order. Returns name -> `Outcome` (failed
-    refits left out)."""
+def refit_all(jobs, ctx, log) -> dict:
+    """The refits of one step, each job (name, the effects to refit jointly as `Part`s, the
+    baseline values to start from), run in a thread per core: a refit spends most of its
+    time tracing and compiling its own programs (one Python thread each) while the others'
+    solves run on the host devices. Each refit is independent, so the outcomes are those of
+    running them one after another; their log lines come in `jobs` order. Returns name ->
+    `Outcome` (failed refits left out)."""
     spec = ctx["spec"]
 
-    def one(item):
-        cand, col = item
+    def one(job):
+        name, parts, base_vals = job
         lines = []
         try:
             o = refit_joint(
-                [*parts, part_from_column(cand, col)], base_model=ctx["model0"],
+                parts, base_model=ctx["model0"],
                 base_keys=spec.parameters, base_vals=base_vals, spec=spec,
                 prep_like=ctx["prep"], W_train=ctx["W_train"], W_test=ctx["W_test"],
                 ds=ctx["ds"], opts=ctx["opts"], options=ctx["options"], log=lines.append,
                 freqs=ctx["freqs"],
             )
         except FitFailed as e:
-            lines.append(f"  {cand.name}: refit failed ({e})")
+            lines.append(f"  {name}: refit failed ({e})")
             o = None
         return o, lines
 
-    results = thread_map(one, todo)
+    results = thread_map(one, jobs)
     outcomes = {}
-    for (cand, _), (o, lines) in zip(todo, results):
+    for (name, _, _), (o, lines) in zip(jobs, results):
         for line in lines:
             log(line)
         if o is not None:
-            outcomes[cand.name] = o
+            outcomes[name] = o
     return outcomes
+
+
+def pair_entry(names, cands, o, singles, *, prev, before, noise_rss, W_test, freqs, opts):
+    """The entry of two candidates refitted together (outcome `o`) with the effects chosen
+    before them. Its evidence is that of the sequential selection's next step, taken both
+    ways: the pair must improve on the model before it (`prev`) and on each member's own
+    refit (`singles`, name -> Outcome; `prev` where a member's refit failed) by the noise
+    margin and a positive penalised improvement, each time counting the other member's
+    parameters (per-window initial states included)."""
+    members = [_effects.by_name(cands, n) for n in names]
+    k = {c.name: 1 + len(c.extra) + c.state_nuisance * W_test.n_windows for c in members}
+    invalid = None
+    for name in o.keymap:
+        invalid = invalid or refit_validity(_effects.by_name(cands, name), o, W_test, freqs)
+    e_before = max(before.rss - noise_rss, 0.0)
+    e_after = max(o.rss - noise_rss, 0.0)
+
+    def gain(ref, k_pen):
+        e_ref = max(ref.rss - noise_rss, 0.0)
+        pi = o.n * math.log(ref.rss / max(o.rss, 1e-300)) - k_pen * math.log(o.n)
+        ok = bool(ref.rss - o.rss >= opts.step_margin * noise_rss) and (
+            e_before <= 0 or (e_ref - e_after) / e_before >= opts.min_effect_share)
+        return pi, ok
+
+    pi, ok = gain(prev, sum(k.values()))
+    for a, b in (names, names[::-1]):  # b added to a's own refit
+        pi_b, ok_b = gain(singles.get(a, prev), k[b])
+        ok = ok and ok_b and pi_b > 0
+    e_prev = max(prev.rss - noise_rss, 0.0)
+    return {
+        "effect": "+".join(names),
+        "members": list(names),
+        "refitted": True,
+        "significant": True,
+        "heldout_gap_before": prev.gap,
+        "heldout_gap_after": o.gap,
+        "explained_fraction": (e_before - e_after) / e_before if e_before > 0 else 0.0,
+        "share_of_excess": (e_prev - e_after) / e_before if e_before > 0 else 0.0,
+        "heldout_rss_ratio": o.rss / prev.rss,
+        "penalised_improvement": pi,
+        "margin_ok": ok,
+        "penalised_parameters": sum(k.values()),
+        "valid": invalid is None,
+        "invalid_because": invalid,
+    }
 
 
 def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
     """Add effects one after another while the held-out runs confirm each (docs/diagnose.md).
 
     `ctx` holds what every refit needs (model0, spec, prep, W_train, W_test, W_all, noise,
-    ds, opts, options, freqs). Returns (steps: the ranking entries of every step, effects:
-    the chosen effects in order, final: the outcome with all of them, or `before`)."""
+    ds, opts, options, freqs). Returns (steps: the ranking entries of every step, pairs: the
+    entries of the pairs refitted at every step, effects: the chosen effects in order,
+    final: the outcome with all of them, or `before`)."""
     opts = ctx["opts"]
     spec = ctx["spec"]
-    steps, effects, parts, prev = [], [], [], before
+    steps, pair_steps, effects, parts, prev = [], [], [], [], before
     for step in range(opts.max_effects):
         if step > 0:
             e_prev = max(prev.rss - noise_rss, 0.0)
@@ -200,7 +246,8 @@ def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
         picked = refit_order(ranked, Et, opts.top_k)
         todo = [(_effects.by_name(cands, col["effect"]), col)
                 for col in picked + _alias.twins(ranked, Et, picked)]
-        outcomes = refit_all(todo, parts, ctx, base_vals, log)
+        jobs = [(c.name, [*parts, part_from_column(c, col)], base_vals) for c, col in todo]
+        outcomes = refit_all(jobs, ctx, log)
         ranking = [
             _entry(cands, _effects.by_name(cands, col["effect"]), col, outcomes.get(col["effect"]),
                    prev=prev, before=before, noise_rss=noise_rss, W_test=ctx["W_test"],
@@ -209,28 +256,103 @@ def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
         ]
         steps.append(ranking)
         best = select_effect(ranking)
+        pairs, pair_out = _pairs(best, picked, todo, parts, base_vals, outcomes, ctx, cands,
+                                 prev, before, noise_rss, log)
+        pair_steps.append(pairs)
+        best_pair = select_effect(pairs)
+        if best_pair is not None and (
+            best is None or best_pair["penalised_improvement"] > best["penalised_improvement"]
+        ):
+            o = pair_out[best_pair["effect"]]
+            effects += _pair_effects(best_pair, ranking, outcomes, o, step, before, noise_rss)
+            parts = [part_from_outcome(p, o) for p in parts] + [
+                part_from_outcome(Part(_effects.by_name(cands, n), ()), o)
+                for n in best_pair["members"]
+            ]
+            prev = o
+            continue
         if best is None:
             break
         o = outcomes[best["effect"]]
         al = _alias.aliases(best, ranking, outcomes, prev, ctx["W_test"], ctx["prep"].scale, opts)
         parts = [part_from_outcome(p, o) for p in parts]
         parts.append(part_from_outcome(Part(_effects.by_name(cands, best["effect"]), ()), o))
-        effects.append(
-            {
-                "effect": best["effect"],
-                "title": best["title"],
-                "step": step + 1,
-                "score": best["score"],
-                "share_of_excess": best["share_of_excess"],
-                "explained_fraction": best["explained_fraction"],
-                "heldout_gap_after": o.gap,
-                "penalised_improvement": best["penalised_improvement"],
-                "fitted": {name: dict(_entry_fitted(lv, o)) for name, lv in o.keymap.items()},
-                "aliases": al,
-            }
-        )
+        effects.append(_effect_doc(best, o, step, al))
         prev = o
-    return steps, effects, prev
+    return steps, pair_steps, effects, prev
+
+
+def _effect_doc(e, o, step, aliases, joint_with=None):
+    return {
+        "effect": e["effect"],
+        "title": e["title"],
+        "step": step + 1,
+        "score": e["score"],
+        "share_of_excess": e["share_of_excess"],
+        "explained_fraction": e["explained_fraction"],
+        "heldout_gap_after": o.gap,
+        "penalised_improvement": e["penalised_improvement"],
+        "fitted": {name: dict(_entry_fitted(lv, o)) for name, lv in o.keymap.items()},
+        "aliases": aliases,
+        "joint_with": joint_with,
+    }
+
+
+def _pairs(best, picked, todo, parts, base_vals, outcomes, ctx, cands, prev, before,
+           noise_rss, log):
+    """Where no single refit of a step reaches `explained_fraction` and the held-out gap is
+    confirmed (as for the baseline, `min_excess_fraction`), the pairs of its
+    `pair_refits` leading candidates refitted together (two effects can each make the
+    held-out fit worse alone and explain it together: each alone drags the baseline's
+    parameters to stand in for the other). Returns (entries, name -> Outcome)."""
+    opts = ctx["opts"]
+    if best is not None and best["explained_fraction"] >= opts.explained_fraction:
+        return [], {}
+    if max(prev.rss - noise_rss, 0.0) <= opts.min_excess_fraction * prev.rss:
+        return [], {}  # no confirmed gap left (the verdict does not look at the refits)
+    lead = todo[: min(len(picked), opts.pair_refits)]
+    if len(lead) < 2:
+        return [], {}
+    jobs = [
+        (f"{a.name}+{b.name}",
+         [*parts, part_from_column(a, ca), part_from_column(b, cb)], base_vals)
+        for i, (a, ca) in enumerate(lead) for (b, cb) in lead[i + 1:]
+    ]
+    log(f"  no single effect explains {opts.explained_fraction:g} of the excess: "
+        f"{len(jobs)} pairs refitted together ...")
+    out = refit_all(jobs, ctx, log)
+    entries = [
+        pair_entry(name.split("+"), cands, o, outcomes, prev=prev, before=before,
+                   noise_rss=noise_rss, W_test=ctx["W_test"], freqs=ctx["freqs"], opts=opts)
+        for name, o in out.items()
+    ]
+    return entries, out
+
+
+def _pair_effects(pair, ranking, outcomes, o, step, before, noise_rss):
+    """The two effects of a pair chosen together, in the order of their own refits'
+    penalised improvement: the first with its own refit's share and gap (it may be
+    negative: alone it made the held-out fit worse), the second with the rest of the pair's."""
+    by = {e["effect"]: e for e in ranking}
+    first, second = sorted(
+        pair["members"],
+        key=lambda n: -(by[n].get("penalised_improvement") or -math.inf)
+        if by[n]["refitted"] else math.inf,
+    )
+    e1 = by[first]
+    o1 = outcomes.get(first)
+    if o1 is not None:
+        d1 = _effect_doc(e1, o1, step, [], joint_with=second)
+    else:  # its own refit failed: the pair's whole share goes to the second
+        d1 = _effect_doc(dict(e1, share_of_excess=0.0,
+                              explained_fraction=pair["explained_fraction"]
+                              - pair["share_of_excess"],
+                              penalised_improvement=None), o, step, [], joint_with=second)
+        d1["heldout_gap_after"] = pair["heldout_gap_before"]
+    e2 = dict(by[second], explained_fraction=pair["explained_fraction"],
+              share_of_excess=pair["explained_fraction"] - d1["explained_fraction"],
+              penalised_improvement=pair["penalised_improvement"])
+    return [d1, _effect_doc(e2, o, step, [], joint_with=first)]
 
 
 def _entry_fitted(keymap_value, o):
