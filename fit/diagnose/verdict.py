@@ -300,16 +300,20 @@ def _effect_doc(e, o, step, aliases, joint_with=None):
 
 def _pairs(best, picked, todo, parts, base_vals, outcomes, ctx, cands, prev, before,
            noise_rss, log):
-    """Where no single refit of a step reaches `explained_fraction` and the held-out gap is
-    confirmed (as for the baseline, `min_excess_fraction`), the pairs of its
+    """Where neither the effects chosen so far nor any single refit of a step reaches
+    `explained_fraction` and the held-out gap left is confirmed (as for the baseline,
+    `min_excess_fraction`), the pairs of its
     `pair_refits` leading candidates refitted together (two effects can each make the
     held-out fit worse alone and explain it together: each alone drags the baseline's
     parameters to stand in for the other). Returns (entries, name -> Outcome)."""
     opts = ctx["opts"]
     if best is not None and best["explained_fraction"] >= opts.explained_fraction:
         return [], {}
-    if max(prev.rss - noise_rss, 0.0) <= opts.min_excess_fraction * prev.rss:
+    e_before, e_prev = max(before.rss - noise_rss, 0.0), max(prev.rss - noise_rss, 0.0)
+    if e_prev <= opts.min_excess_fraction * prev.rss:
         return [], {}  # no confirmed gap left (the verdict does not look at the refits)
+    if e_before > 0 and (e_before - e_prev) / e_before >= opts.explained_fraction:
+        return [], {}  # the effects chosen so far already explain enough
     lead = todo[: min(len(picked), opts.pair_refits)]
     if len(lead) < 2:
         return [], {}
