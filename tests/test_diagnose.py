@@ -349,7 +349,7 @@ def test_pair_entry_needs_each_member_beside_the_other():
     ranking = [entry("ram_delay", -5.0, 320.0), entry("time_base", -9.0, 340.0)]
     own = {"ram_delay": NS(gap=0.35, keymap={"ram_delay": keymap["ram_delay"]},
                            params=o.params), "time_base": NS(gap=0.4, keymap={}, params={})}
-    docs = _pair_effects(e, ranking, own, o, 0, before, 100.0)
+    docs = _pair_effects(e, ranking, own, o, 0)
     assert [d["effect"] for d in docs] == ["ram_delay", "time_base"]
     assert [d["joint_with"] for d in docs] == ["time_base", "ram_delay"]
     assert docs[0]["share_of_excess"] == pytest.approx(-0.1)

@@ -385,7 +385,7 @@ def diagnose(
         "steps": [
             [{k: e.get(k) for k in _STEP_KEYS} for e in rk if e["significant"] or e["refitted"]]
             + [{k: e.get(k) for k in _STEP_KEYS} for e in pairs]
-            for rk, pairs in zip(rf.steps, rf.pairs or [[]] * len(rf.steps))
+            for rk, pairs in zip(rf.steps, rf.pairs)
         ],
         "heldout_gap_before": before.gap if before is not None else None,
         "heldout_gap_after": (after or before).gap if before is not None else None,

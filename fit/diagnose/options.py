@@ -113,14 +113,15 @@ _CHOICES = {"noise_spectrum": ("auto", "white", "estimated"),
             "recorder_response": ("auto", "none")}
 
 
-_INT_KEYS = (
-    "ljung_box_lags",
-    "top_k",
-    "max_effects",
-    "refit_iterations",
-    "noise_difference_order",
-    "noise_realisations",
-)
+_INT_KEYS = {  # whole-number options and their smallest value
+    "ljung_box_lags": 1,
+    "top_k": 1,
+    "max_effects": 1,
+    "pair_refits": 0,
+    "refit_iterations": 1,
+    "noise_difference_order": 1,
+    "noise_realisations": 1,
+}
 
 
 def parse_options(cfg) -> DiagnoseOptions:
@@ -151,10 +152,10 @@ def parse_options(cfg) -> DiagnoseOptions:
             continue
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
             raise InputError(f"diagnose.{k} must be a number, got {v!r}", where=where)
-        if k == "pair_refits" and (int(v) != v or v < 0):
-            raise InputError(f"diagnose.{k} must be a whole number >= 0, got {v!r}", where=where)
-        if k in _INT_KEYS and (int(v) != v or v < 1):
-            raise InputError(f"diagnose.{k} must be a whole number >= 1, got {v!r}", where=where)
+        lowest = _INT_KEYS.get(k)
+        if lowest is not None and (int(v) != v or v < lowest):
+            raise InputError(f"diagnose.{k} must be a whole number >= {lowest}, got {v!r}",
+                             where=where)
         if k in (
             "alpha",
             "alpha_noise",
@@ -171,5 +172,5 @@ def parse_options(cfg) -> DiagnoseOptions:
             raise InputError(f"diagnose.{k} must be >= 0, got {v!r}", where=where)
         if k == "grid_ratio" and not v > 1.01:
             raise InputError(f"diagnose.grid_ratio must exceed 1.01, got {v!r}", where=where)
-        out[k] = int(v) if k in (*_INT_KEYS, "pair_refits") else float(v)
+        out[k] = int(v) if k in _INT_KEYS else float(v)
     return DiagnoseOptions(**out)

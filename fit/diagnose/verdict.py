@@ -27,6 +27,32 @@ from .score import column_stats, project, rank_families, refit_order, score_cand
 from .windows import _skip_start
 
 
+def _penalised(c, W_test) -> int:
+    """Parameters candidate `c` adds to the penalty: its leaves, and the per-window initial
+    effect states fitted on the held-out windows."""
+    return 1 + len(c.extra) + c.state_nuisance * W_test.n_windows
+
+
+def _invalid(cands, o, W_test, freqs):
+    """Why some effect of the refit `o` is not genuine (`refit_validity`), or None."""
+    invalid = None
+    for name in o.keymap:
+        invalid = invalid or refit_validity(_effects.by_name(cands, name), o, W_test, freqs)
+    return invalid
+
+
+def _evidence(o, ref, k_pen, e_before, noise_rss, opts):
+    """(penalised held-out improvement of the refit `o` over the model `ref`, with `k_pen`
+    parameters more; whether its drop clears the margins): a drop the noise floor's error
+    could make, or a sliver of the baseline's excess `e_before`, is no evidence for naming
+    one more effect."""
+    pi = o.n * math.log(ref.rss / max(o.rss, 1e-300)) - k_pen * math.log(o.n)
+    e_ref, e_after = max(ref.rss - noise_rss, 0.0), max(o.rss - noise_rss, 0.0)
+    ok = bool(ref.rss - o.rss >= opts.step_margin * noise_rss) and (
+        e_before <= 0 or (e_ref - e_after) / e_before >= opts.min_effect_share)
+    return pi, ok
+
+
 def _entry(cands, cand, col, o, *, prev, before, noise_rss, W_test, freqs, spec, opts):
     """One ranking entry: the candidate's score and, when refitted (outcome `o`, with the
     effects chosen before it), how far it got against the model before it (`prev`) and
@@ -51,27 +77,21 @@ def _entry(cands, cand, col, o, *, prev, before, noise_rss, W_test, freqs, spec,
     }
     if o is None:
         return entry
-    invalid = None
-    for name in o.keymap:  # every effect of the joint refit must stay genuine
-        invalid = invalid or refit_validity(_effects.by_name(cands, name), o, W_test, freqs)
+    invalid = _invalid(cands, o, W_test, freqs)  # every effect of the refit must stay genuine
     k_extra = 1 + len(cand.extra)
-    # the per-window initial effect states fitted on the held-out windows count too
-    k_pen = k_extra + cand.state_nuisance * W_test.n_windows
+    k_pen = _penalised(cand, W_test)
     e_before = max(before.rss - noise_rss, 0.0)
     e_prev = max(prev.rss - noise_rss, 0.0)
     e_after = max(o.rss - noise_rss, 0.0)
+    pi, margin_ok = _evidence(o, prev, k_pen, e_before, noise_rss, opts)
     leaves, _ = o.keymap[cand.name]
     entry.update(
         {
             "explained_fraction": (e_before - e_after) / e_before if e_before > 0 else 0.0,
             "share_of_excess": (e_prev - e_after) / e_before if e_before > 0 else 0.0,
             "heldout_rss_ratio": o.rss / prev.rss,
-            "penalised_improvement": o.n * math.log(prev.rss / max(o.rss, 1e-300))
-            - k_pen * math.log(o.n),
-            # a drop the noise floor's error could make, or a sliver of the excess, is no
-            # evidence for naming one more effect
-            "margin_ok": bool(prev.rss - o.rss >= opts.step_margin * noise_rss)
-            and (e_before <= 0 or (e_prev - e_after) / e_before >= opts.min_effect_share),
+            "penalised_improvement": pi,
+            "margin_ok": margin_ok,
             "added_parameters": k_extra,
             "penalised_parameters": k_pen,
             "fitted": {lf.name: {"value": lf.physical(o.params[k]), "unit": lf.unit}
@@ -181,24 +201,13 @@ def pair_entry(names, cands, o, singles, *, prev, before, noise_rss, W_test, fre
     refit (`singles`, name -> Outcome; `prev` where a member's refit failed) by the noise
     margin and a positive penalised improvement, each time counting the other member's
     parameters (per-window initial states included)."""
-    members = [_effects.by_name(cands, n) for n in names]
-    k = {c.name: 1 + len(c.extra) + c.state_nuisance * W_test.n_windows for c in members}
-    invalid = None
-    for name in o.keymap:
-        invalid = invalid or refit_validity(_effects.by_name(cands, name), o, W_test, freqs)
+    k = {n: _penalised(_effects.by_name(cands, n), W_test) for n in names}
+    invalid = _invalid(cands, o, W_test, freqs)
     e_before = max(before.rss - noise_rss, 0.0)
     e_after = max(o.rss - noise_rss, 0.0)
-
-    def gain(ref, k_pen):
-        e_ref = max(ref.rss - noise_rss, 0.0)
-        pi = o.n * math.log(ref.rss / max(o.rss, 1e-300)) - k_pen * math.log(o.n)
-        ok = bool(ref.rss - o.rss >= opts.step_margin * noise_rss) and (
-            e_before <= 0 or (e_ref - e_after) / e_before >= opts.min_effect_share)
-        return pi, ok
-
-    pi, ok = gain(prev, sum(k.values()))
+    pi, ok = _evidence(o, prev, sum(k.values()), e_before, noise_rss, opts)
     for a, b in (names, names[::-1]):  # b added to a's own refit
-        pi_b, ok_b = gain(singles.get(a, prev), k[b])
+        pi_b, ok_b = _evidence(o, singles.get(a, prev), k[b], e_before, noise_rss, opts)
         ok = ok and ok_b and pi_b > 0
     e_prev = max(prev.rss - noise_rss, 0.0)
     return {
@@ -264,7 +273,7 @@ def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
             best is None or best_pair["penalised_improvement"] > best["penalised_improvement"]
         ):
             o = pair_out[best_pair["effect"]]
-            effects += _pair_effects(best_pair, ranking, outcomes, o, step, before, noise_rss)
+            effects += _pair_effects(best_pair, ranking, outcomes, o, step)
             parts = [part_from_outcome(p, o) for p in parts] + [
                 part_from_outcome(Part(_effects.by_name(cands, n), ()), o)
                 for n in best_pair["members"]
@@ -333,15 +342,14 @@ def _pairs(best, picked, todo, parts, base_vals, outcomes, ctx, cands, prev, bef
     return entries, out
 
 
-def _pair_effects(pair, ranking, outcomes, o, step, before, noise_rss):
+def _pair_effects(pair, ranking, outcomes, o, step):
     """The two effects of a pair chosen together, in the order of their own refits'
     penalised improvement: the first with its own refit's share and gap (it may be
     negative: alone it made the held-out fit worse), the second with the rest of the pair's."""
     by = {e["effect"]: e for e in ranking}
     first, second = sorted(
         pair["members"],
-        key=lambda n: -(by[n].get("penalised_improvement") or -math.inf)
-        if by[n]["refitted"] else math.inf,
+        key=lambda n: -by[n]["penalised_improvement"] if by[n]["refitted"] else math.inf,
     )
     e1 = by[first]
     o1 = outcomes.get(first)
