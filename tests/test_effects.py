@@ -142,6 +142,8 @@ def test_first_derivative_matches_finite_differences(cands, derivatives):
         "impact_damping": 1.0,
         "head_friction": 0.01,
         "frame_friction": 0.01,
+        "head_stiction": 0.01,
+        "frame_stiction": 0.01,
         "ram_delay": 1e-5,
         "time_base": 1e-5,
         "sensor_lag_frame": 1e-4,
@@ -164,6 +166,36 @@ def test_first_derivative_matches_finite_differences(cands, derivatives):
         scale = np.abs(col).max()
         assert np.abs(fd - col).max() < 0.05 * scale + 1e-7, c.name
         j += n
+
+
+def test_head_stiction_sticks_where_the_smoothed_sign_creeps(model):
+    """Friction larger than the forces across the suspension: the Dahl law holds the head on
+    the frame (its relative motion stays within the bristle's range, 2 z0), while the
+    model's smoothed sign at the same force is a viscous damper below its velocity width
+    and lets it creep several times as far; friction smaller than those forces slides, and
+    the bristle runs to its full deflection z0 (at the base pivot as well)."""
+    no_friction = eqx.tree_at(lambda m: m.head.Bhc, model, 0.0)
+    load = pj.RamLoad(pj.Sine(0.0015, 3.0))
+    ts = np.arange(0.0, 1.6, 1e-3)
+    late = ts > 0.6  # after the start from rest
+
+    def relative(m, effects=()):
+        sim = pj.simulate(m, load, height=HEIGHT, ts=ts, effects=effects)
+        return np.asarray(sim.channels["head_rel_m"])[late], np.asarray(sim.ys["a"])[late]
+
+    z0 = E.HeadStiction(1.0).z0_m
+    stuck, bristle = relative(no_friction, (E.HeadStiction(60.0),))
+    creeping, _ = relative(eqx.tree_at(lambda m: m.head.Bhc, no_friction, 60.0))
+    assert np.abs(bristle).max() < z0 and np.ptp(stuck) < 2 * z0
+    assert np.ptp(creeping) > 3 * np.ptp(stuck)
+    sliding, bristle = relative(no_friction, (E.HeadStiction(5.0),))
+    assert np.ptp(sliding) > 10 * z0
+    assert abs(np.abs(bristle).max() / z0 - 1.0) < 1e-3
+    # the pivot's law alike: the frame, driven through the suspension, slides
+    sim = pj.simulate(model, load, height=HEIGHT, ts=ts, effects=(E.FrameStiction(5.0),))
+    bristle, z0 = np.asarray(sim.ys["a"])[late], E.FrameStiction(1.0).z0_rad
+    assert np.ptp(np.asarray(sim.ys["x"][:, 0])[late]) > 10 * z0
+    assert abs(np.abs(bristle).max() / z0 - 1.0) < 3e-3
 
 
 def test_stop_element_frees_stiffness_and_width(model, cands):
@@ -247,9 +279,12 @@ def test_score_groups_number_every_column_once_in_catalogue_order(model):
         (c.name, g) for c in cands for g in (c.grid or (None,))
     ]
     plain, *banked = groups
-    assert all(not c.grid for c in plain[0])
-    for group, cs in banked:  # one family a solve, every chunk of one shape
-        (c,) = group
+    assert all(not c.grid and not c.own_solve for c in plain[0])
+    alone = [g for g in banked if g[0][0].own_solve]
+    assert [g[0][0].name for g in alone] == [c.name for c in cands if c.own_solve]
+    assert all(len(cs) == 1 for _, cs in alone)  # a stiff state solved on its own
+    for group, cs in (g for g in banked if not g[0][0].own_solve):
+        (c,) = group  # one family a solve, every chunk of one shape
         assert len(c.grid) == len(cs) == SCORE_GROUP
         real = [x for x in cs if x is not None]
         assert tuple(g for _, (_, g) in real) == c.grid[: len(real)]

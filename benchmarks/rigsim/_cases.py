@@ -45,6 +45,9 @@ OUTSIDE = {
 }
 # which catalogue names a correct diagnosis gives for a planted kind (any one of a tuple)
 EXPECT = {k: (k,) for k in SINGLES} | {
+    # friction that sticks (rigsim's is a Dahl law): the smoothed sign or the sticking law
+    "head_friction": ("head_friction", "head_stiction"),
+    "frame_friction": ("frame_friction", "frame_stiction"),
     "bar_flex": ("bar_flex",),
     "stop_stiff": ("stop_element", "stop_stiff", "true_stop"),
     "stop_element": ("stop_element", "stop_stiff", "true_stop"),

@@ -1,9 +1,10 @@
 """The effects of the diagnosis's catalogue (`fit.diagnose.effects`) as `pantojax.Effect`
 Modules: the candidate modes (`LinkMode`, `HeadMode`), the control bar flexing in the load path
-(`BarFlex`), the ram's timing (`RamDelay`, `TimeBase`) and a first-order sensor lag
-(`SensorLag`). Each adds a force, a state or a sensor transform through the rig's effect hook
-and is exactly off at its amplitude's off value (its trajectories are then bit-for-bit those of
-the baseline); `fit.diagnose.effects` documents the physics and the leaves."""
+(`BarFlex`), friction that sticks (`HeadStiction`, `FrameStiction`), the ram's timing
+(`RamDelay`, `TimeBase`) and a first-order sensor lag (`SensorLag`). Each adds a force, a
+state or a sensor transform through the rig's effect hook and is exactly off at its
+amplitude's off value (its trajectories are then bit-for-bit those of the baseline);
+`fit.diagnose.effects` documents the physics and the leaves."""
 
 from __future__ import annotations
 
@@ -25,6 +26,10 @@ from pantojax import (
 from pantojax import as_float64 as _f
 
 MODE_ZETA = 0.05  # damping ratio of the candidate modes (light structural damping)
+# pre-sliding displacement of the sticking head friction (`HeadStiction`), m, and of the
+# base pivot's (`FrameStiction`), rad (about as far at the control bar: d y_c / d th1 ~ 3 m)
+STICTION_Z0_M = 2e-5
+STICTION_Z0_RAD = 7e-6
 DELAY_OFFSET_S = 0.02  # leaf = delay + offset, so the delay may be negative down to -offset
 
 
@@ -200,6 +205,61 @@ class BarFlex(Effect):
         out["frame_m"] = channels["frame_m"] + dq
         out["head_rel_m"] = channels["head_rel_m"] - dq
         return out
+
+
+def _dahl(b, v, z0):
+    """The Dahl law of `HeadStiction` and `FrameStiction` for a bristle deflection b (the
+    state) under the sliding rate v with pre-sliding displacement z0: (the bristle's share
+    s = b / z0 of its full deflection, which scales the friction; the rate b' as a state
+    rate)."""
+    s = b / z0
+    return s, jnp.reshape(v - jnp.abs(v) * s, (1,))
+
+
+class HeadStiction(Effect):
+    """Coulomb friction in the head suspension that sticks: a Dahl law (a bristle that
+    deflects elastically before the suspension slides), next to the model's own smoothed
+    sign, which never sticks (below its velocity width it is a viscous damper of
+    B_hc / width, and creeps). With s the bristle's deflection as a share of its
+    pre-sliding displacement z0, and v = z' the suspension's relative rate,
+
+        s' = (v - |v| s) / z0,    force across the suspension -F s (against the sliding),
+
+    so s runs to sign(v) within a few z0 of sliding and holds the suspension with the
+    stiffness F / z0 while it sticks. State: the deflection s z0 (m, so that the solver's
+    tolerances treat it as they treat the positions), starting at zero. Exactly off at F = 0
+    (s moves but reaches nothing), with a first derivative there of -s along the baseline's
+    motion. z0 is fixed (`STICTION_Z0_M`): small enough that the suspension sticks (F / z0
+    is 0.4 MN/m at 8 N, far above K_h), large enough that the state's rate |v| / z0 stays
+    within the explicit solver's reach."""
+
+    force_n: jax.Array = eqx.field(converter=_f)  # N, Coulomb force (off at 0)
+    z0_m: float = eqx.field(static=True, default=STICTION_Z0_M)  # m, pre-sliding displacement
+
+    def n_states(self) -> int:
+        return 1
+
+    def terms(self, model, kin, a, F_h, F_c):
+        s, rate = _dahl(a[0], kin.z_dot, self.z0_m)  # the state: the deflection s z0, m
+        z = _zero()
+        return EffectTerms(z, z, -self.force_n * s, z, z, rate)
+
+
+class FrameStiction(Effect):
+    """Coulomb friction at the base pivot that sticks: `HeadStiction`'s Dahl law on the
+    frame's angle, b' = th1' - |th1'| b / z0 (b the bristle's deflection, rad), torque
+    -T b / z0 on the frame, beside the model's smoothed sign B_bc. Exactly off at T = 0."""
+
+    torque_nm: jax.Array = eqx.field(converter=_f)  # N m, Coulomb torque (off at 0)
+    z0_rad: float = eqx.field(static=True, default=STICTION_Z0_RAD)  # rad, pre-sliding
+
+    def n_states(self) -> int:
+        return 1
+
+    def terms(self, model, kin, a, F_h, F_c):
+        s, rate = _dahl(a[0], kin.theta1_dot, self.z0_rad)
+        z = _zero()
+        return EffectTerms(-self.torque_nm * s, z, z, z, z, rate)
 
 
 class RamDelay(Effect):

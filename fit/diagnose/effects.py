@@ -17,6 +17,8 @@ damping, head and frame Coulomb friction, the stop law's transition width).
 | `impact_damping` | extra damping moving into the stops (Fig. 3.5) | head.B_imp, N s/m (0) |
 | `head_friction` | head-suspension Coulomb friction off its estimate | head.B_hc, N (config) |
 | `frame_friction` | base-pivot Coulomb friction off its estimate (Ch.4) | frame.B_bc, Nm (config) |
+| `head_stiction` | head-suspension Coulomb friction that sticks (a Dahl law) | F_st, N (0) |
+| `frame_stiction` | base-pivot Coulomb friction that sticks (a Dahl law) | T_st, N m (0) |
 | `ram_delay` | the head sees the ram late or early | delay, s (0) |
 | `time_base` | the ram record's time base scaled by (1 + eps) | eps (0) |
 | `sensor_lag_frame` | first-order lag of the frame DCDT | tau, s (0) |
@@ -49,7 +51,9 @@ from pantojax import delta3, inertia_terms, model_leaf, theta1_from_height
 from .effect_models import DELAY_OFFSET_S as DELAY_OFFSET_S
 from .effect_models import MODE_ZETA as MODE_ZETA
 from .effect_models import BarFlex as BarFlex
+from .effect_models import FrameStiction as FrameStiction
 from .effect_models import HeadMode as HeadMode
+from .effect_models import HeadStiction as HeadStiction
 from .effect_models import LinkMode as LinkMode
 from .effect_models import RamDelay as RamDelay
 from .effect_models import SensorLag as SensorLag
@@ -63,12 +67,26 @@ NAMES = (
     "impact_damping",
     "head_friction",
     "frame_friction",
+    "head_stiction",
+    "frame_stiction",
     "ram_delay",
     "time_base",
     "sensor_lag_frame",
     "sensor_lag_head",
     "sensor_lag_both",
 )  # the catalogue's candidates, in its order
+
+
+# two laws of one physical effect: never refitted together as a pair
+SAME_EFFECT = (
+    frozenset({"head_friction", "head_stiction"}),
+    frozenset({"frame_friction", "frame_stiction"}),
+)
+
+
+def same_effect(a: str, b: str) -> bool:
+    """Whether candidates `a` and `b` are two laws of one effect (`SAME_EFFECT`)."""
+    return frozenset({a, b}) in SAME_EFFECT
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,6 +141,9 @@ class Candidate:
         starts: alternative starting leaf tuples (amplitude, extras...) for a refit besides
             the one-step estimate; the refit starts from the one whose training residual is
             lowest (`fit.diagnose.starts`): for effects far from linear in their leaves.
+        own_solve: its state is stiffer than the rig's (it sets the solver's steps even at
+            the off value), so the score pass solves it on its own rather than with the
+            other candidates without a grid.
     """
 
     name: str
@@ -134,6 +155,7 @@ class Candidate:
     make: object = None
     state_nuisance: int = 0
     starts: tuple = ()
+    own_solve: bool = False
 
     @property
     def is_model_leaf(self) -> bool:
@@ -318,8 +340,26 @@ def _model_leaves(model, fitted_keys) -> list[Candidate]:
 
 
 def _timing_and_sensors() -> list[Candidate]:
-    """The ram's timing and the response sensors' lags."""
+    """Friction that sticks, the ram's timing and the response sensors' lags."""
     return [
+        Candidate(
+            "head_stiction",
+            "head-suspension friction that sticks",
+            "Coulomb friction in the head suspension that holds it while the relative motion"
+            " reverses (a Dahl bristle law; the model's smoothed sign never sticks)",
+            Leaf("effects[{i}].force_n", "F_st", "N", 0.0, 0.01, 200.0, True),
+            make=lambda x, _=None: HeadStiction(x),
+            own_solve=True,
+        ),
+        Candidate(
+            "frame_stiction",
+            "base-pivot friction that sticks",
+            "Coulomb friction at the base pivot that holds the frame while its motion reverses"
+            " (a Dahl bristle law; the model's smoothed sign never sticks)",
+            Leaf("effects[{i}].torque_nm", "T_st", "Nm", 0.0, 0.01, 50.0, True),
+            make=lambda x, _=None: FrameStiction(x),
+            own_solve=True,
+        ),
         Candidate(
             "ram_delay",
             "ram timing (actuator lag or recorder skew)",

@@ -111,14 +111,19 @@ SCORE_GROUP = 4
 
 
 def _groups(cands):
-    """The solves of the score pass: every candidate without a frequency grid together, then
-    each banked candidate in chunks of SCORE_GROUP neighbouring grid values (the last chunk
-    padded by repeating its last value, so that every chunk of a family has one shape and
-    one compilation). Returns [(candidates, [(column, (candidate, grid value)) or None for a
-    padding column, ...]), ...] with the columns numbered in catalogue order."""
+    """The solves of the score pass: every candidate without a frequency grid together (less
+    those with `own_solve`, each solved alone), then each banked candidate in chunks of
+    SCORE_GROUP neighbouring grid values (the last chunk padded by repeating its last value,
+    so that every chunk of a family has one shape and one compilation). Returns
+    [(candidates, [(column, (candidate, grid value)) or None for a padding column, ...]),
+    ...] with the columns numbered in catalogue order."""
     plain, banked, col = [], [], 0
     plain_cols = []
     for c in cands:
+        if c.own_solve and not c.grid:
+            banked.append(([c], [(col, (c, None))]))
+            col += 1
+            continue
         if c.is_model_leaf or not c.grid:
             plain.append(c)
             plain_cols.append((col, (c, None)))
