@@ -21,7 +21,7 @@ from fit.diagnose.baseline import fitted_values
 from fit.diagnose.diagnosis import diagnose
 from fit.diagnose.options import DiagnoseOptions, parse_options
 from fit.diagnose.stats import chi2_1_isf, ljung_box
-from fit.diagnose.verdict import _entry, decide, select_effect
+from fit.diagnose.verdict import _entry, decide, lead_pairs, select_effect
 
 SHIPPED = Path(__file__).resolve().parent.parent / "configs" / "bs129.yaml"
 FREQS = (5.0, 9.0, 13.0, 16.0)
@@ -300,6 +300,21 @@ def test_step_entry_shares_and_margin():
     # nor is a sliver of the baseline's excess: here the step removes 40 / 200 = 20 %
     share = dataclasses.replace(opts, min_effect_share=0.25)
     assert not _entry([cand], cand, col, o, **kw, opts=share)["margin_ok"]
+
+
+def test_pairs_never_join_two_laws_of_one_friction():
+    model = pj.load_config("bs129.yaml").model
+    cands = {c.name: c for c in E.catalogue(model, height=2.0, grid=(9.0,))}
+    lead = [(cands[n], j) for j, n in
+            enumerate(("head_stiction", "impact_damping", "head_friction", "frame_stiction"))]
+    got = [(a[0].name, b[0].name) for a, b in lead_pairs(lead)]
+    assert got == [
+        ("head_stiction", "impact_damping"), ("head_stiction", "frame_stiction"),
+        ("impact_damping", "head_friction"), ("impact_damping", "frame_stiction"),
+        ("head_friction", "frame_stiction"),
+    ]
+    assert E.same_effect("frame_stiction", "frame_friction")
+    assert not E.same_effect("frame_stiction", "head_friction")
 
 
 def test_pair_entry_needs_each_member_beside_the_other():

@@ -307,6 +307,17 @@ def _effect_doc(e, o, step, aliases, joint_with=None):
     }
 
 
+def lead_pairs(lead):
+    """The pairs of the leading (candidate, column) entries, in order, less two laws of one
+    effect (`effects.same_effect`: the smoothed and the sticking friction at one place)."""
+    return [
+        (x, y)
+        for i, x in enumerate(lead)
+        for y in lead[i + 1:]
+        if not _effects.same_effect(x[0].name, y[0].name)
+    ]
+
+
 def _pairs(best, picked, todo, parts, base_vals, outcomes, ctx, cands, prev, before,
            noise_rss, log):
     """Where neither the effects chosen so far nor any single refit of a step reaches
@@ -314,7 +325,8 @@ def _pairs(best, picked, todo, parts, base_vals, outcomes, ctx, cands, prev, bef
     `min_excess_fraction`), the pairs of its
     `pair_refits` leading candidates refitted together (two effects can each make the
     held-out fit worse alone and explain it together: each alone drags the baseline's
-    parameters to stand in for the other). Returns (entries, name -> Outcome)."""
+    parameters to stand in for the other), less two laws of one effect. Returns (entries,
+    name -> Outcome)."""
     opts = ctx["opts"]
     if best is not None and best["explained_fraction"] >= opts.explained_fraction:
         return [], {}
@@ -324,13 +336,13 @@ def _pairs(best, picked, todo, parts, base_vals, outcomes, ctx, cands, prev, bef
     if e_before > 0 and (e_before - e_prev) / e_before >= opts.explained_fraction:
         return [], {}  # the effects chosen so far already explain enough
     lead = todo[: min(len(picked), opts.pair_refits)]
-    if len(lead) < 2:
-        return [], {}
     jobs = [
         (f"{a.name}+{b.name}",
          [*parts, part_from_column(a, ca), part_from_column(b, cb)], base_vals)
-        for i, (a, ca) in enumerate(lead) for (b, cb) in lead[i + 1:]
+        for (a, ca), (b, cb) in lead_pairs(lead)
     ]
+    if not jobs:
+        return [], {}
     log(f"  no single effect explains {opts.explained_fraction:g} of the excess: "
         f"{len(jobs)} pairs refitted together ...")
     out = refit_all(jobs, ctx, log)
