@@ -352,7 +352,13 @@ def _workers(args, stack):
     the --cluster's workers (each task carrying its case's files)."""
     if args.cluster is None:
         ctx = mp.get_context("spawn")
-        ex = stack.enter_context(cf.ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx))
+        # a fresh worker for each case: one that diagnosed case after case kept what each
+        # compiled (two workers reached 8.5 and 10 GB after six cases each, and the 2-core
+        # machine's 24 GB ran out); the persistent compilation cache keeps the restarts cheap
+        fresh = {"max_tasks_per_child": 1} if sys.version_info >= (3, 11) else {}
+        ex = stack.enter_context(
+            cf.ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx, **fresh)
+        )
         return lambda c, folder: ex.submit(run_case, c, folder), f"{args.jobs} worker(s)"
     from pantojax.studies import cluster
 
