@@ -20,6 +20,7 @@ from fit.diagnose import effects as E
 from fit.diagnose.baseline import fitted_values
 from fit.diagnose.diagnosis import diagnose
 from fit.diagnose.options import DiagnoseOptions, parse_options
+from fit.diagnose.score import column_stats
 from fit.diagnose.stats import chi2_1_isf, ljung_box
 from fit.diagnose.verdict import _entry, decide, lead_pairs, select_effect
 
@@ -300,6 +301,28 @@ def test_step_entry_shares_and_margin():
     # nor is a sliver of the baseline's excess: here the step removes 40 / 200 = 20 %
     share = dataclasses.replace(opts, min_effect_share=0.25)
     assert not _entry([cand], cand, col, o, **kw, opts=share)["margin_ok"]
+
+
+def test_a_blown_up_score_column_is_no_evidence():
+    """A column whose tangent solve overflowed (huge, infinite or undefined entries) scores
+    0 and is not significant, instead of an overflowing or NaN score that would be refitted
+    first; the finite columns beside it score as they do alone."""
+    model = pj.load_config("bs129.yaml").model
+    cand = E.by_name(E.catalogue(model, height=2.0, grid=(9.0,)), "ram_delay")
+    rng = np.random.default_rng(3)
+    rt = rng.normal(size=(4, 50))
+    good = rt + 0.3 * rng.normal(size=rt.shape)  # a column that explains part of rt
+    blown = [good * 1e200, np.full_like(good, np.inf), np.where(good > 0, np.nan, good)]
+    Et = np.stack([good, *blown], axis=-1)
+    with np.errstate(all="raise"):
+        cols, _ = column_stats(rt, Et, 150, [(cand, None)] * 4, 0.01)
+    alone, _ = column_stats(rt, good[..., None], 150, [(cand, None)], 0.01)
+    assert cols[0]["finite"] and cols[0]["significant"]
+    assert cols[0]["score"] == pytest.approx(alone[0]["score"], rel=1e-12)
+    assert cols[0]["score"] > 100
+    for c in cols[1:]:
+        assert not c["finite"] and c["score"] == 0.0 and not c["significant"]
+        assert c["one_step_value"] == cand.amplitude.physical(cand.amplitude.off)
 
 
 def test_pairs_never_join_two_laws_of_one_friction():

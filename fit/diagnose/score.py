@@ -5,6 +5,7 @@ candidates' score statistics, their ranking and the order of the refits."""
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import equinox as eqx
@@ -194,19 +195,24 @@ def score_candidates(cands, base_prob, u, V, W, log=print):
 
 def column_stats(rt, Et, dof, col_meta, alpha):
     cols = []
-    H = np.einsum("kmj,kmj->j", Et, Et)
-    g = np.einsum("kmj,km->j", Et, rt)
+    with np.errstate(over="ignore", invalid="ignore"):  # a blown-up column: `finite` below
+        H = np.einsum("kmj,kmj->j", Et, Et)
+        g = np.einsum("kmj,km->j", Et, rt)
     sigma2 = float(np.sum(rt * rt)) / dof
     n_cols = len(col_meta)
     crit_two = chi2_1_isf(alpha / n_cols)
     crit_one = chi2_1_isf(2 * alpha / n_cols)
     for j, (c, gval) in enumerate(col_meta):
-        Hj = float(H[j])
-        if Hj <= 1e-300:
-            S, theta = 0.0, 0.0
-        else:
-            S = float(g[j] ** 2 / Hj / sigma2)
-            theta = float(-g[j] / Hj)
+        Hj, gj = float(H[j]), float(g[j])
+        # a column whose tangent solve blew up (finite states, overflowing derivatives) is
+        # no evidence: it scores 0, not a huge or undefined score that would be refitted
+        finite = math.isfinite(Hj) and math.isfinite(gj)
+        S = theta = 0.0
+        if finite and Hj > 1e-300:
+            S = (gj / math.sqrt(Hj)) ** 2 / max(sigma2, 1e-300)  # g^2 / H, no overflow
+            theta = -gj / Hj
+            if not (math.isfinite(S) and math.isfinite(theta)):
+                finite, S, theta = False, 0.0, 0.0
         admissible = (theta > 0) or not c.amplitude.one_sided
         if c.amplitude.one_sided:
             p = 0.5 * chi2_sf(S, 1) if admissible else 1.0
@@ -227,6 +233,7 @@ def column_stats(rt, Et, dof, col_meta, alpha):
                 "one_step_leaf": c.amplitude.off + theta,
                 "one_step_value": c.amplitude.physical(c.amplitude.off + theta),
                 "rss_reduction_first_order": S * sigma2,
+                "finite": finite,
             }
         )
     return cols, sigma2
