@@ -27,8 +27,11 @@ from pantojax import as_float64 as _f
 
 MODE_ZETA = 0.05  # damping ratio of the candidate modes (light structural damping)
 # pre-sliding displacement of the sticking head friction (`HeadStiction`), m, and of the
-# base pivot's (`FrameStiction`), rad (about as far at the control bar: d y_c / d th1 ~ 3 m)
-STICTION_Z0_M = 2e-5
+# base pivot's (`FrameStiction`), rad (d y_c / d th1 ~ 3 m at the control bar). The head's:
+# rigsim's 8 N Dahl friction (1 um) was named alone with 0.991 of the excess at 5 um, 0.963
+# at 10 um, and at 20 um with 0.883 and two small stand-ins after it; a simulation at 5 um
+# takes about 4 times the steps of one without it (benchmarks/README_diagnose.md)
+STICTION_Z0_M = 5e-6
 STICTION_Z0_RAD = 7e-6
 DELAY_OFFSET_S = 0.02  # leaf = delay + offset, so the delay may be negative down to -offset
 
@@ -230,7 +233,8 @@ class HeadStiction(Effect):
     tolerances treat it as they treat the positions), starting at zero. Exactly off at F = 0
     (s moves but reaches nothing), with a first derivative there of -s along the baseline's
     motion. z0 is fixed (`STICTION_Z0_M`): small enough that the suspension sticks (F / z0
-    is 0.4 MN/m at 8 N, far above K_h), large enough that the state's rate |v| / z0 stays
+    is 1.6 MN/m at 8 N, far above K_h) and that the approach to sliding is nearly sharp,
+    large enough that the state's rate |v| / z0 stays
     within the explicit solver's reach."""
 
     force_n: jax.Array = eqx.field(converter=_f)  # N, Coulomb force (off at 0)
