@@ -207,6 +207,23 @@ def test_stop_element_frees_stiffness_and_width(model, cands):
     assert 0 < k.lo < k.off and k.hi >= 10 * k.off and 0 < stop.amplitude.lo < stop.amplitude.off
 
 
+def test_modes_refit_their_damping_ratio(model, cands):
+    """A mode is refitted with its damping ratio free (started at MODE_ZETA, in log space
+    over the structural range), and the leaf is the effect's own field: a key that reached
+    nothing would leave the ratio at its start and the refit none the wiser."""
+    for name in ("link_mode", "head_mode"):
+        c = E.by_name(cands, name)
+        f, zeta = c.extra
+        assert f.key == "effects[{i}].f_hz" and zeta.key == "effects[{i}].zeta"
+        assert zeta.off == E.MODE_ZETA and zeta.lo <= 0.01 and zeta.hi >= 0.2
+        assert not zeta.one_sided
+        eff = c.make(0.5, 12.0)
+        get = _resolve(zeta.at(0))
+        assert float(get((model, (eff,)))) == E.MODE_ZETA
+        damped = eqx.tree_at(lambda b: get(b), (model, (eff,)), 0.2)
+        assert float(damped[1][0].zeta) == 0.2
+
+
 def test_bar_flex_grid_reaches_a_fifth_of_the_rate(model):
     c = E.by_name(E.catalogue(model, height=HEIGHT, grid=GRID, rate_hz=250.0), "bar_flex")
     assert c.grid[:2] == GRID and 50.0 / 1.2 < c.grid[-1] <= 50.0

@@ -10,9 +10,9 @@ damping, head and frame Coulomb friction, the stop law's transition width).
 
 | name | physics | amplitude leaf (off value); + also refitted |
 | --- | --- | --- |
-| `link_mode` | upper-link bending mode at the control bar (Sec. 3.5) | m_l, kg (0); + f_l |
+| `link_mode` | upper-link bending mode at the control bar (Sec. 3.5) | m_l, kg (0); + f_l, zeta_l |
 | `bar_flex` | the control bar flexing in the load path (Sec. 3.5) | phi_b, 1 (0); + f_b, m_b |
-| `head_mode` | head-structure mode on the reduced head mass (Sec. 3.5) | m_s, kg (0); + f_s |
+| `head_mode` | head-structure mode on the head mass (Sec. 3.5) | m_s, kg (0); + f_s, zeta_s |
 | `stop_element` | a true stop, stiff and sharp (Sec. 3.5) | head.w, m (config); + K_hstf |
 | `impact_damping` | extra damping moving into the stops (Fig. 3.5) | head.B_imp, N s/m (0) |
 | `head_friction` | head-suspension Coulomb friction off its estimate | head.B_hc, N (config) |
@@ -240,6 +240,16 @@ def catalogue(
     ]
 
 
+def _zeta_leaf(name: str) -> Leaf:
+    """A mode's damping ratio, refitted with its mass and frequency from `MODE_ZETA`: a
+    structure's modal damping is never known beforehand (0.01-0.1), and a mode refitted at
+    the wrong ratio leaves a residual at its resonance that a second, spurious effect takes."""
+    return Leaf("effects[{i}].zeta", name, "1", MODE_ZETA, ZETA_BOUNDS[0], ZETA_BOUNDS[1], False)
+
+
+ZETA_BOUNDS = (0.005, 0.4)  # the refit's bounds on a mode's damping ratio
+
+
 def _structural(grid, bgrid, f_lo, f_hi, *, M_F, m_red, m_bar, height) -> list[Candidate]:
     """The flexible members: the link mode, the flexing control bar, the head mode (masses
     bounded by the frame's reduced mass `M_F` and the head's `m_red`, kg)."""
@@ -250,7 +260,8 @@ def _structural(grid, bgrid, f_lo, f_hi, *, M_F, m_red, m_bar, height) -> list[C
             "a bending mode of the frame links (modal mass on a tuned spring at the control"
             " bar, mass taken from the rigid frame)",
             Leaf("effects[{i}].m_kg", "m_l", "kg", 0.0, 1e-3, 0.5 * M_F, True),
-            (Leaf("effects[{i}].f_hz", "f_l", "Hz", 0.0, f_lo, f_hi, False),),
+            (Leaf("effects[{i}].f_hz", "f_l", "Hz", 0.0, f_lo, f_hi, False),
+             _zeta_leaf("zeta_l")),
             grid,
             lambda m, f: LinkMode(m, f),
             2,
@@ -275,7 +286,8 @@ def _structural(grid, bgrid, f_lo, f_hi, *, M_F, m_red, m_bar, height) -> list[C
             "a bending mode of the head structure (modal mass on a tuned spring, carried by"
             " the reduced head mass)",
             Leaf("effects[{i}].m_kg", "m_s", "kg", 0.0, 1e-4, 0.6 * m_red, True),
-            (Leaf("effects[{i}].f_hz", "f_s", "Hz", 0.0, f_lo, f_hi, False),),
+            (Leaf("effects[{i}].f_hz", "f_s", "Hz", 0.0, f_lo, f_hi, False),
+             _zeta_leaf("zeta_s")),
             grid,
             lambda m, f: HeadMode(m, f),
             2,

@@ -253,11 +253,13 @@ def refit_validity(c, o: Outcome, W_test: WindowSet, freqs) -> str | None:
         return f"{a.name} ended at its bound"
     if s0 is not None:
         w = 2 * np.pi * o.params[leaves[1][1]]
+        zeta = next((o.params[k] for lf, k in leaves if lf.key.endswith(".zeta")),
+                    _effects.MODE_ZETA)
         for k in range(W_test.n_windows):
             amp = float(np.max(np.abs(W_test.target[k]))) + 1e-12
             f = freqs[W_test.run_ids[W_test.run[k]]]
             we = 2 * np.pi * f * np.array([0.5, 1.0, 2.0, 3.0])
-            gain = we**2 / np.abs(w**2 - we**2 + 2j * _effects.MODE_ZETA * w * we)
+            gain = we**2 / np.abs(w**2 - we**2 + 2j * zeta * w * we)
             q_max = 3.0 * amp * float(np.max(gain))
             if abs(o.V[k, 4 + s0]) > q_max or abs(o.V[k, 5 + s0]) > w * q_max:
                 return "initial deflection fitted beyond what the excitation drives"
