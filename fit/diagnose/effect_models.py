@@ -234,8 +234,7 @@ class HeadStiction(Effect):
     (s moves but reaches nothing), with a first derivative there of -s along the baseline's
     motion. z0 is fixed (`STICTION_Z0_M`): small enough that the suspension sticks (F / z0
     is 1.6 MN/m at 8 N, far above K_h) and that the approach to sliding is nearly sharp,
-    large enough that the state's rate |v| / z0 stays
-    within the explicit solver's reach."""
+    large enough that the state's rate |v| / z0 stays within the explicit solver's reach."""
 
     force_n: jax.Array = eqx.field(converter=_f)  # N, Coulomb force (off at 0)
     z0_m: float = eqx.field(static=True, default=STICTION_Z0_M)  # m, pre-sliding displacement

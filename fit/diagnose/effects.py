@@ -240,14 +240,14 @@ def catalogue(
     ]
 
 
+ZETA_BOUNDS = (0.005, 0.4)  # the refit's bounds on a mode's damping ratio
+
+
 def _zeta_leaf(name: str) -> Leaf:
     """A mode's damping ratio, refitted with its mass and frequency from `MODE_ZETA`: a
     structure's modal damping is never known beforehand (0.01-0.1), and a mode refitted at
     the wrong ratio leaves a residual at its resonance that a second, spurious effect takes."""
-    return Leaf("effects[{i}].zeta", name, "1", MODE_ZETA, ZETA_BOUNDS[0], ZETA_BOUNDS[1], False)
-
-
-ZETA_BOUNDS = (0.005, 0.4)  # the refit's bounds on a mode's damping ratio
+    return Leaf("effects[{i}].zeta", name, "1", MODE_ZETA, *ZETA_BOUNDS, False)
 
 
 def _structural(grid, bgrid, f_lo, f_hi, *, M_F, m_red, m_bar, height) -> list[Candidate]:
@@ -351,27 +351,31 @@ def _model_leaves(model, fitted_keys) -> list[Candidate]:
     return out
 
 
+def _stiction(name, where, holds, leaf, law) -> Candidate:
+    """A friction that sticks (`law`: a Dahl law at one place), solved on its own in the
+    score pass (its bristle is stiffer than the rig)."""
+    return Candidate(
+        name,
+        f"{where} friction that sticks",
+        f"Coulomb friction {holds} reverses (a Dahl bristle law; the model's smoothed sign"
+        " never sticks)",
+        leaf,
+        make=lambda x, _=None: law(x),
+        own_solve=True,
+    )
+
+
 def _timing_and_sensors() -> list[Candidate]:
     """Friction that sticks, the ram's timing and the response sensors' lags."""
     return [
-        Candidate(
-            "head_stiction",
-            "head-suspension friction that sticks",
-            "Coulomb friction in the head suspension that holds it while the relative motion"
-            " reverses (a Dahl bristle law; the model's smoothed sign never sticks)",
-            Leaf("effects[{i}].force_n", "F_st", "N", 0.0, 0.01, 200.0, True),
-            make=lambda x, _=None: HeadStiction(x),
-            own_solve=True,
-        ),
-        Candidate(
-            "frame_stiction",
-            "base-pivot friction that sticks",
-            "Coulomb friction at the base pivot that holds the frame while its motion reverses"
-            " (a Dahl bristle law; the model's smoothed sign never sticks)",
-            Leaf("effects[{i}].torque_nm", "T_st", "Nm", 0.0, 0.01, 50.0, True),
-            make=lambda x, _=None: FrameStiction(x),
-            own_solve=True,
-        ),
+        _stiction("head_stiction", "head-suspension",
+                  "in the head suspension that holds it while the relative motion",
+                  Leaf("effects[{i}].force_n", "F_st", "N", 0.0, 0.01, 200.0, True),
+                  HeadStiction),
+        _stiction("frame_stiction", "base-pivot",
+                  "at the base pivot that holds the frame while its motion",
+                  Leaf("effects[{i}].torque_nm", "T_st", "Nm", 0.0, 0.01, 50.0, True),
+                  FrameStiction),
         Candidate(
             "ram_delay",
             "ram timing (actuator lag or recorder skew)",
