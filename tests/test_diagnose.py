@@ -325,6 +325,30 @@ def test_a_blown_up_score_column_is_no_evidence():
         assert c["one_step_value"] == cand.amplitude.physical(cand.amplitude.off)
 
 
+def test_a_mode_refitted_to_no_damping_is_not_credited():
+    """A mode whose damping ratio ends at its lower bound is a resonator tuned onto some
+    narrow residual, not a structure's mode: its refit is invalid, whatever it removed. A
+    damped mode with the same mass and frequency stays valid."""
+    from types import SimpleNamespace as NS
+
+    from fit.diagnose.refit import refit_validity
+
+    model = pj.load_config("bs129.yaml").model
+    for name in ("link_mode", "head_mode"):
+        cand = E.by_name(E.catalogue(model, height=2.0, grid=(9.0,)), name)
+        f, zeta = cand.extra
+        leaves = tuple((lf, f"k{j}") for j, lf in enumerate((cand.amplitude, f, zeta)))
+
+        def outcome(z):
+            params = {"k0": 0.2, "k1": 3.0, "k2": z}
+            return NS(keymap={name: (leaves, None)}, params=params)
+
+        assert refit_validity(cand, outcome(0.03), None, None) is None
+        assert refit_validity(cand, outcome(zeta.hi), None, None) is None
+        why = refit_validity(cand, outcome(1.04 * zeta.lo), None, None)
+        assert why is not None and zeta.name in why and "lower bound" in why
+
+
 def test_pairs_never_join_two_laws_of_one_friction():
     model = pj.load_config("bs129.yaml").model
     cands = {c.name: c for c in E.catalogue(model, height=2.0, grid=(9.0,))}

@@ -240,7 +240,9 @@ def refit_joint(parts, *, base_model, base_keys, base_vals, spec, prep_like, W_t
 def refit_validity(c, o: Outcome, W_test: WindowSet, freqs) -> str | None:
     """None for a genuine refit of candidate `c` (one effect of the refit `o`); else why its
     held-out improvement cannot be credited to the effect: its amplitude ended at a bound
-    (its physical end excepted), or (effects with per-window initial states) the initial
+    (its physical end excepted), a mode's damping ratio ended at its lower bound (a structure
+    damps its modes; a mode driven to no damping is a resonator tuned onto some narrow
+    residual), or (effects with per-window initial states) the initial
     deflections fitted on the held-out windows exceed what the base motion could drive:
     3 x A x the largest steady-state gain w_e^2 / |w^2 - w_e^2 + 2 i zeta w w_e| over the
     window's excitation harmonics w_e (f/2 to 3f), A its largest measured displacement (with
@@ -251,6 +253,10 @@ def refit_validity(c, o: Outcome, W_test: WindowSet, freqs) -> str | None:
     side = bound_side(leaf, a.lo, a.hi, 0.01)
     if side == "lower" or (side == "upper" and not a.hi_is_physical):
         return f"{a.name} ended at its bound"
+    for lf, k in leaves:
+        if lf.key.endswith(".zeta") and bound_side(o.params[k], lf.lo, lf.hi, 0.03) == "lower":
+            return (f"{lf.name} ended at its lower bound: an undamped resonance that fits a "
+                    "narrow residual, not a structure's mode")
     if s0 is not None:
         w = 2 * np.pi * o.params[leaves[1][1]]
         zeta = next((o.params[k] for lf, k in leaves if lf.key.endswith(".zeta")),
