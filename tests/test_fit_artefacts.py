@@ -124,3 +124,18 @@ def test_a_bad_artefacts_mode_is_one_error_line(tiny, capsys):
     assert main(["--config", str(cfg), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "fit.artefacts must be one of auto, none" in err and "Traceback" not in err
+
+
+@pytest.mark.slow  # 81 s on 2 cores beside a two-worker benchmark
+def test_design_takes_the_records_as_the_fit_does(drifting, capsys):
+    """`fit design` reads the data in hand as the main job does: the same artefacts found
+    (pickup removed, drift seen), and, the records drifting, its information profiles the
+    per-window constants out as the fit will."""
+    out = drifting["root"] / "design"
+    argv = ["design", "--config", str(drifting["config"]), "--frequencies", "6",
+            "--amplitudes", "0.003", "--durations-s", "1.5", "--settle-s", "1",
+            "--budget-s", "3", "--quiet", "--json", "--out", str(out)]
+    assert main(argv) == 0
+    got = json.loads(capsys.readouterr().out)["in_hand"]["artefacts"]
+    assert got == json.loads(json.dumps(FitInputs.load(drifting["config"]).artefacts.to_json()))
+    assert got["mains_lines"] and got["drift"] and got["offsets_profiled"]

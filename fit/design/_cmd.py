@@ -10,6 +10,7 @@ import numpy as np
 from pantojax import InputError, load_config, load_dataset
 from pantojax.cli import emit_json
 
+from .. import _artefacts
 from .._checks import check_height
 from .._run import prepare, short_name
 from .._spec import parse_fit_spec
@@ -140,6 +141,7 @@ class _Run:
     info_c: object = None  # Information of the simulated candidates
     cost: np.ndarray = None
     prep: object = None
+    artefacts: object = None  # fit._artefacts.Artefacts of the data in hand
     info_h: object = None  # Information of the data in hand's runs
 
     @property
@@ -184,8 +186,24 @@ def _setup(args):
     return st, out
 
 
+def _in_hand(st: _Run, log) -> None:
+    """The data in hand as the fit sees it: the recorder's artefacts found and taken out of
+    the records as the main job does (`fit.artefacts`, fit/_artefacts.py). Where the
+    records drift, the fit compares each window up to a constant per channel; the design's
+    information (of the data in hand and of the planned runs, recorded by the same
+    recorder) profiles those constants out with it."""
+    arte, ds = _artefacts.from_records(st.spec, st.ds)
+    st.artefacts, st.prep = _artefacts.with_recorder(arte, prepare(st.spec, ds))
+    for note in st.artefacts.lines_of_text():
+        log(f"data in hand: {note}")
+    if st.artefacts.free_offsets:
+        st.prob = dataclasses.replace(st.prob, free_offsets=True)
+
+
 def _informations(st: _Run, args, log) -> None:
     """The candidates simulated and their information; the data in hand's."""
+    log(f"data in hand: {st.ds.name} ...")
+    _in_hand(st, log)
     log(f"simulating {len(st.cands)} candidate runs ...")
     st.sim = simulate_candidates(
         st.prob, st.u, st.cands, st.spec, rate_hz=st.rate, settle_s=args.settle_s
@@ -212,8 +230,6 @@ def _informations(st: _Run, args, log) -> None:
         raise InputError(
             f"impossible budget: no candidate run fits in {args.budget_s:g} s", where="--budget-s"
         )
-    log(f"data in hand: {st.ds.name} ...")
-    st.prep = prepare(st.spec, st.ds)
     st.info_h = _checked(
         in_hand_information, st.prob, st.u, st.prep.W_fit, st.start_sigma, **st.nuisance
     )
@@ -329,6 +345,7 @@ def _document(args, st: _Run, plan, table):
         },
         "in_hand": {
             "dataset": str(spec.dataset),
+            "artefacts": st.artefacts.to_json(),
             "runs": [
                 {
                     "id": rid,
