@@ -334,14 +334,14 @@ def test_a_mode_refitted_to_no_damping_is_not_credited():
     from fit.diagnose.refit import refit_validity
 
     model = pj.load_config("bs129.yaml").model
-    for name in ("link_mode", "head_mode"):
+    for name in ("link_mode", "head_mode", "bar_flex"):
         cand = E.by_name(E.catalogue(model, height=2.0, grid=(9.0,)), name)
-        f, zeta = cand.extra
-        leaves = tuple((lf, f"k{j}") for j, lf in enumerate((cand.amplitude, f, zeta)))
+        zeta = cand.extra[-1]
+        leaves = tuple((lf, f"k{j}") for j, lf in enumerate((cand.amplitude, *cand.extra)))
 
         def outcome(z):
-            params = {"k0": 0.2, "k1": 3.0, "k2": z}
-            return NS(keymap={name: (leaves, None)}, params=params)
+            params = {f"k{j}": lf.off or 0.2 for j, (lf, _) in enumerate(leaves)}
+            return NS(keymap={name: (leaves, None)}, params={**params, leaves[-1][1]: z})
 
         assert refit_validity(cand, outcome(0.03), None, None) is None
         assert refit_validity(cand, outcome(zeta.hi), None, None) is None

@@ -211,9 +211,9 @@ def test_modes_refit_their_damping_ratio(model, cands):
     """A mode is refitted with its damping ratio free (started at MODE_ZETA, in log space
     over the structural range), and the leaf is the effect's own field: a key that reached
     nothing would leave the ratio at its start and the refit none the wiser."""
-    for name in ("link_mode", "head_mode"):
+    for name in ("link_mode", "head_mode", "bar_flex"):
         c = E.by_name(cands, name)
-        f, zeta = c.extra
+        f, zeta = c.extra[0], c.extra[-1]
         assert f.key == "effects[{i}].f_hz" and zeta.key == "effects[{i}].zeta"
         assert zeta.off == E.MODE_ZETA and zeta.lo <= 0.01 and zeta.hi >= 0.2
         assert not zeta.one_sided

@@ -11,7 +11,7 @@ damping, head and frame Coulomb friction, the stop law's transition width).
 | name | physics | amplitude leaf (off value); + also refitted |
 | --- | --- | --- |
 | `link_mode` | upper-link bending mode at the control bar (Sec. 3.5) | m_l, kg (0); + f_l, zeta_l |
-| `bar_flex` | the control bar flexing in the load path (Sec. 3.5) | phi_b, 1 (0); + f_b, m_b |
+| `bar_flex` | control-bar flexing in the load path (Sec. 3.5) | phi_b, 1 (0); + f_b, m_b, zeta_b |
 | `head_mode` | head-structure mode on the head mass (Sec. 3.5) | m_s, kg (0); + f_s, zeta_s |
 | `stop_element` | a true stop, stiff and sharp (Sec. 3.5) | head.w, m (config); + K_hstf |
 | `impact_damping` | extra damping moving into the stops (Fig. 3.5) | head.B_imp, N s/m (0) |
@@ -275,6 +275,7 @@ def _structural(grid, bgrid, f_lo, f_hi, *, M_F, m_red, m_bar, height) -> list[C
             (
                 Leaf("effects[{i}].f_hz", "f_b", "Hz", 0.0, f_lo, 1.5 * max(bgrid), False),
                 Leaf("effects[{i}].m_kg", "m_b", "kg", m_bar, 0.02 * M_F, 0.5 * M_F, False),
+                _zeta_leaf("zeta_b"),
             ),
             bgrid,
             lambda p, f: BarFlex(p, f, m_bar, height=float(height)),
