@@ -174,6 +174,16 @@ def _first_ok(r) -> bool:
     return any(n in r["expected"][0] for n in first)
 
 
+def _spurious(r) -> bool:
+    """Whether a single-effect case named an effect that is neither the planted one nor
+    has it among its aliases (a stand-in the held-out runs cannot tell from the planted
+    effect is the planted effect found, as `_first_ok` counts it)."""
+    al = r.get("aliases") or {}
+    planted = r["expected"][0]
+    return any(n not in planted and not any(a in planted for a in al.get(n, []))
+               for n in r["named"])
+
+
 def _pct(k, n):
     return f"{k}/{n} ({100 * k / n:.0f} %)" if n else "0/0"
 
@@ -194,7 +204,7 @@ def summarise(results, truth) -> str:
         if g:
             k = sum(_first_ok(r) for r in g)
             L.append(f"  {grp}: {_pct(k, len(g))}")
-    spur = [r for r in one if any(n not in r["expected"][0] for n in r["named"])]
+    spur = [r for r in one if _spurious(r)]
     L.append(f"single-effect cases with a spurious extra effect named: {_pct(len(spur), len(one))}"
              " [target <= 5 %]")  # fmt: skip
     pairs = [r for r in ok if r["group"] in ("pair", "lag_both")]

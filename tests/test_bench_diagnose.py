@@ -37,6 +37,8 @@ def test_summary_counts():
         _r("a", "single", [("link_mode", 3.0)], ["link_mode"], "explained"),
         _r("b", "single", [("head_mode", 1.0)], ["head_mode", "ram_delay"], "explained"),
         _r("c", "single", [("ram_delay", 1e-3)], ["time_base"], "explained"),
+        _r("d", "single", [("ram_delay", 1e-3)], ["sensor_lag_both"], "explained",
+           aliases={"sensor_lag_both": ["ram_delay"]}),
         _r(
             "p",
             "pair",
@@ -52,8 +54,10 @@ def test_summary_counts():
     ]
     s = B.summarise(res, truth)
     assert "tracebacks 1" in s
-    assert "named first 2/3 (67 %)" in s  # head_mode with an extra still names it first
-    assert "spurious extra effect named: 2/3" in s  # ram_delay extra; time_base wrong
+    # head_mode with an extra still names it first; so does a stand-in aliased to it
+    assert "named first 3/4 (75 %)" in s
+    # ram_delay extra; time_base wrong; the aliased stand-in is the planted effect found
+    assert "spurious extra effect named: 2/4" in s
     assert "both found 1/1" in s
     assert "physical attributions 1" in s and "false alarms 1/2" in s
     assert "unexplained 1/1" in s
