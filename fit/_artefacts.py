@@ -29,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 
 from .diagnose import recorder as _recorder
+from .diagnose.drift import drifting_sensors
 from .diagnose.noise_model import remove_lines, remove_record_drift
 from .diagnose.options import DEFAULTS
 from .diagnose.stats import estimate_frequency
@@ -89,7 +90,8 @@ def from_records(spec, ds):
         return Artefacts("none"), ds
     freqs = _freqs(ds)
     lines, ds = remove_lines(ds, spec, freqs, DEFAULTS)
-    drift, _subtracted, _examined = remove_record_drift(ds, spec, freqs, DEFAULTS)
+    found, _subtracted, examined = remove_record_drift(ds, spec, freqs, DEFAULTS)
+    drift, _settling = drifting_sensors(found, examined)  # one run alone: settling
     return Artefacts("auto", tuple(lines), tuple(drift)), ds
 
 

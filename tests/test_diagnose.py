@@ -3,6 +3,7 @@ dataset is consistent with noise, the command's JSON and report, bad input."""
 
 import copy
 import dataclasses
+import importlib
 import json
 import math
 from pathlib import Path
@@ -347,6 +348,58 @@ def test_a_mode_refitted_to_no_damping_is_not_credited():
         assert refit_validity(cand, outcome(zeta.hi), None, None) is None
         why = refit_validity(cand, outcome(1.04 * zeta.lo), None, None)
         assert why is not None and zeta.name in why and "lower bound" in why
+
+
+def test_a_chosen_refit_stopped_at_the_cap_is_continued_before_the_next_step(monkeypatch):
+    """The model chosen at a step whose refit stopped at `refit_iterations` is refitted once
+    more from where it stopped; the next step starts from the continued fit, and what the
+    continuation removed goes to the step's effects in proportion to their shares (the
+    explained fraction stays cumulative). A refit that stopped short of the cap is left."""
+    from types import SimpleNamespace as NS
+
+    V = importlib.import_module("fit.diagnose.verdict")
+
+    opts = DiagnoseOptions(refit_iterations=10)
+    before = NS(rss=300.0)  # noise 100: the baseline's excess is 200
+    o = NS(rss=180.0, iterations=10, gap=0.5, params={}, keymap={})
+    cont = NS(rss=140.0, iterations=6, gap=0.4, params={}, keymap={})
+    calls = []
+
+    def fake_refit_all(jobs, ctx, log):
+        calls.append(jobs)
+        return {jobs[0][0]: cont}
+
+    monkeypatch.setattr(V, "refit_all", fake_refit_all)
+    monkeypatch.setattr(V, "_invalid", lambda *a: None)
+    monkeypatch.setattr(V, "part_from_outcome", lambda p, c: ("from", c))
+    ctx = {"opts": opts, "spec": NS(parameters=()), "W_test": None, "freqs": None}
+    parts = [NS(cand=NS(name="a")), NS(cand=NS(name="b"))]
+
+    def effects():  # a pair added at step 2 after one effect at step 1
+        return [{"step": 1, "share_of_excess": 0.2, "explained_fraction": 0.2},
+                {"step": 2, "share_of_excess": 0.1, "explained_fraction": 0.3},
+                {"step": 2, "share_of_excess": 0.3, "explained_fraction": 0.6}]
+
+    eff = effects()
+    got, new_parts = V._converged(o, parts, eff, ctx, [], before, 100.0, lambda m: None)
+    assert got is cont and new_parts == [("from", cont)] * 2
+    assert calls[0][0][1] is parts  # the same effects, continued
+    gain = (80.0 - 40.0) / 200.0  # 0.2 of the baseline's excess
+    assert eff[0] == effects()[0]  # an earlier step's entry is untouched
+    assert eff[1]["share_of_excess"] == pytest.approx(0.1 + gain / 4)
+    assert eff[2]["share_of_excess"] == pytest.approx(0.3 + 3 * gain / 4)
+    assert eff[2]["explained_fraction"] == pytest.approx(0.6 + gain)
+    assert eff[2]["heldout_gap_after"] == 0.4 and eff[2]["continued_iterations"] == 6
+    # stopped short of the cap: nothing is refitted
+    calls.clear()
+    short = NS(**{**vars(o), "iterations": 9})
+    assert V._converged(short, parts, effects(), ctx, [], before, 100.0, print)[0] is short
+    assert not calls
+    # a continuation that leaves an effect invalid is not kept
+    monkeypatch.setattr(V, "_invalid", lambda *a: "m ended at its bound")
+    eff = effects()
+    assert V._converged(o, parts, eff, ctx, [], before, 100.0, lambda m: None)[0] is o
+    assert eff == effects()
 
 
 def test_pairs_never_join_two_laws_of_one_friction():

@@ -216,6 +216,22 @@ def test_record_drift_found_and_removed():
     assert np.max(np.abs((clean - r.channel("head_rel_m"))[late] - np.mean(_slow(t)))) < 5e-6
 
 
+def test_a_sensor_drifts_in_more_than_one_run():
+    """A channel drifting in two runs is a drifting sensor; a slow motion in one run of a
+    channel alone is settling (kept apart); a channel recorded in one run only drifts on
+    that one run's evidence."""
+    def e(run, c):
+        return {"run": run, "channel": c, "amplitude_m": 3e-5, "p_value": 1e-4}
+
+    examined = {(r, c) for r in ("r1", "r2", "r3") for c in ("frame_m", "head_rel_m")}
+    examined |= {("r1", "ram_m")}
+    entries = [e("r1", "frame_m"), e("r3", "frame_m"), e("r2", "head_rel_m"), e("r1", "ram_m")]
+    drifting, alone = D.drifting_sensors(entries, examined)
+    assert drifting == [entries[0], entries[1], entries[3]]
+    assert alone == [entries[2]]
+    assert D.drifting_sensors([], examined) == ([], [])
+
+
 @pytest.mark.parametrize("seed", [3, 6, 7])
 def test_no_record_drift_in_periodic_data(seed):
     """What repeats is not drift: a large response with harmonics of f and a subharmonic

@@ -76,6 +76,8 @@ class _Fitted:
     recorder: object
     noise: object
     record_drift: list = dataclasses.field(default_factory=list)  # find_drift's entries
+    # find_drift's entries of a channel that moved slowly in one run only (settling)
+    record_settling: list = dataclasses.field(default_factory=list)
 
 
 DRIFT_ROUNDS = 2
@@ -92,7 +94,12 @@ def _fitted_baseline(cfg, spec: FitSpec, ds, opts, *, fitted, log) -> _Fitted:
     # which a record cannot tell from drift and the model reproduces (subtracted, it made a
     # false alarm of the model's own 10 s runs). The baseline is fitted up to the sensors'
     # offsets instead, and offsets and drift are read from its residual (below).
-    drift0, _subtracted, _examined = remove_record_drift(ds, spec, freqs, opts)
+    found, _subtracted, examined = remove_record_drift(ds, spec, freqs, opts)
+    drift0, alone = _drift.drifting_sensors(found, examined)
+    if alone:
+        log("slow motion in the records of "
+            + ", ".join(f"{e['run']} {e['channel']}" for e in alone)
+            + ", in no other run of that sensor: settling, not a drifting sensor")
     if drift0:
         log(f"slow drift (or settling) in {len(drift0)} run-channels of the records: the"
             " baseline is fitted up to the sensors' offsets")
@@ -135,7 +142,7 @@ def _fitted_baseline(cfg, spec: FitSpec, ds, opts, *, fitted, log) -> _Fitted:
         noise = noise_model(base.prob, base.u, ev_all.V, W_all, freqs, rate, opts,
                             ev_all.model, recorder=recorder)
     return _Fitted(ds, prep, rate, burn, options, freqs, artefacts, base, W_all, ev_all,
-                   recorder, noise, drift0)
+                   recorder, noise, drift0, alone)
 
 
 def _seen_through(recorder, freqs, opts):
@@ -400,6 +407,9 @@ def diagnose(
             # up to the sensors' offsets; what it was is in `where` ("seen_in": "residual")
             "records_drift": [{k: e[k] for k in ("run", "channel", "amplitude_m", "p_value")}
                               for e in b.record_drift],
+            # a slow motion in one run of a sensor alone: taken for settling, not drift
+            "records_settling": [{k: e[k] for k in ("run", "channel", "amplitude_m",
+                                                    "p_value")} for e in b.record_settling],
         },
         "scores": {
             "columns": sc.cols,

@@ -239,6 +239,27 @@ def find_drift(ds, freqs, *, channels, skip_s, alpha=0.01):
     return entries, corr, examined
 
 
+def drifting_sensors(entries, examined) -> tuple[list, list]:
+    """(drifting, alone): the `find_drift` entries that say a sensor drifts, and the rest.
+
+    A sensor that drifts does so in every run it records, so a channel counts as drifting
+    where its records drift in at least two runs (or in the one run examined). A slow motion
+    in one run of a channel alone is that run's settling or a chance detection: on rigsim's
+    1 kg head mode (fresh draw; no drift made) one run's frame channel "drifted" by 25 um
+    (p = 3e-4), and the offsets then read from the baseline's residual took the missing
+    mode's mean shift in four other runs (up to 165 um) for sensor offsets. On rigsim's
+    drifting recorders 15-20 of 21 run-channels drift."""
+    runs = {}
+    for rid, c in examined:
+        runs.setdefault(c, set()).add(rid)
+    hits = {}
+    for e in entries:
+        hits.setdefault(e["channel"], set()).add(e["run"])
+    drifting = {c for c, rs in hits.items() if len(rs) >= min(2, len(runs.get(c, rs)))}
+    return ([e for e in entries if e["channel"] in drifting],
+            [e for e in entries if e["channel"] not in drifting])
+
+
 def merge_entries(artefacts, found):
     """The artefact list with the residual's offsets and drift of a later round added: a
     run-channel seen again has its entry's offset, slope and size summed, not repeated."""

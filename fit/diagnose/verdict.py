@@ -278,7 +278,7 @@ def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
                 part_from_outcome(Part(_effects.by_name(cands, n), ()), o)
                 for n in best_pair["members"]
             ]
-            prev = o
+            prev, parts = _converged(o, parts, effects, ctx, cands, before, noise_rss, log)
             continue
         if best is None:
             break
@@ -287,8 +287,44 @@ def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
         parts = [part_from_outcome(p, o) for p in parts]
         parts.append(part_from_outcome(Part(_effects.by_name(cands, best["effect"]), ()), o))
         effects.append(_effect_doc(best, o, step, al))
-        prev = o
+        prev, parts = _converged(o, parts, effects, ctx, cands, before, noise_rss, log)
     return steps, pair_steps, effects, prev
+
+
+def _converged(o, parts, effects, ctx, cands, before, noise_rss, log):
+    """The model chosen at a step, its refit continued once where the iteration cap
+    (`refit_iterations`) stopped it: a later step's refit starts where this one stopped and
+    runs as many iterations again, so an unfinished fit would credit the next effect with
+    what mere convergence gives (on rigsim's 1500 N s/m impact damping, stopped at the cap,
+    four of the five second candidates then lowered the held-out gap, 0.0527 -> 0.044-0.050).
+    The continued fit is the least-squares estimate and is kept if it stays valid, whichever
+    way the held-out gap moves; the change goes to the step's effects (`effects` entries of
+    the last step, in proportion to their shares). Returns (outcome, parts)."""
+    opts = ctx["opts"]
+    if o.iterations < opts.refit_iterations:
+        return o, parts
+    name = " + ".join(p.cand.name for p in parts)
+    log(f"  {name}: stopped at {o.iterations} iterations; continued ...")
+    base_vals = {k: o.params[k] for k in ctx["spec"].parameters}
+    c = refit_all([(name, parts, base_vals)], ctx, log).get(name)
+    if c is None or _invalid(cands, c, ctx["W_test"], ctx["freqs"]):
+        return o, parts
+    e_before = max(before.rss - noise_rss, 0.0)
+    gain = ((max(o.rss - noise_rss, 0.0) - max(c.rss - noise_rss, 0.0)) / e_before
+            if e_before > 0 else 0.0)
+    mine = [e for e in effects if e["step"] == effects[-1]["step"]]
+    weights = [max(e["share_of_excess"], 0.0) for e in mine]
+    total = sum(weights) or float(len(mine))
+    added = 0.0
+    for e, w in zip(mine, weights):
+        share = gain * (w if sum(weights) else 1.0) / total
+        added += share
+        e["share_of_excess"] += share
+        e["explained_fraction"] += added
+        e["fitted"] = {n: dict(_entry_fitted(lv, c)) for n, lv in c.keymap.items()}
+    mine[-1]["heldout_gap_after"] = c.gap
+    mine[-1]["continued_iterations"] = c.iterations
+    return c, [part_from_outcome(p, c) for p in parts]
 
 
 def _effect_doc(e, o, step, aliases, joint_with=None):
