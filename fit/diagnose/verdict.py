@@ -295,8 +295,7 @@ def _converged(o, parts, effects, ctx, cands, before, noise_rss, log):
     """The model chosen at a step, its refit continued once where the iteration cap
     (`refit_iterations`) stopped it: a later step's refit starts where this one stopped and
     runs as many iterations again, so an unfinished fit would credit the next effect with
-    what mere convergence gives (on rigsim's 1500 N s/m impact damping, stopped at the cap,
-    four of the five second candidates then lowered the held-out gap, 0.0527 -> 0.044-0.050).
+    what mere convergence gives.
     The continued fit is the least-squares estimate and is kept if it stays valid, whichever
     way the held-out gap moves; the change goes to the step's effects (`effects` entries of
     the last step, in proportion to their shares). Returns (outcome, parts)."""
