@@ -121,7 +121,7 @@ def test_selection_stops_when_no_further_effect_can_be_confirmed(monkeypatch):
     key = "effects[0].x"
 
     def fake_refit(parts, *a, **k):
-        return NS(rss=15.0, gap=0.05, n=10_000, params={key: 0.1}, by_band={}, V=None,
+        return NS(rss=15.0, gap=0.05, n=10_000, iterations=3, params={key: 0.1}, by_band={}, V=None,
                   keymap={"ram_delay": (((leaf, key),), None)},
                   model_ch={"frame_m": np.full((2, 5), 0.5)})  # fmt: skip
 
