@@ -145,6 +145,10 @@ def _fitted_baseline(cfg, spec: FitSpec, ds, opts, *, fitted, log) -> _Fitted:
                    recorder, noise, drift0, alone)
 
 
+def _slow_motion(entries) -> list:
+    return [{k: e[k] for k in ("run", "channel", "amplitude_m", "p_value")} for e in entries]
+
+
 def _seen_through(recorder, freqs, opts):
     """W -> W with the model's response channels seen through the recorder's filter (when
     one was detected and `recorder_response` is auto), else W as it is."""
@@ -405,11 +409,9 @@ def diagnose(
             "recorder_filter": b.recorder.summary() if b.recorder is not None else None,
             # drift (or a slow settling) seen in the records: the baseline was then fitted
             # up to the sensors' offsets; what it was is in `where` ("seen_in": "residual")
-            "records_drift": [{k: e[k] for k in ("run", "channel", "amplitude_m", "p_value")}
-                              for e in b.record_drift],
+            "records_drift": _slow_motion(b.record_drift),
             # a slow motion in one run of a sensor alone: taken for settling, not drift
-            "records_settling": [{k: e[k] for k in ("run", "channel", "amplitude_m",
-                                                    "p_value")} for e in b.record_settling],
+            "records_settling": _slow_motion(b.record_settling),
         },
         "scores": {
             "columns": sc.cols,
