@@ -106,6 +106,29 @@ def test_start_variants_replace_the_slots_only():
     assert [list(v) for v in out] == [[1, 2, 3, 4], [1, 2, 30, 40], [1, 2, 0.3, 0.4]]
 
 
+def test_starts_are_tried_at_the_baseline_fit_and_at_the_config():
+    out = S.with_config_baseline([1.0, 2.0, 3.0, 4.0], [5.0, 2.0], (3,), [(40.0,)])
+    assert [list(v) for v in out] == [[1, 2, 3, 4], [1, 2, 3, 40], [5, 2, 3, 4], [5, 2, 3, 40]]
+    # a baseline fit that stayed at the config's values is not tried twice
+    out = S.with_config_baseline([1.0, 2.0, 3.0], [1.0, 2.0], (2,), [(30.0,)])
+    assert [list(v) for v in out] == [[1, 2, 3], [1, 2, 30]]
+
+
+def test_refit_order_takes_a_significant_nonlinear_candidate_beyond_top_k():
+    from fit.diagnose.score import refit_order
+
+    rng = np.random.default_rng(1)
+    Et = rng.normal(size=(3, 40, 5))  # five distinct columns
+    ranked = [_col("a", 0), _col("b", 1), _col("stop", 2), _col("c", 3),
+              _col("weak_stop", 4, significant=False)]  # fmt: skip
+    names = lambda cols: [c["effect"] for c in cols]  # noqa: E731
+    assert names(refit_order(ranked, Et, 2)) == ["a", "b"]
+    nonlinear = {"stop", "weak_stop"}
+    assert names(refit_order(ranked, Et, 2, nonlinear=nonlinear)) == ["a", "b", "stop"]
+    # within top_k it is not taken twice; a candidate that is not significant is not taken
+    assert names(refit_order(ranked, Et, 3, nonlinear=nonlinear)) == ["a", "b", "stop"]
+
+
 def test_selection_stops_when_no_further_effect_can_be_confirmed(monkeypatch):
     """After an effect leaves less of the excess than min_effect_share of the baseline's, no
     further effect can be confirmed: the score test is not re-run (a saving, not a change)."""

@@ -255,12 +255,18 @@ def rank_families(cols, cands):
     return ranked
 
 
-def refit_order(ranked, Et, top_k, cos_max=0.99):
+def refit_order(ranked, Et, top_k, cos_max=0.99, nonlinear=()):
     """The significant candidates to refit, best score first, at most `top_k`, skipping one
     whose projected column is within `cos_max` (|cosine|) of a candidate already taken: the
     score test cannot tell them apart, the held-out runs would judge the same direction twice
     (a ram delay and a time-base error over windows that start at the same time) and leave
-    no room for a distinct candidate."""
+    no room for a distinct candidate.
+
+    A significant candidate named in `nonlinear` is refitted beyond `top_k` too: its effect
+    is far from linear in its parameters (a true stop), so its score, a first-order test at
+    the configured law, understates it (a stop 30 x stiffer than the config's ranked sixth
+    at the first step; refitted beside impact damping at the second, it removed 0.97 of the
+    excess; docs/diagnose.md)."""
     X = Et.reshape(-1, Et.shape[-1])
     norm = np.sqrt(np.einsum("ij,ij->j", X, X)) + 1e-300
     picked = []
@@ -274,4 +280,7 @@ def refit_order(ranked, Et, top_k, cos_max=0.99):
         picked.append(col)
         if len(picked) == top_k:
             break
+    taken = {p["effect"] for p in picked}
+    picked += [c for c in ranked
+               if c["significant"] and c["effect"] in nonlinear and c["effect"] not in taken]
     return picked

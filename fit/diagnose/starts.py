@@ -6,7 +6,11 @@ Levenberg-Marquardt started from the one-step estimate at the configured stiffne
 first-order column sees only the width, and the stiffness's effect only shows once the
 width is small. Such a candidate lists alternative starts (`Candidate.starts`); each is
 simulated once on the training windows (a forward pass, no Jacobian) and the refit starts
-from the one with the lowest residual power.
+from the one with the lowest residual power. Each start is tried twice: with the baseline
+parameters at the baseline fit's values, and at the config's. A baseline that cannot
+represent the effect absorbs it (with a stop ten times stiffer than its own, the
+benchmark's baseline ran K_h to its bound), and the effect's refit is then best started
+from the config.
 """
 
 from __future__ import annotations
@@ -50,4 +54,15 @@ def variants(start, slots, alternatives) -> list:
         s = np.array(start, dtype=float)
         s[list(slots)] = alt
         out.append(s)
+    return out
+
+
+def with_config_baseline(start, config, slots, alternatives) -> list:
+    """`variants` of `start` (its first len(config) entries the baseline fit's values), then,
+    where the config's values `config` differ from those, the same with them instead."""
+    out = variants(start, slots, alternatives)
+    prior = np.array(start, dtype=float)
+    prior[: len(config)] = config
+    if not np.allclose(prior, out[0], rtol=1e-9, atol=0.0):
+        out += variants(prior, slots, alternatives)
     return out

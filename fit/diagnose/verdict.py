@@ -252,7 +252,8 @@ def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
             log(f"step {step + 1}: score test at the model with {names} ...")
             ranked, Et = rescore(prev, left, ctx["W_all"], ctx["noise"], ctx["freqs"], opts, log)
         base_vals = {k: prev.params[k] for k in spec.parameters} if step else ctx["base_values"]
-        picked = refit_order(ranked, Et, opts.top_k)
+        picked = refit_order(ranked, Et, opts.top_k,
+                             nonlinear={c.name for c in cands if c.starts})
         todo = [(_effects.by_name(cands, col["effect"]), col)
                 for col in picked + _alias.twins(ranked, Et, picked)]
         jobs = [(c.name, [*parts, part_from_column(c, col)], base_vals) for c, col in todo]
