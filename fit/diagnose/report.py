@@ -196,7 +196,8 @@ def _which_md(doc) -> list[str]:
         f"Score test at the fitted baseline, {doc['scores']['n_columns']} columns (mode grid"
         f" {', '.join(f'{g:g}' for g in doc['scores']['mode_grid_hz'])} Hz); significant ="
         f" p below {th['alpha']} / {doc['scores']['n_columns']} (one-sided for masses, dampers"
-        f" and lags). Up to {th['top_k']} significant candidates are refitted with the baseline"
+        f" and lags). Up to {th['top_k']} significant candidates (and the true stop where it is"
+        f" significant: its first-order score understates it) are refitted with the baseline"
         f" parameters on runs {', '.join(doc['heldout']['training_runs'])} and judged on"
         f" {', '.join(doc['heldout']['runs'])}.",
         "",
