@@ -2,6 +2,7 @@
 found, spurious, a false alarm, and the baseline bias."""
 
 import numpy as np
+import pytest
 
 from benchmarks import diagnose as B
 from benchmarks.rigsim import cases, expected
@@ -103,3 +104,19 @@ def test_cluster_without_dask_is_one_error_line(capsys, monkeypatch):
     err = capsys.readouterr().err
     assert rc == 2 and "Traceback" not in err
     assert err.startswith("error: --cluster: ") and "pantojax[cluster]" in err
+
+
+@pytest.mark.slow
+def test_a_true_stop_thirty_times_stiffer_is_named_alone(tmp_path):
+    """rigsim's true stop (a penalty contact of 6e6 N/m, 30 x the config's K_hstf, onset over
+    0.1 mm, with Hunt-Crossley contact damping): the baseline cannot represent it and runs
+    K_h to its bound; the stop, refitted from the config's baseline values, is named alone
+    and removes nearly all of the excess held-out power."""
+    from benchmarks.rigsim import write_cases
+
+    case = next(c for c in cases() if c["name"] == "stop_stiff-6e+06-0.0001")
+    made = write_cases([case], tmp_path)[0]
+    r = B.run_case(case, made["folder"])
+    assert r["status"] == "ok", r.get("error")
+    assert r["verdict"] == "explained" and r["named"] == ["stop_element"], r
+    assert r["effects_list"][0]["share_of_excess"] >= 0.95, r
