@@ -218,8 +218,8 @@ def refit_joint(parts, *, base_model, base_keys, base_vals, spec, prep_like, W_t
         V0 = _nuisance0(W_train, n_state)
         V1 = np.array(V0)
         V1[:, :2] = harmonic_rates(W_train, freqs) if freqs is not None else V0[:, :2]
-        tries = _starts.with_config_baseline(start, [spec.start.get(k, start[i]) for i, k in
-                                                     enumerate(base_keys)], slots, alts)
+        tries = _starts.with_config_baseline(start, [spec.start[k] for k in base_keys], slots,
+                                             alts)
         start = _starts.pick_start(prob, tries, W_train, [V0, V1], log)
     o = _fit_and_judge(
         " + ".join(p.cand.name for p in parts),
