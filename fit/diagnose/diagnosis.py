@@ -52,7 +52,7 @@ from .noise_model import (
 from .options import DEFAULTS, DiagnoseOptions
 from .refit import _evaluate, _fit_and_judge, _nuisance0, split_test
 from .score import column_stats, project, rank_families, score_candidates
-from .stats import estimate_frequency
+from .stats import estimate_frequency, pooled_gap, signal_power
 from .verdict import _entry, decide, sequential
 from .where import where_analysis
 from .windows import _cut, _skip_start, concat_windows
@@ -308,7 +308,7 @@ def _heldout_doc(rf: _Refits, after, excess_before, scale) -> dict:
         "runs": list(rf.test_ids),
         "training_runs": list(rf.train_ids),
         "noise_floor_gap": (
-            math.sqrt(noise_rss_test / max(_signal_power(rf.W_test, scale), 1e-300))
+            math.sqrt(noise_rss_test / max(signal_power(rf.W_test, scale), 1e-300))
             if noise_rss_test is not None
             else None
         ),
@@ -332,7 +332,7 @@ def _baseline_doc(b: _Fitted, spec: FitSpec) -> dict:
         "fit_runs": list(b.prep.fit_ids),
         "heldout_runs": list(b.prep.heldout_ids),
         "gap_all_runs": total_gap(b.ev_all),
-        "gap_fit_runs": _pooled_gap(b.ev_all, b.prep.fit_ids),
+        "gap_fit_runs": pooled_gap(b.ev_all, b.prep.fit_ids),
         "at_bounds": list(base.at_bounds),
         "ill_conditioned": base.ill_conditioned,
         "note": base.note,
@@ -441,21 +441,3 @@ def _missed(b: _Fitted) -> dict:
     """Channel -> gap on the fit runs, for the channels the baseline misses by more than
     their own signal."""
     return {c: g for c, g in channel_gaps_of(b.ev_all, b.prep.fit_ids).items() if g > 1.0}
-
-
-def _pooled_gap(ev, ids):
-    """Relative gap pooled over the runs `ids` (all channels)."""
-    rows = [s for rid in ids for s in ev.per_run.get(rid, {}).values()]
-    tr = sum(s["rms_residual_m"] ** 2 for s in rows)
-    ts = sum(s["rms_signal_m"] ** 2 for s in rows)
-    return math.sqrt(tr / max(ts, 1e-30))
-
-
-def _signal_power(W, scale):
-    tot = 0.0
-    for ci in range(len(W.channels)):
-        m = W.mask[:, ci] > 0
-        for k in range(W.t.shape[0]):
-            x = W.target[k, ci][m[k]] * scale[ci]
-            tot += float(np.sum((x - x.mean()) ** 2))
-    return tot

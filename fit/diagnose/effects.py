@@ -58,6 +58,7 @@ from .effect_models import LinkMode as LinkMode
 from .effect_models import RamDelay as RamDelay
 from .effect_models import SensorLag as SensorLag
 from .effect_models import TimeBase as TimeBase
+from .starts import stop_starts
 
 NAMES = (
     "link_mode",
@@ -423,27 +424,6 @@ def _timing_and_sensors() -> list[Candidate]:
             make=lambda x, _=None: SensorLag(x, ("frame_m", "head_rel_m")),
         ),
     ]
-
-
-# a true stop: 1-30 x stiffer than the stiffening spring, its transition 1-30 x narrower
-STOP_WIDTH_FACTORS = (1.0, 0.1, 0.03)
-STOP_STIFFNESS_FACTORS = (1.0, 10.0, 30.0)
-
-
-def stop_starts(w: Leaf, extra: tuple) -> tuple:
-    """Starting (w, K_hstf) pairs for the stop's refit: a real stop is an order of magnitude
-    stiffer and narrower than the configured law, where the one-step estimate of w at the
-    configured stiffness does not lead (the stiffness only shows once w is small)."""
-    if not extra or w.off <= 0:
-        return ()
-    k = extra[0]
-    out = []
-    for fw in STOP_WIDTH_FACTORS:
-        for fk in STOP_STIFFNESS_FACTORS:
-            if fw == 1.0 and fk == 1.0:
-                continue
-            out.append((min(max(w.off * fw, w.lo), w.hi), min(max(k.off * fk, k.lo), k.hi)))
-    return tuple(out)
 
 
 def by_name(cands, name: str) -> Candidate:

@@ -15,10 +15,15 @@ from the config.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax.numpy as jnp
 import numpy as np
 
 from .._loss import residuals, window_arrays
+
+if TYPE_CHECKING:
+    from .effects import Leaf
 
 
 def start_cost(prob, start, W, nuisance) -> float:
@@ -66,3 +71,24 @@ def with_config_baseline(start, config, slots, alternatives) -> list:
     if not np.allclose(prior, out[0], rtol=1e-9, atol=0.0):
         out += variants(prior, slots, alternatives)
     return out
+
+
+# a true stop: 1-30 x stiffer than the stiffening spring, its transition 1-30 x narrower
+STOP_WIDTH_FACTORS = (1.0, 0.1, 0.03)
+STOP_STIFFNESS_FACTORS = (1.0, 10.0, 30.0)
+
+
+def stop_starts(w: Leaf, extra: tuple) -> tuple:
+    """Starting (w, K_hstf) pairs for the stop's refit: a real stop is an order of magnitude
+    stiffer and narrower than the configured law, where the one-step estimate of w at the
+    configured stiffness does not lead (the stiffness only shows once w is small)."""
+    if not extra or w.off <= 0:
+        return ()
+    k = extra[0]
+    out = []
+    for fw in STOP_WIDTH_FACTORS:
+        for fk in STOP_STIFFNESS_FACTORS:
+            if fw == 1.0 and fk == 1.0:
+                continue
+            out.append((min(max(w.off * fw, w.lo), w.hi), min(max(k.off * fk, k.lo), k.hi)))
+    return tuple(out)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import statistics
 
 import numpy as np
@@ -40,3 +41,22 @@ def estimate_frequency(run) -> float:
     rate = run.sample_rate_hz
     grid = t[0] + np.arange(int((t[-1] - t[0]) * rate)) / rate
     return peak_frequency(grid, np.interp(grid, t[ok], r[ok]), run.frequency_hz)
+
+
+def pooled_gap(ev, ids):
+    """Relative gap pooled over the runs `ids` (all channels)."""
+    rows = [s for rid in ids for s in ev.per_run.get(rid, {}).values()]
+    tr = sum(s["rms_residual_m"] ** 2 for s in rows)
+    ts = sum(s["rms_signal_m"] ** 2 for s in rows)
+    return math.sqrt(tr / max(ts, 1e-30))
+
+
+def signal_power(W, scale):
+    """Power of the windows' targets about each window's mean, in scaled units."""
+    tot = 0.0
+    for ci in range(len(W.channels)):
+        m = W.mask[:, ci] > 0
+        for k in range(W.t.shape[0]):
+            x = W.target[k, ci][m[k]] * scale[ci]
+            tot += float(np.sum((x - x.mean()) ** 2))
+    return tot
