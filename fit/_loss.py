@@ -171,9 +171,7 @@ def simulate_window(prob: Problem, u, v, win, options=None):
     return ch, ok
 
 
-def window_residual(prob: Problem, u, v, win, options=None):
-    """Weighted residual (C * n,) of one window; zeros where data are missing."""
-    ch, ok = simulate_window(prob, u, v, win, options)
+def _weigh(prob: Problem, ch, ok, win):
     sim = jnp.stack([ch[c] for c in prob.channels])
     r = (sim - win["target"]) * win["mask"] * prob.scale[:, None]
     if prob.free_offsets:
@@ -181,7 +179,13 @@ def window_residual(prob: Problem, u, v, win, options=None):
         n = jnp.maximum(jnp.sum(seen, axis=1, keepdims=True), 1.0)
         r = (r - jnp.sum(r, axis=1, keepdims=True) / n) * seen
     r = jnp.where(ok, r, 0.0)
-    return r.reshape(-1), ok
+    return r.reshape(-1)
+
+
+def window_residual(prob: Problem, u, v, win, options=None):
+    """Weighted residual (C * n,) of one window; zeros where data are missing."""
+    ch, ok = simulate_window(prob, u, v, win, options)
+    return _weigh(prob, ch, ok, win), ok
 
 
 CHUNK = 16  # windows per compiled call: one compilation serves every window set
@@ -196,14 +200,50 @@ def _map(f, *xs):
     return jax.lax.map(lambda a: f(*a), xs)
 
 
-def _residual_one(vw, pu):
-    return window_residual(pu[0], pu[1], vw[0], vw[1])
+def _forward(prob: Problem) -> SolverOptions:
+    """The solver settings of the batched window programs: forward-mode adjoint. These
+    programs are evaluated or forward-differentiated, never reverse-differentiated, and a
+    plain while loop is cheaper to trace, lower and run than a checkpointed one."""
+    return dataclasses.replace(prob.options, adjoint="forward")
+
+
+def weighed_jacfwd(f, argnums):
+    """`jax.jacfwd(f, argnums, has_aux=True)` for `f` returning (r, aux), also returning r:
+    the residual and its Jacobian from one trace and one solve (the primal of the
+    forward-mode pass), where `r, aux = f(...)` beside `jacfwd` traces and runs the solve
+    twice. That primal is not bit for bit the plain solve's (see `_linearize_one`)."""
+
+    def g(*args):
+        r, aux = f(*args)
+        return r, (r, aux)
+
+    jac = jax.jacfwd(g, argnums=argnums, has_aux=True)
+
+    def both(*args):
+        J, (r, aux) = jac(*args)
+        return r, J, aux
+
+    return both
+
+
+def _simulate_one(vw, pu):
+    """One window's weighted residual, ok flag and model channels: a single program behind
+    both `residuals` and `window_channels`, so each problem traces one primal solve."""
+    prob, u = pu
+    v, w = vw
+    ch, ok = simulate_window(prob, u, v, w, _forward(prob))
+    return _weigh(prob, ch, ok, w), ok, ch
 
 
 def _linearize_one(vw, pu):
+    """The residual by the plain solve (the very program `residuals` runs, so the fit's costs
+    compare like with like), its Jacobians by forward mode. The forward-mode pass's own
+    primal takes its steps in another program and differs from the plain solve by up to the
+    solver's tolerance (4e-6 of the residual in a window with impacts), enough to stall the
+    fit's last steps (`weighed_jacfwd` serves where that does not matter)."""
     prob, u = pu
     v, w = vw
-    fwd = dataclasses.replace(prob.options, adjoint="forward")
+    fwd = _forward(prob)
 
     def f(uu, vv):
         return window_residual(prob, uu, vv, w, fwd)[0]
@@ -213,13 +253,9 @@ def _linearize_one(vw, pu):
     return r, A, B, ok
 
 
-def _channels_one(vw, pu):
-    return simulate_window(pu[0], pu[1], vw[0], vw[1])
-
-
 @eqx.filter_jit
-def _residuals(prob: Problem, u, V, W):
-    return _map(lambda v, w: _residual_one((v, w), (prob, u)), V, W)
+def _simulate(prob: Problem, u, V, W):
+    return _map(lambda v, w: _simulate_one((v, w), (prob, u)), V, W)
 
 
 @eqx.filter_jit
@@ -227,24 +263,19 @@ def _linearize(prob: Problem, u, V, W):
     return _map(lambda v, w: _linearize_one((v, w), (prob, u)), V, W)
 
 
-@eqx.filter_jit
-def _window_channels(prob: Problem, u, V, W):
-    return _map(lambda v, w: _channels_one((v, w), (prob, u)), V, W)
-
-
 # The per-window function behind each chunked call, for spreading a chunk over the host's
 # CPU devices (pantojax._parallel); a function without one here runs on one device.
-_PER_WINDOW = {_residuals: _residual_one, _linearize: _linearize_one}
-_PER_WINDOW[_window_channels] = _channels_one
+_PER_WINDOW = {_simulate: _simulate_one, _linearize: _linearize_one}
 
 
-def _chunked(fn, prob, u, V, W):
+def _chunked(fn, prob, u, V, W, *, one=None, shared=None):
     """Apply a vmapped window function in fixed-size chunks (the last one padded by
     repeating its final window), so any number of windows reuses one compilation and memory
     stays bounded. Under the sequential map with several host devices, a chunk holds CHUNK
     windows per device and is spread over them (the same per-device shape, one compilation)."""
-    one = _PER_WINDOW.get(fn)
-    spread = one is not None and _MAP == "map" and can_spread(prob, u, V, W)
+    one = one or _PER_WINDOW.get(fn)
+    shared = (prob, jnp.asarray(u)) if shared is None else shared
+    spread = one is not None and _MAP == "map" and can_spread(shared, V, W)
     size = CHUNK * (len(cpu_devices()) if spread else 1)
     K = V.shape[0]
     outs = []
@@ -254,7 +285,7 @@ def _chunked(fn, prob, u, V, W):
         Vc = jnp.asarray(V)[idx]
         Wc = jax.tree_util.tree_map(lambda x: x[idx], W)
         if spread:
-            out = map_spread(one, (Vc, Wc), (prob, jnp.asarray(u)))
+            out = map_spread(one, (Vc, Wc), shared)
         else:
             out = fn(prob, jnp.asarray(u), Vc, Wc)
         outs.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[: j - i], out))
@@ -263,7 +294,8 @@ def _chunked(fn, prob, u, V, W):
 
 def residuals(prob: Problem, u, V, W):
     """All windows: r (K, C*n), ok (K,) as numpy arrays."""
-    return _chunked(_residuals, prob, u, V, W)
+    r, ok, _ = _chunked(_simulate, prob, u, V, W)
+    return r, ok
 
 
 def linearize(prob: Problem, u, V, W):
@@ -274,4 +306,5 @@ def linearize(prob: Problem, u, V, W):
 
 def window_channels(prob: Problem, u, V, W):
     """Model channels for every window: dict name -> (K, n), ok (K,)."""
-    return _chunked(_window_channels, prob, u, V, W)
+    _, ok, ch = _chunked(_simulate, prob, u, V, W)
+    return ch, ok

@@ -296,8 +296,14 @@ def _covariance(blocks, sigma2, K, finite):
     return sigma2 * S0inv, S0inv @ meat @ S0inv, Covariance(True, condition, bad, reason)
 
 
+NUISANCE_RTOL = 1e-9  # fit_nuisance stops once an iteration lowers the cost less than this
+
+
 def fit_nuisance(prob, u, V, W, *, iterations: int = 8) -> np.ndarray:
-    """Refine only the per-window initial rates with the globals fixed (held-out windows)."""
+    """Refine only the per-window initial rates with the globals fixed (held-out windows):
+    at most `iterations` damped Gauss-Newton steps per window, ending early once no window
+    improves or the summed cost falls by less than NUISANCE_RTOL of itself (what is left is
+    rounding: on the diagnosis's refits, 5-10 further iterations moved it by 1e-11)."""
     u = jnp.asarray(u)
     V = np.asarray(V, dtype=float)
     lam = 1e-3
@@ -316,8 +322,9 @@ def fit_nuisance(prob, u, V, W, *, iterations: int = 8) -> np.ndarray:
         cn = 0.5 * np.sum(rn * rn, axis=1)
         better = okn & (cn < cost_k)
         V = np.where(better[:, None], Vn, V)
+        before = float(np.sum(cost_k))
         cost_k = np.where(better, cn, cost_k)
-        if not better.any():
+        if not better.any() or before - float(np.sum(cost_k)) <= NUISANCE_RTOL * before:
             break
         r, A, B, ok = (np.asarray(x) for x in linearize(prob, u, jnp.asarray(V), W))
     return V

@@ -259,3 +259,45 @@ def test_run_figures_of_a_frame_only_fit_raise_no_warning(tmp_path):
         warnings.simplefilter("error")
         files = _run_figures(tmp_path, ds, wset, evn, {"r1": "fit"})
     assert files == ["runs/r1.png"] and (tmp_path / "runs" / "r1.png").is_file()
+
+
+def test_window_programs_agree_on_the_residual_and_the_jacobian(selfmade):
+    import jax
+
+    from fit import _loss
+    from fit._run import start_nuisance
+
+    cfg = pj.load_config(str(selfmade["config"]))
+    spec = parse_fit_spec(cfg)
+    prep = prepare(spec, pj.load_dataset(spec.dataset))
+    prob, start = build_problem(cfg, prep)
+    u = np.asarray(prob.from_params(jnp.asarray(start))) * 1.05
+    V = start_nuisance(prep.W_fit, spec.start_offsets)
+    W = _loss.window_arrays(prep.W_fit)
+    r, A, B, ok = _loss.linearize(prob, u, V, W)
+    r0, ok0 = _loss.residuals(prob, u, V, W)
+    ch, ok1 = _loss.window_channels(prob, u, V, W)
+    assert ok.all() and ok0.all() and ok1.all()
+    # the fit's costs compare like with like: linearize's residual is the plain solve's
+    np.testing.assert_array_equal(r, r0)
+    # residuals and channels are one program: the channels are what the residual compares
+    k, c = 1, prob.channels[0]
+    n = W["t"].shape[1]
+    want = (ch[c][k] - W["target"][k, 0]) * W["mask"][k, 0] * float(prob.scale[0])
+    np.testing.assert_allclose(r0[k, :n], want, rtol=1e-12, atol=1e-15)
+    # the Jacobian is jax.jacfwd's of the same residual, and the one-pass form
+    # (weighed_jacfwd, the score test's) gives it with its primal within solver tolerance
+    fwd = dataclasses.replace(prob.options, adjoint="forward")
+    w = jax.tree_util.tree_map(lambda x: x[k], W)
+
+    def f(uu, vv):
+        return _loss.window_residual(prob, uu, vv, w, fwd)
+
+    uj, vj = jnp.asarray(u), jnp.asarray(V[k])
+    Aw, Bw = jax.jacfwd(lambda uu, vv: f(uu, vv)[0], argnums=(0, 1))(uj, vj)
+    np.testing.assert_allclose(A[k], Aw, rtol=0, atol=1e-6 * np.abs(A[k]).max())
+    np.testing.assert_allclose(B[k], Bw, rtol=0, atol=1e-6 * np.abs(B[k]).max())
+    r1, (A1, B1), ok2 = _loss.weighed_jacfwd(f, (0, 1))(uj, vj)
+    assert bool(ok2)
+    np.testing.assert_allclose(r1, r0[k], rtol=0, atol=1e-5 * np.abs(r0[k]).max())
+    np.testing.assert_allclose(A1, Aw, rtol=0, atol=1e-6 * np.abs(Aw).max())

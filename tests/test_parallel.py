@@ -111,3 +111,26 @@ def test_bad_device_count_is_one_error_line():
     assert p.stderr.strip().splitlines() == [
         "error: PANTOJAX_CPU_DEVICES: must be a whole number >= 1, got 'lots'"
     ]
+
+
+@several
+def test_spread_score_pass_equals_one_device_bit_for_bit(tiny):
+    from fit import _loss
+    from fit._run import build_problem, prepare, start_nuisance
+    from fit._spec import parse_fit_spec
+    from fit.diagnose import score
+
+    cfg = pj.load_config(str(tiny["config"]))
+    spec = parse_fit_spec(cfg)
+    prep = prepare(spec, pj.load_dataset(spec.dataset))
+    prob, start = build_problem(cfg, prep)
+    u = np.asarray(prob.from_params(jnp.asarray(start)))
+    V = start_nuisance(prep.W_fit, spec.start_offsets)
+    setters = [("head.B_hc", (), 10.0), ("head.w", (), 0.001)]
+    spread = score.score_jacobians(prob, u, V, prep.W_fit, setters)
+    theta, offs = jnp.zeros(2), (jnp.asarray(10.0), jnp.asarray(0.001))
+    one = score._score_lin(prob, jnp.asarray(u), theta, (("head.B_hc", ()), ("head.w", ())),
+                           offs, jnp.asarray(V), _loss.window_arrays(prep.W_fit))
+    for a, b in zip(spread, one):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert np.abs(np.asarray(spread[3])).max() > 0  # the candidate columns are not empty

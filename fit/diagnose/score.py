@@ -9,7 +9,6 @@ import math
 import time
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -19,6 +18,7 @@ from .._loss import (
     _chunked,
     _map,
     _resolve,
+    weighed_jacfwd,
     window_arrays,
     window_residual,
 )
@@ -29,31 +29,36 @@ from .baseline import fixed_model
 from .stats import chi2_1_isf
 
 
-def _set_leaves(base, setters, theta):
+def _set_leaves(base, setters, offs, theta):
     i = 0
-    for key, shape, off in setters:
+    for j, (key, shape) in enumerate(setters):
         n = int(np.prod(shape)) if shape else 1
-        val = jnp.asarray(off) + jnp.reshape(theta[i : i + n], shape)
+        val = offs[j] + jnp.reshape(theta[i : i + n], shape)
         base = eqx.tree_at(_resolve(key), base, val)
         i += n
     return base
 
 
-@eqx.filter_jit
-def _score_lin(prob, u, theta, setters, V, W):
+def _score_one(vw, pu):
+    """One window's residual and its Jacobians w.r.t. the globals, the nuisance and the
+    candidate columns (`pu`: problem, u, theta, static setters, their off values). The off
+    values are an argument, not constants: one program per structure whatever the fitted
+    values are, and the persistent cache's key does not move with them."""
+    prob, u, theta, setters, offs = pu
+    v, w = vw
     fwd = dataclasses.replace(prob.options, adjoint="forward")
 
-    def one(v, w):
-        def f(uu, vv, th):
-            p2 = eqx.tree_at(lambda p: p.base, prob, _set_leaves(prob.base, setters, th))
-            return window_residual(p2, uu, vv, w, fwd)[0]
+    def f(uu, vv, th):
+        p2 = eqx.tree_at(lambda p: p.base, prob, _set_leaves(prob.base, setters, offs, th))
+        return window_residual(p2, uu, vv, w, fwd)
 
-        p2 = eqx.tree_at(lambda p: p.base, prob, _set_leaves(prob.base, setters, theta))
-        r, ok = window_residual(p2, u, v, w, fwd)
-        A, B, E = jax.jacfwd(f, argnums=(0, 1, 2))(u, v, theta)
-        return r, A, B, E, ok
+    r, (A, B, E), ok = weighed_jacfwd(f, (0, 1, 2))(u, v, theta)
+    return r, A, B, E, ok
 
-    return _map(one, V, W)
+
+@eqx.filter_jit
+def _score_lin(prob, u, theta, setters, offs, V, W):
+    return _map(lambda v, w: _score_one((v, w), (prob, u, theta, setters, offs)), V, W)
 
 
 def score_jacobians(prob, u, V, W: WindowSet, setters):
@@ -61,12 +66,15 @@ def score_jacobians(prob, u, V, W: WindowSet, setters):
     E = dr/dtheta (K, m, J: every candidate column at its off value), ok (K,)."""
     n_theta = sum(int(np.prod(s)) if s else 1 for _, s, _ in setters)
     theta = jnp.zeros((n_theta,))
-    setters = tuple((k, tuple(s), float(o)) for k, s, o in setters)
+    offs = tuple(jnp.asarray(float(o)) for _, _, o in setters)
+    setters = tuple((k, tuple(s)) for k, s, _ in setters)
 
     def fn(p, uu, Vc, Wc):
-        return _score_lin(p, uu, theta, setters, Vc, Wc)
+        return _score_lin(p, uu, theta, setters, offs, Vc, Wc)
 
-    return _chunked(fn, prob, u, V, window_arrays(W))
+    # spread over the host's devices like the fit's own window programs
+    return _chunked(fn, prob, u, V, window_arrays(W), one=_score_one,
+                    shared=(prob, jnp.asarray(u), theta, setters, offs))
 
 
 def _orth(X, tol=1e-10):
