@@ -58,9 +58,8 @@ def test_spread_sweep_equals_one_device_bit_for_bit():
     assert list(spread.ok()) == [True] * 3
 
 
-@several
-def test_spread_fit_windows_equal_one_device_bit_for_bit(tiny):
-    from fit import _loss
+def _tiny_problem(tiny):
+    """The tiny fit's problem, its start (u) and its fitted windows' starting nuisance."""
     from fit._run import build_problem, prepare, start_nuisance
     from fit._spec import parse_fit_spec
 
@@ -68,9 +67,17 @@ def test_spread_fit_windows_equal_one_device_bit_for_bit(tiny):
     spec = parse_fit_spec(cfg)
     prep = prepare(spec, pj.load_dataset(spec.dataset))
     prob, start = build_problem(cfg, prep)
-    u = np.asarray(prob.from_params(jnp.asarray(start))) + 0.05
-    V = start_nuisance(prep.W_fit, spec.start_offsets)
-    W = _loss.window_arrays(prep.W_fit)
+    u = np.asarray(prob.from_params(jnp.asarray(start)))
+    return prob, u, start_nuisance(prep.W_fit, spec.start_offsets), prep.W_fit
+
+
+@several
+def test_spread_fit_windows_equal_one_device_bit_for_bit(tiny):
+    from fit import _loss
+
+    prob, u, V, Wset = _tiny_problem(tiny)
+    u = u + 0.05
+    W = _loss.window_arrays(Wset)
     spread = _loss.linearize(prob, u, V, W)  # chunks spread over the devices
     one = _loss._linearize(prob, jnp.asarray(u), jnp.asarray(V), W)
     for a, b in zip(spread, one):
@@ -116,21 +123,14 @@ def test_bad_device_count_is_one_error_line():
 @several
 def test_spread_score_pass_equals_one_device_bit_for_bit(tiny):
     from fit import _loss
-    from fit._run import build_problem, prepare, start_nuisance
-    from fit._spec import parse_fit_spec
     from fit.diagnose import score
 
-    cfg = pj.load_config(str(tiny["config"]))
-    spec = parse_fit_spec(cfg)
-    prep = prepare(spec, pj.load_dataset(spec.dataset))
-    prob, start = build_problem(cfg, prep)
-    u = np.asarray(prob.from_params(jnp.asarray(start)))
-    V = start_nuisance(prep.W_fit, spec.start_offsets)
+    prob, u, V, Wset = _tiny_problem(tiny)
     setters = [("head.B_hc", (), 10.0), ("head.w", (), 0.001)]
-    spread = score.score_jacobians(prob, u, V, prep.W_fit, setters)
+    spread = score.score_jacobians(prob, u, V, Wset, setters)
     theta, offs = jnp.zeros(2), (jnp.asarray(10.0), jnp.asarray(0.001))
     one = score._score_lin(prob, jnp.asarray(u), theta, (("head.B_hc", ()), ("head.w", ())),
-                           offs, jnp.asarray(V), _loss.window_arrays(prep.W_fit))
+                           offs, jnp.asarray(V), _loss.window_arrays(Wset))
     for a, b in zip(spread, one):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert np.abs(np.asarray(spread[3])).max() > 0  # the candidate columns are not empty
