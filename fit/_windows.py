@@ -14,6 +14,7 @@ import numpy as np
 from pantojax import Dataset, InputError
 
 from ._ram import fit_ram, time_gaps
+from ._threads import thread_map
 
 _RAM_CACHE: dict = {}
 
@@ -175,11 +176,12 @@ def cut_windows(
     grid = np.arange(n) / rate_hz
     span = grid[-1]  # the window length snapped to the grid
     out = {k: [] for k in ("t", "ram", "ram_rate", "target", "mask", "pos0", "rate0", "run")}
-    ram_fits = []
+    # the runs' ram fits are independent least-squares problems whose LAPACK calls release
+    # the GIL: a thread per core (the same fits, in any order)
+    ram_fits = thread_map(lambda r: run_ram(r, ram_smoothing), runs)
     for ri, run in enumerate(runs):
         t = run.t_s
-        rf = run_ram(run, ram_smoothing)
-        ram_fits.append(rf)
+        rf = ram_fits[ri]
         # half a sample of slack: timestamp jitter must not push the last window out
         slack = 0.5 / run.sample_rate_hz
         t_end = t[-1] - span

@@ -27,6 +27,7 @@ import numpy as np
 
 from .._ram import band_sigma, lsq
 from .._stats import chi2_sf
+from .._threads import thread_map
 
 MAINS_HZ = (50.0, 60.0)
 LINE_SEARCH_HZ = 0.5  # mains frequency searched within +- this of 50 / 60 Hz
@@ -237,12 +238,13 @@ def find_lines(ds, freqs, *, channels, alpha=0.01):
         (entries, corrections): the lines found (dicts for `where`) and, per (run id,
         channel), the series to subtract from the recorded channel.
     """
-    entries, corr = [], {}
     rate = float(min(r.sample_rate_hz for r in ds.runs))
     lines = line_frequencies(rate)
     n_tests = max(len(channels) * len(lines), 1)
-    for c in channels:
-        data = []
+
+    def channel(c):  # the channels are independent: a thread each (numpy's LAPACK and FFT
+        # calls release the GIL, so they share the cores)
+        data, found, corr = [], [], {}
         for r in ds.runs:
             ok = np.isfinite(r.channel(c)) if c in r.channels else np.zeros(1, bool)
             if ok.sum() >= 64:  # the last: columns and residuals kept across the lines
@@ -250,7 +252,13 @@ def find_lines(ds, freqs, *, channels, alpha=0.01):
         for fl0 in lines:
             e = _one_line(data, freqs, fl0, rate, alpha / n_tests, corr, c)
             if e is not None:
-                entries.append(e)
+                found.append(e)
+        return found, corr
+
+    entries, corr = [], {}
+    for found, cc in thread_map(channel, list(channels)):
+        entries += found
+        corr.update(cc)
     return entries, corr
 
 
