@@ -236,10 +236,10 @@ def _simulate_one(vw, pu):
 
 
 def _linearize_one(vw, pu):
-    """The residual by the plain solve (the very program `residuals` runs, so the fit's costs
-    compare like with like), its Jacobians by forward mode. The forward-mode pass's own
+    """The residual by the plain solve (the solve `residuals` runs, bit for bit, so the fit's
+    costs compare like with like), its Jacobians by forward mode. The forward-mode pass's own
     primal takes its steps in another program and differs from the plain solve by up to the
-    solver's tolerance (4e-6 of the residual in a window with impacts), enough to stall the
+    solver's tolerance (4e-6 of the residual in a window with impacts), enough to change the
     fit's last steps (`weighed_jacfwd` serves where that does not matter)."""
     prob, u = pu
     v, w = vw
@@ -272,7 +272,9 @@ def _chunked(fn, prob, u, V, W, *, one=None, shared=None):
     """Apply a vmapped window function in fixed-size chunks (the last one padded by
     repeating its final window), so any number of windows reuses one compilation and memory
     stays bounded. Under the sequential map with several host devices, a chunk holds CHUNK
-    windows per device and is spread over them (the same per-device shape, one compilation)."""
+    windows per device and is spread over them (the same per-device shape, one compilation).
+    `one(item, shared)` is the per-window function to spread (default: `_PER_WINDOW[fn]`) and
+    `shared` what every window sees (default: the problem and u)."""
     one = one or _PER_WINDOW.get(fn)
     shared = (prob, jnp.asarray(u)) if shared is None else shared
     spread = one is not None and _MAP == "map" and can_spread(shared, V, W)
