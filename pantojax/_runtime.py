@@ -98,10 +98,6 @@ def use_all_cores(jax) -> int | None:
 
 
 ENV_CACHE = "PANTOJAX_COMPILATION_CACHE"
-# Programs that compile faster than this are not written to the cache: the solves are kept,
-# the one-operation programs of eager array code are not (reading one costs what compiling it
-# does).
-MIN_COMPILE_S = 0.1
 
 
 def cache_dir() -> str | None:
@@ -125,10 +121,11 @@ def command_runtime() -> str | None:
       (another dataset, the same programs) skips XLA's compile: the main job 21.0 s with the
       cache filled, 26.8 s with it empty, 28.0 s without (quiet 2-core machine,
       benchmarks/README.md). Left alone where the user set one (`jax_compilation_cache_dir`
-      / `JAX_COMPILATION_CACHE_DIR`); skipped where the folder cannot be made. Programs
-      that compile in `MIN_COMPILE_S` or more are kept (JAX's own threshold, 1 s, left out
-      window solves that compiled in 0.3-1 s on an idle machine); a user's
-      `JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS` is left alone.
+      / `JAX_COMPILATION_CACHE_DIR`); skipped where the folder cannot be made. JAX's own
+      threshold is kept: only programs that took 1 s or more to compile are written. A
+      threshold of 0.1 s was tried: the diagnosis's threads then wrote and read the same
+      small programs' entries at once, and one thread read a half-written entry (JAX
+      writes them in place).
     * Equinox's runtime checks (diffrax's checks of its save times and interval) as NaN
       selects instead of host callbacks, unless `EQX_ON_ERROR` is set: JAX does not cache a
       program that holds a callback. The commands build their save times themselves, and a
@@ -156,8 +153,4 @@ def command_runtime() -> str | None:
         except ImportError:  # pragma: no cover - another equinox layout: keep its default
             pass
     jax.config.update("jax_compilation_cache_dir", d)
-    if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:
-        # JAX keeps only programs that took 1 s to compile; a window solve takes 0.3-2 s, so
-        # whether a run's programs were kept depended on the machine's load
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_S)
     return d

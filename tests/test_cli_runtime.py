@@ -46,7 +46,11 @@ def test_bad_input_keeps_status_2(capsys):
 
 
 def _simulate(tmp_path, cache, name):
-    env = dict(os.environ, PANTOJAX_COMPILATION_CACHE=str(cache))
+    # every program kept, however fast it compiled (JAX keeps only those of 1 s or more, so
+    # on an idle machine this short solve was sometimes not written): what is tested is that
+    # the solve can be cached at all (no host callback in it)
+    env = dict(os.environ, PANTOJAX_COMPILATION_CACHE=str(cache),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     env.pop("EQX_ON_ERROR", None)
     out = tmp_path / f"{name}.csv"
@@ -84,21 +88,3 @@ def test_the_cache_folder_and_turning_it_off(monkeypatch):
     monkeypatch.setenv("XDG_CACHE_HOME", "/var/tmp/c")
     assert _runtime.cache_dir() == os.path.join("/var/tmp/c", "pantojax", "xla")
 
-
-def _cache_threshold(tmp_path, **env) -> float:
-    code = ("import jax; from pantojax import _runtime; _runtime.command_runtime(); "
-            "print(jax.config.jax_persistent_cache_min_compile_time_secs)")
-    base = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
-    base["PANTOJAX_COMPILATION_CACHE"] = str(tmp_path / "xla")
-    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env={**base, **env},
-                       capture_output=True, text=True, timeout=120, check=False)
-    assert p.returncode == 0, p.stderr
-    return float(p.stdout.strip().splitlines()[-1])
-
-
-def test_the_commands_keep_programs_that_compile_in_a_tenth_of_a_second(tmp_path):
-    from pantojax import _runtime
-
-    # JAX's own threshold (1 s) let a window solve that compiled in 0.3-1 s go unkept
-    assert _cache_threshold(tmp_path) == _runtime.MIN_COMPILE_S < 1.0
-    assert _cache_threshold(tmp_path, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="2.5") == 2.5
