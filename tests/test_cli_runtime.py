@@ -87,4 +87,3 @@ def test_the_cache_folder_and_turning_it_off(monkeypatch):
     monkeypatch.delenv(_runtime.ENV_CACHE)
     monkeypatch.setenv("XDG_CACHE_HOME", "/var/tmp/c")
     assert _runtime.cache_dir() == os.path.join("/var/tmp/c", "pantojax", "xla")
-

@@ -16,6 +16,7 @@ from pantojax import model_leaf
 
 from .._loss import (
     _chunked,
+    _forward,
     _map,
     _resolve,
     weighed_jacfwd,
@@ -46,7 +47,7 @@ def _score_one(vw, pu):
     values are, and the persistent cache's key does not move with them."""
     prob, u, theta, setters, offs = pu
     v, w = vw
-    fwd = dataclasses.replace(prob.options, adjoint="forward")
+    fwd = _forward(prob)
 
     def f(uu, vv, th):
         p2 = eqx.tree_at(lambda p: p.base, prob, _set_leaves(prob.base, setters, offs, th))
