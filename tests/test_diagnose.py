@@ -621,3 +621,118 @@ def test_refits_in_threads_are_those_run_one_after_another(planted_case, monkeyp
     assert steps(threaded) == steps(one_by_one)  # bit for bit
     assert threaded["scores"]["columns"] == one_by_one["scores"]["columns"]
     assert threaded["verdict"] == one_by_one["verdict"] == "explained"
+
+
+def test_a_candidate_that_switches_a_chosen_effect_off_is_refitted_in_its_place(monkeypatch):
+    """A step's refit that ends with an effect chosen before at its lower bound (the new
+    candidate does its work, as a ram delay does a sensor lag's) is not credited; the
+    candidate is refitted in that effect's place, judged against the model before it with
+    the parameters it adds less those it removes, and, chosen, takes over the replaced
+    effect's share. A swap that cannot beat the step's best addition is not refitted."""
+    from types import SimpleNamespace as NS
+
+    from fit.diagnose.refit import Part
+
+    V = importlib.import_module("fit.diagnose.verdict")
+
+    def cand(name):
+        return E.Candidate(name, "t", "p", E.Leaf("effects[{i}].x", "d", "s", 0.0, 1e-4, 1.0,
+                                                  True))
+
+    mode, lag, delay = cand("link_mode"), cand("sensor_lag_head"), cand("ram_delay")
+    W = NS(n_windows=2, run_ids=("a",), run=np.zeros(2, int), target=np.ones((2, 2, 5)))
+    leaf = {n: (((c.amplitude, f"effects[{i}].x"),), None)
+            for i, (n, c) in enumerate((("link_mode", mode), ("sensor_lag_head", lag),
+                                        ("ram_delay", delay)))}
+    # the ram delay's refit with the mode and the lag: the lag ends at its lower bound
+    full = NS(rss=101.0, gap=0.1, n=1000, V=None, keymap=leaf,
+              params={"effects[0].x": 0.5, "effects[1].x": 1e-4, "effects[2].x": 0.01})
+    swapped = NS(rss=101.0, gap=0.1, n=1000, V=None,
+                 keymap={k: leaf[k] for k in ("link_mode", "ram_delay")},
+                 params={"effects[0].x": 0.5, "effects[2].x": 0.01})
+    prev = NS(rss=150.0, gap=0.2)
+    before = NS(rss=300.0, gap=0.3)  # noise 100: the baseline's excess is 200
+    jobs_seen = []
+
+    def fake_refit_all(jobs, ctx, log):
+        jobs_seen.extend(jobs)
+        return {j[0]: swapped for j in jobs}
+
+    monkeypatch.setattr(V, "refit_all", fake_refit_all)
+    monkeypatch.setattr(V, "part_from_outcome", lambda p, o: p)
+    ctx = {"opts": DiagnoseOptions(), "spec": NS(parameters=()), "W_test": W,
+           "freqs": {"a": 5.0}}
+    parts = [Part(mode, ()), Part(lag, ())]
+    entry = {"effect": "ram_delay", "title": "t", "score": 9.0, "refitted": True,
+             "valid": False, "penalised_improvement": 1000 * math.log(150 / 101)
+             - math.log(1000), "share_of_excess": 0.245, "explained_fraction": 0.995}
+    kw = dict(ctx=ctx, cands=[mode, lag, delay], prev=prev, before=before, noise_rss=100.0,
+              log=lambda m: None)
+    swaps, out = V._swaps(None, [entry], {"ram_delay": full}, parts, **kw)
+    assert [j[0] for j in jobs_seen] == ["ram_delay for sensor_lag_head"]
+    assert [p.cand.name for p in jobs_seen[0][1]] == ["link_mode", "ram_delay"]
+    (s,) = swaps
+    assert s["members"] == ["ram_delay"] and s["replaces"] == ["sensor_lag_head"]
+    assert s["penalised_parameters"] == 0
+    assert s["penalised_improvement"] == pytest.approx(1000 * math.log(150 / 101))
+    assert s["valid"] and s["margin_ok"] and V.select_effect(swaps) is s
+    # chosen: the lag's share goes to the delay, the shares still sum to the fraction
+    effects = [{"effect": "link_mode", "step": 1, "share_of_excess": 0.5,
+                "joint_with": "sensor_lag_head"},
+               {"effect": "sensor_lag_head", "step": 1, "share_of_excess": 0.25,
+                "joint_with": "link_mode"}]
+    docs = V._swap_effects(s, [entry], effects, out[s["effect"]], 1)
+    assert [d["effect"] for d in docs] == ["link_mode", "ram_delay"]
+    assert docs[0]["joint_with"] is None and docs[1]["replaces"] == ["sensor_lag_head"]
+    assert docs[1]["step"] == 2
+    assert sum(d["share_of_excess"] for d in docs) == pytest.approx(docs[1]["explained_fraction"])
+    assert docs[1]["explained_fraction"] == pytest.approx((200 - 1) / 200)
+    # a step whose best addition is far ahead: no swap is refitted
+    jobs_seen.clear()
+    best = {"penalised_improvement": 1e6}
+    assert V._swaps(best, [entry], {"ram_delay": full}, parts, **kw) == ([], {})
+    assert not jobs_seen
+    # the candidate itself at a bound: not a swap
+    own_bound = NS(**{**vars(full), "params": {**full.params, "effects[2].x": 1e-4}})
+    assert V._swaps(None, [entry], {"ram_delay": own_bound}, parts, **kw) == ([], {})
+
+
+def test_a_stiff_candidates_solve_gets_more_steps_and_its_failures_stay_its_own(monkeypatch):
+    """A stiff candidate (`own_solve`) is solved with `STIFF_STEPS` times the windows' step
+    budget; where its solve still does not finish in a window (the residual's did), its
+    column is scored on the other windows, not the whole diagnosis ended."""
+    import equinox as eqx
+
+    S = importlib.import_module("fit.diagnose.score")
+
+    class Prob(eqx.Module):
+        base: tuple
+        options: pj.SolverOptions = eqx.field(static=True)
+
+    leaf = E.Leaf("effects[{i}].x", "x", "N", 0.0, 1e-3, 1.0, True)
+    plain = E.Candidate("impact_damping", "t", "p", dataclasses.replace(leaf, key="head.B_imp"))
+    stiff = E.Candidate("head_stiction", "t", "p", leaf, make=lambda x, _=None: None,
+                        own_solve=True)
+    monkeypatch.setattr(S, "fixed_model", lambda prob, u: (None, ()))
+    monkeypatch.setattr(S, "_bank_setters", lambda group, model, eff: (group, ()))
+    budgets = {}
+
+    def fake_jacobians(prob, u, V, W, setters):
+        budgets[setters[0].name] = prob.options.max_steps
+        ok = np.array([True, setters[0].name != "head_stiction"])
+        return (np.ones((2, 3)), np.ones((2, 3, 1)), np.ones((2, 3, 2)), np.ones((2, 3, 1)), ok)
+
+    monkeypatch.setattr(S, "score_jacobians", fake_jacobians)
+    W = dataclasses.make_dataclass("W", ["n_windows", "run_ids", "run"])(2, ("r0", "r1"),
+                                                                        np.array([0, 1]))
+    lines = []
+    prob = Prob((None, ()), pj.SolverOptions(max_steps=1000))
+    r, A, B, Ecols, ok, meta = S.score_candidates([plain, stiff], prob, None, None, W,
+                                                  lines.append)
+    assert budgets == {"impact_damping": 1000, "head_stiction": E.STIFF_STEPS * 1000}
+    assert ok.all()  # the residual's own solve finished everywhere
+    assert [m[0].name for m in meta] == ["impact_damping", "head_stiction"]
+    np.testing.assert_array_equal(Ecols[:, :, 1], [[1, 1, 1], [0, 0, 0]])
+    np.testing.assert_array_equal(Ecols[:, :, 0], np.ones((2, 3)))
+    assert any("head_stiction: the solve did not finish in 1 windows (runs r1)" in m
+               for m in lines)

@@ -296,10 +296,11 @@ def _where_doc(artefacts: list, where_all: list) -> list:
 
 
 _EFFECT_KEYS = ("effect", "share_of_excess", "heldout_gap_after", "title", "step", "score",
-                "explained_fraction", "penalised_improvement", "fitted", "aliases", "joint_with")
+                "explained_fraction", "penalised_improvement", "fitted", "aliases", "joint_with",
+                "replaces")
 _STEP_KEYS = ("effect", "score", "significant", "refitted", "valid", "share_of_excess",
               "explained_fraction", "heldout_gap_after", "penalised_improvement", "margin_ok",
-              "invalid_because", "members")
+              "invalid_because", "members", "replaces")
 
 
 def _heldout_doc(rf: _Refits, after, excess_before, scale) -> dict:

@@ -123,6 +123,19 @@ class Leaf:
         return self.key.format(i=slot)
 
 
+# The step budget of a solve with a stiff candidate in (`Candidate.own_solve`), as a multiple
+# of the windows' (`fit._run.window_solver_options`: 20 000 steps per simulated second, about
+# 12 times what the rig needs at 20 Hz). A Dahl bristle's rate grows with the sliding
+# speed over its pre-sliding displacement: at 3 mm and 18 Hz (rigsim, 1.6 m) a 0.5 s window
+# took 12 409 steps with the head's law at 0 N, past the 10 000 of the windows' budget.
+STIFF_STEPS = 10
+
+
+def stiff_options(options):
+    """`options` with `STIFF_STEPS` times its step budget."""
+    return dataclasses.replace(options, max_steps=STIFF_STEPS * options.max_steps)
+
+
 @dataclasses.dataclass(frozen=True)
 class Candidate:
     """One candidate effect (a family of columns when it has a frequency grid).
@@ -144,7 +157,8 @@ class Candidate:
             lowest (`fit.diagnose.starts`): for effects far from linear in their leaves.
         own_solve: its state is stiffer than the rig's (it sets the solver's steps even at
             the off value), so the score pass solves it on its own rather than with the
-            other candidates without a grid.
+            other candidates without a grid, and every solve with it in gets
+            `STIFF_STEPS` times the windows' step budget (`stiff_options`).
     """
 
     name: str

@@ -213,6 +213,8 @@ def refit_joint(parts, *, base_model, base_keys, base_vals, spec, prep_like, W_t
         keys += ks
         bounds += [(lf.lo, lf.hi) for lf in leaves]
         start += list(p.leaves)
+    if any(p.cand.own_solve for p in parts):
+        options = _effects.stiff_options(options)
     prob = _problem(base_model, tuple(effects), keys, bounds, prep_like, options)
     if alts:  # a start from the data where the one-step estimate does not lead
         V0 = _nuisance0(W_train, n_state)
@@ -236,6 +238,14 @@ def refit_joint(parts, *, base_model, base_keys, base_vals, spec, prep_like, W_t
     )
     o.keymap = keymap
     return o
+
+
+def switched_off(c, o: Outcome) -> bool:
+    """Whether candidate `c`'s amplitude ended at its lower bound in the refit `o`: the
+    effect is off there (another effect of the refit does its work)."""
+    leaves, _ = o.keymap[c.name]
+    a, akey = leaves[0]
+    return bound_side(o.params[akey], a.lo, a.hi, 0.01) == "lower"
 
 
 def refit_validity(c, o: Outcome, W_test: WindowSet, freqs) -> str | None:

@@ -245,7 +245,8 @@ def _effects_md(doc) -> list[str]:
                 for leaves in e["fitted"].values() for k, val in leaves.items()
             )
             name = e["effect"] + (f" (together with {e['joint_with']})"
-                                  if e.get("joint_with") else "")
+                                  if e.get("joint_with") else "") + (
+                f" (in place of {', '.join(e['replaces'])})" if e.get("replaces") else "")
             L.append(
                 f"| {e['step']} | {name} | {e['share_of_excess']:.2f}"
                 f" | {e['explained_fraction']:.2f} | {e['heldout_gap_after']:.4f} | {fitted} |"

@@ -26,6 +26,7 @@ from .._loss import (
 from .._stats import chi2_sf
 from .._threads import thread_map
 from .._windows import WindowSet
+from . import effects as _effects
 from .baseline import fixed_model
 from .stats import chi2_1_isf
 
@@ -172,7 +173,9 @@ def score_candidates(cands, base_prob, u, V, W, log=print):
     value), in the solves of `_groups` (r, A, B from the first).
 
     Returns:
-        r, A, B, E, ok (see `score_jacobians`) and one (candidate, grid value) per column.
+        r, A, B, E, ok (see `score_jacobians`; ok from the solve that gives r, A and B: a
+        candidate's solve that did not finish in a window leaves its columns zero there) and
+        one (candidate, grid value) per column.
     """
     model, effects0 = fixed_model(base_prob, u)
     groups = _groups(cands)
@@ -184,16 +187,25 @@ def score_candidates(cands, base_prob, u, V, W, log=print):
     def solve(group):
         setters, effects = _bank_setters(group, model, effects0)
         prob = eqx.tree_at(lambda p: p.base, base_prob, (model, effects))
+        if any(c.own_solve for c in group):
+            prob = dataclasses.replace(prob, options=_effects.stiff_options(prob.options))
         return score_jacobians(prob, u, V, W, setters)
 
     solved = thread_map(solve, [g for g, _ in groups])
     r = A = B = E = ok = None
-    for (_, cols), (rg, Ag, Bg, Eg, okg) in zip(groups, solved):
-        if r is None:
-            r, A, B, ok = rg, Ag, Bg, np.asarray(okg).copy()
+    for (group, cols), (rg, Ag, Bg, Eg, okg) in zip(groups, solved):
+        okg = np.asarray(okg)
+        if r is None:  # the residual and its nuisance columns: from the first solve
+            r, A, B, ok = rg, Ag, Bg, okg.copy()
             E = np.zeros(Eg.shape[:2] + (n_cols,))
-        else:
-            ok &= np.asarray(okg)
+        elif not okg.all():
+            # a candidate's own solve that did not finish in some windows (where the
+            # residual's did): its columns are scored on the other windows
+            bad = ~okg
+            runs = sorted({W.run_ids[W.run[k]] for k in np.flatnonzero(bad)})
+            log(f"  {', '.join(sorted({c.name for c in group}))}: the solve did not finish in"
+                f" {int(bad.sum())} windows (runs {', '.join(runs)}); scored on the others")
+            Eg = np.where(bad[:, None, None], 0.0, np.asarray(Eg))
         for j, c in enumerate(cols):
             if c is not None:
                 E[:, :, c[0]] = Eg[:, :, j]

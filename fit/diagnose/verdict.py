@@ -22,9 +22,14 @@ from .refit import (
     part_from_outcome,
     refit_joint,
     refit_validity,
+    switched_off,
 )
 from .score import column_stats, project, rank_families, refit_order, score_candidates
 from .windows import _skip_start
+
+# At most this many swaps (a candidate refitted in place of the effects chosen before it
+# that its own refit switched off) per step of the sequential selection.
+SWAP_REFITS = 2
 
 
 def _penalised(c, W_test) -> int:
@@ -204,15 +209,21 @@ def pair_entry(names, cands, o, singles, *, prev, before, noise_rss, W_test, fre
     k = {n: _penalised(_effects.by_name(cands, n), W_test) for n in names}
     invalid = _invalid(cands, o, W_test, freqs)
     e_before = max(before.rss - noise_rss, 0.0)
-    e_after = max(o.rss - noise_rss, 0.0)
     pi, ok = _evidence(o, prev, sum(k.values()), e_before, noise_rss, opts)
     for a, b in (names, names[::-1]):  # b added to a's own refit
         pi_b, ok_b = _evidence(o, singles.get(a, prev), k[b], e_before, noise_rss, opts)
         ok = ok and ok_b and pi_b > 0
-    e_prev = max(prev.rss - noise_rss, 0.0)
+    return _move_entry("+".join(names), list(names), o, prev, before, noise_rss, pi, ok,
+                       sum(k.values()), invalid)
+
+
+def _move_entry(name, members, o, prev, before, noise_rss, pi, ok, k_pen, invalid) -> dict:
+    """The entry of a refit that changes more than one effect at a step (a pair, a swap)."""
+    e_before = max(before.rss - noise_rss, 0.0)
+    e_prev, e_after = max(prev.rss - noise_rss, 0.0), max(o.rss - noise_rss, 0.0)
     return {
-        "effect": "+".join(names),
-        "members": list(names),
+        "effect": name,
+        "members": members,
         "refitted": True,
         "significant": True,
         "heldout_gap_before": prev.gap,
@@ -222,7 +233,7 @@ def pair_entry(names, cands, o, singles, *, prev, before, noise_rss, W_test, fre
         "heldout_rss_ratio": o.rss / prev.rss,
         "penalised_improvement": pi,
         "margin_ok": ok,
-        "penalised_parameters": sum(k.values()),
+        "penalised_parameters": k_pen,
         "valid": invalid is None,
         "invalid_because": invalid,
     }
@@ -268,11 +279,23 @@ def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
         best = select_effect(ranking)
         pairs, pair_out = _pairs(best, picked, todo, parts, base_vals, outcomes, ctx, cands,
                                  prev, before, noise_rss, log)
-        pair_steps.append(pairs)
+        swaps, swap_out = _swaps(best, ranking, outcomes, parts, ctx, cands, prev, before,
+                                 noise_rss, log)
+        pair_steps.append(pairs + swaps)
         best_pair = select_effect(pairs)
-        if best_pair is not None and (
-            best is None or best_pair["penalised_improvement"] > best["penalised_improvement"]
-        ):
+        best_swap = select_effect(swaps)
+        lead = max((x for x in (best, best_pair, best_swap) if x is not None),
+                   key=lambda x: x["penalised_improvement"], default=None)
+        if lead is not None and lead is best_swap:
+            o = swap_out[best_swap["effect"]]
+            effects = _swap_effects(best_swap, ranking, effects, o, step)
+            gone = set(best_swap["replaces"])
+            parts = [part_from_outcome(p, o) for p in parts if p.cand.name not in gone] + [
+                part_from_outcome(Part(_effects.by_name(cands, best_swap["members"][0]), ()), o)
+            ]
+            prev, parts = _converged(o, parts, effects, ctx, cands, before, noise_rss, log)
+            continue
+        if best_pair is not None and lead is best_pair:
             o = pair_out[best_pair["effect"]]
             effects += _pair_effects(best_pair, ranking, outcomes, o, step)
             parts = [part_from_outcome(p, o) for p in parts] + [
@@ -340,6 +363,7 @@ def _effect_doc(e, o, step, aliases, joint_with=None):
         "fitted": {name: dict(_entry_fitted(lv, o)) for name, lv in o.keymap.items()},
         "aliases": aliases,
         "joint_with": joint_with,
+        "replaces": [],
     }
 
 
@@ -388,6 +412,74 @@ def _pairs(best, picked, todo, parts, base_vals, outcomes, ctx, cands, prev, bef
         for name, o in out.items()
     ]
     return entries, out
+
+
+def _swaps(best, ranking, outcomes, parts, ctx, cands, prev, before, noise_rss, log):
+    """Where a step's refit of a candidate (itself genuine) switches effects chosen before it
+    off (their amplitudes end at their lower bounds: it does their work, as a ram delay does
+    two sensor lags'), the candidate refitted in their place, from where that refit left
+    every effect: the refit itself is not credited (`refit_validity`), and without the swap
+    the selection would keep the stand-ins. Only swaps that could beat the step's best
+    addition are refitted (the switched-off effects' penalty is all they can gain over the
+    refit that switched them off), `SWAP_REFITS` at most. A swap's evidence is that of a
+    step against the model before it, counting the parameters it adds less those it
+    removes. Returns (entries, name -> Outcome)."""
+    if not parts:
+        return [], {}
+    opts, W_test, freqs, spec = ctx["opts"], ctx["W_test"], ctx["freqs"], ctx["spec"]
+    floor = max(best["penalised_improvement"], 0.0) if best is not None else 0.0
+    found = []
+    for e in ranking:
+        o = outcomes.get(e["effect"])
+        if o is None or e["valid"]:
+            continue
+        c = _effects.by_name(cands, e["effect"])
+        off = [p for p in parts if switched_off(p.cand, o)]
+        kept = [p for p in parts if p not in off]
+        if not off or any(refit_validity(q.cand, o, W_test, freqs) for q in [*kept, Part(c, ())]):
+            continue  # only the effects switched off made the refit invalid
+        gain = sum(_penalised(p.cand, W_test) for p in off) * math.log(o.n)
+        if e["penalised_improvement"] + gain > floor:
+            found.append((e["penalised_improvement"] + gain, c, off, kept, o))
+    found.sort(key=lambda x: -x[0])
+    jobs, meta = [], {}
+    for _, c, off, kept, o in found[:SWAP_REFITS]:
+        name = f"{c.name} for {' + '.join(p.cand.name for p in off)}"
+        new = [part_from_outcome(p, o) for p in kept] + [part_from_outcome(Part(c, ()), o)]
+        jobs.append((name, new, {k: o.params[k] for k in spec.parameters}))
+        meta[name] = (c, off)
+    if not jobs:
+        return [], {}
+    log(f"  {len(jobs)} candidates refitted in place of the effects their refits switched off ...")
+    out = refit_all(jobs, ctx, log)
+    e_before = max(before.rss - noise_rss, 0.0)
+    entries = []
+    for name, o in out.items():
+        c, off = meta[name]
+        k_pen = _penalised(c, W_test) - sum(_penalised(p.cand, W_test) for p in off)
+        pi, ok = _evidence(o, prev, k_pen, e_before, noise_rss, opts)
+        entry = _move_entry(name, [c.name], o, prev, before, noise_rss, pi, ok, k_pen,
+                            _invalid(cands, o, W_test, freqs))
+        entries.append({**entry, "replaces": [p.cand.name for p in off]})
+    return entries, out
+
+
+def _swap_effects(swap, ranking, effects, o, step):
+    """The chosen effects after a swap: those it replaces taken out, the candidate added with
+    their shares and the swap's own (the shares still sum to the explained fraction); an
+    effect chosen together with a replaced one loses its `joint_with`."""
+    gone = set(swap["replaces"])
+    by = {e["effect"]: e for e in ranking}
+    name = swap["members"][0]
+    share = swap["share_of_excess"] + sum(e["share_of_excess"] for e in effects
+                                          if e["effect"] in gone)
+    kept = [dict(e, joint_with=None) if e.get("joint_with") in gone else e
+            for e in effects if e["effect"] not in gone]
+    doc = _effect_doc(dict(by[name], share_of_excess=share,
+                           explained_fraction=swap["explained_fraction"],
+                           penalised_improvement=swap["penalised_improvement"]), o, step, [])
+    doc["replaces"] = list(swap["replaces"])
+    return [*kept, doc]
 
 
 def _pair_effects(pair, ranking, outcomes, o, step):
