@@ -101,7 +101,8 @@ def read_checkpoint(path: Path, fp: dict, *, n_params: int, n_windows: int) -> L
             f"not a {FORMAT} checkpoint (an older or foreign file); start the fit afresh",
             where=where,
         )
-    old = doc.get("fingerprint") or {}
+    old = doc.get("fingerprint")
+    old = old if isinstance(old, dict) else {}
     differs = [k for k in fp if old.get(k) != fp[k]]
     if differs:
         what = "; ".join(

@@ -181,6 +181,14 @@ def _parameters(cfg: Config, raw: dict, units: dict) -> tuple[dict, dict, dict]:
     where = cfg.path
     params = raw.get("parameters", list(DEFAULT_PARAMETERS))
     if isinstance(params, list):
+        bad = [k for k in params if not isinstance(k, str)]
+        if bad:
+            raise InputError(
+                f"fit.parameters: each entry of the list must be a parameter key such as"
+                f" head.K_h, got {bad[0]!r} (give bounds in the mapping form: {{head.K_h:"
+                " {bounds: [lo, hi]}})",
+                where=where,
+            )
         params = {k: {} for k in params}
     if not isinstance(params, dict) or not params:
         raise InputError("fit.parameters must be a non-empty list or mapping", where=where)
@@ -208,6 +216,8 @@ def _split_and_windows(where: str, raw: dict) -> dict:
     for k in ("fit_max_hz", "fit_min_hz"):
         if k in split:
             kw[k] = float(_num(where, f"fit.split.{k}", split[k], positive=k == "fit_max_hz"))
+            if kw[k] < 0:
+                raise InputError(f"fit.split.{k} must be >= 0 Hz, got {kw[k]!r}", where=where)
     win = _mapping(where, "fit.windows", raw.get("windows", {}) or {}, list(_WINDOW_KEYS))
     if "length_s" in win:
         kw["window_s"] = float(_num(where, "fit.windows.length_s", win["length_s"]))
@@ -232,12 +242,20 @@ def _channels_and_bands(where: str, raw: dict) -> dict:
             raise InputError(
                 f"fit.channels must be a list drawn from {list(_CHANNELS)}, got {ch!r}", where=where
             )
+        if len(set(ch)) != len(ch):
+            raise InputError(
+                f"fit.channels names a channel twice, got {ch!r} (each is weighted once)",
+                where=where,
+            )
         kw["channels"] = tuple(ch)
     if "bands_hz" in raw:
         b = raw["bands_hz"]
-        if not isinstance(b, list) or sorted(b) != b:
+        if not isinstance(b, list):
             raise InputError(f"fit.bands_hz must be an increasing list, got {b!r}", where=where)
-        kw["bands_hz"] = tuple(float(_num(where, "fit.bands_hz[]", x)) for x in b)
+        b = [float(_num(where, "fit.bands_hz[]", x)) for x in b]
+        if any(hi <= lo for lo, hi in zip(b, b[1:])):
+            raise InputError(f"fit.bands_hz must be an increasing list, got {b!r}", where=where)
+        kw["bands_hz"] = tuple(b)
     return kw
 
 

@@ -2,9 +2,11 @@
 
 PyYAML keeps the last of two equal keys without a word, so a second `rig:` block or a
 repeated `K_h:` silently replaced the first. Here a duplicate in any mapping is an error
-naming the key and the lines of both copies.
+naming the key and the lines of both copies; and an exponent without a decimal point
+(`1e4`) is a number, as in YAML 1.2, not PyYAML's string.
 """
 
+import re
 from typing import Any
 
 import yaml
@@ -40,6 +42,12 @@ def _mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False
 
 
 _UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _mapping)
+# YAML 1.1 (PyYAML's) reads 1e4, 1e-6 and 1.5e3 (an exponent with no point or no sign) as
+# strings; YAML 1.2, and every user, reads them as numbers
+_EXPONENT = r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9]+)[eE][-+]?[0-9]+$"
+_UniqueKeyLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float", re.compile(_EXPONENT), list("-+.0123456789")
+)
 
 
 def parse_yaml(text: str, where: str) -> Any:

@@ -86,6 +86,14 @@ def test_a_checkpoint_of_binary_garbage(saved, capsys):
     _resume(capsys, saved, "damaged")
 
 
+@pytest.mark.parametrize("fp", [["a"], "abc", 3])
+def test_a_checkpoint_whose_fingerprint_is_not_a_mapping(saved, capsys, fp):
+    ck = saved["folder"] / CHECKPOINT
+    doc = json.loads(ck.read_text())
+    ck.write_text(json.dumps({**doc, "fingerprint": fp}))
+    _resume(capsys, saved, "belongs to a different fit problem")
+
+
 def test_an_old_style_checkpoint_without_a_fingerprint(saved, capsys):
     (saved["folder"] / CHECKPOINT).write_text(json.dumps({"parameters": [], "state": {}}))
     _resume(capsys, saved, "not a pantojax-checkpoint/1 checkpoint")

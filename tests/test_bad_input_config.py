@@ -147,6 +147,16 @@ def test_an_unreachable_operating_height_names_the_reachable_range(tmp_path, cap
         (lambda d: d["fit"].update(parameters={}), ["non-empty"]),
         (lambda d: d["fit"].update(colour="red"), ["unknown key fit.colour"]),
         (lambda d: d["fit"].update(dataset=7), ["fit.dataset must be a path"]),
+        (lambda d: d["fit"].update(bands_hz=[5.5, "a"]), ["fit.bands_hz[]", "'a'"]),
+        (lambda d: d["fit"].update(bands_hz=[None, None]), ["fit.bands_hz[]", "None"]),
+        (lambda d: d["fit"].update(bands_hz=[5.5, 5.5]), ["fit.bands_hz", "increasing"]),
+        (lambda d: d["fit"].update(parameters=["head.K_h", ["rig.K_f"]]),
+         ["fit.parameters", "['rig.K_f']", "mapping form"]),
+        (lambda d: d["fit"].update(parameters=["head.K_h", {"rig.K_f": {"bounds": [1, 2]}}]),
+         ["fit.parameters", "mapping form"]),
+        (lambda d: d["fit"].update(channels=["frame_m", "frame_m"]), ["fit.channels",
+                                                                      "twice"]),
+        (lambda d: d["fit"]["split"].update(fit_min_hz=-5.0), ["fit.split.fit_min_hz", ">= 0"]),
     ],
 )
 def test_bad_fit_section_values(tiny, tmp_path, capsys, edit, causes):
@@ -183,6 +193,9 @@ def test_bad_fit_options(tiny, tmp_path, capsys, argv, causes):
         (["simulate", "--freq", "6", "--amplitude", "0.3"], ["--amplitude"]),
         (["simulate", "--freq", "1e6"], ["--sample-rate"]),
         (["linear", "--heights", "9"], ["9"]),
+        (["static", "--range", "1", "2", "100000000"], ["--range", "from 2 to 100000"]),
+        (["study", "scale", "--seed", "-1", "--n", "1"], ["--seed", "-1", ">= 0"]),
+        (["study", "scale", "--n", "100000000"], ["--n", "from 1 to 1000000"]),
     ],
 )
 def test_bad_model_command_options(tmp_path, capsys, argv, causes):
@@ -223,3 +236,15 @@ def test_json_mode_prints_nothing_on_stdout_for_bad_input(tiny, tmp_path, capsys
     assert fit_main(["--config", str(cfg), "--json"]) == 2
     out = capsys.readouterr()
     assert out.out == "" and out.err.startswith("error:")
+
+
+def test_an_exponent_without_a_decimal_point_is_a_number(tmp_path, capsys):
+    """PyYAML (YAML 1.1) reads 1e4 and 1.5e3 as strings; the configs read them as numbers."""
+    from pantojax import load_config
+
+    text = SHIPPED.replace("K_h:    {value: 9580.0", "K_h:    {value: 9.58e3")
+    assert text != SHIPPED
+    cfg = load_config(str(_write(tmp_path, text)))
+    assert float(cfg.model.head.Kh) == 9580.0
+    assert float(load_config(str(_write(tmp_path, text.replace("9.58e3", "958e1"), "d.yaml")))
+                 .model.head.Kh) == 9580.0

@@ -562,6 +562,11 @@ def test_digitize_command_builds_and_appends(in_tmp, capsys):
             ["--append", "--run-id", "f02", "--channel", "ram_m=ram.csv"],
             r"error: fig7: dataset not found",
         ),
+        (
+            ["--run-id", "f02", "--operating-height", "2", "--channel", "ram_m=ram.csv",
+             "--sample-rate", "1e12"],
+            r"error: run 'f02': 1e\+12 Hz over the 1 s .* more than 6e\+06",
+        ),
     ],
 )
 def test_digitize_command_bad_input(in_tmp, capsys, args, match):

@@ -452,6 +452,10 @@ def test_bad_options_exit_2_with_one_line(tiny_config, capsys, extra, match):
     assert match in one_error(capsys.readouterr().err)
 
 
+_FIVE = ('{"parameters": {"K_h": {"value": 9580}, "B_h": {"value": 300}, "BRKWY": {"value":'
+         ' 260}, "K_f": {"value": 6e4}, "m_red": {"value": 6}}')
+
+
 @pytest.mark.parametrize(
     "content, match",
     [
@@ -462,6 +466,14 @@ def test_bad_options_exit_2_with_one_line(tiny_config, capsys, extra, match):
             ' 260}, "K_f": {"value": 6e4}, "m_red": {"value": 6}}}',
             "residual_variance",
         ),
+        (_FIVE + ', "optimiser": [1]}', "residual_variance"),
+        (_FIVE + ', "optimiser": {"residual_variance": Infinity}}', "got inf"),
+        (_FIVE + ', "optimiser": {"residual_variance": 1.0}, "windows": [1]}',
+         "windows.channel_scale_1_m"),
+        (_FIVE + ', "optimiser": {"residual_variance": 1.0}, "windows": {"channels":'
+         ' [["frame_m"], ["head_rel_m"]], "channel_scale_1_m": [1.0, 1.0]}}',
+         "windows.channel_scale_1_m"),
+        ('{"parameters": {"K_h": {"value": 1' + "0" * 400 + '}}}', "finite number"),
     ],
 )
 def test_bad_fitted_json_exits_2(tiny_config, tmp_path, capsys, content, match):

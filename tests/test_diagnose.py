@@ -15,6 +15,7 @@ import yaml
 import pantojax as pj
 from fit.__main__ import main
 from fit._ram import noise_sigma
+from fit._run import short_name
 from fit._spec import parse_fit_spec
 from fit._stats import chi2_sf
 from fit.diagnose import effects as E
@@ -224,6 +225,19 @@ def test_fitted_json_errors(null_case, tmp_path):
     f.write_text(json.dumps({"parameters": vals}))
     with pytest.raises(pj.InputError, match="outside the config's bounds"):
         fitted_values(str(f), spec)
+    f.write_bytes(b"\x89PNG\r\n\x1a\n\x00")  # a figure of the results folder
+    with pytest.raises(pj.InputError, match="not a text file"):
+        fitted_values(str(f), spec)
+    # a damaged entry's key is not a string: the entry's own name is taken
+    vals = {short_name(k): {"key": [k], "value": spec.start[k]} for k in spec.parameters}
+    f.write_text(json.dumps({"parameters": vals, "runs": [{"id": ["r1"]}]}))
+    assert fitted_values(str(f), spec) == spec.start
+    from fit.diagnose.baseline import fitted_elsewhere
+
+    ds = pj.load_dataset(spec.dataset)
+    f.write_text(json.dumps({"parameters": vals, "dataset": {"name": ds.name},
+                             "runs": [{"id": ["r1"], "frequency_hz": [5.0]}]}))
+    assert "other runs" in fitted_elsewhere(str(f), ds)
 
 
 def test_statistics_helpers():

@@ -2,7 +2,6 @@
 fitted.json, the output folder, and where the noise model comes from."""
 
 import difflib
-import json
 import math
 from pathlib import Path
 
@@ -12,7 +11,7 @@ from pantojax import InputError
 
 from .._ram import noise_sigma
 from .._windows import run_ram
-from ..diagnose.baseline import fitted_values
+from ..diagnose.baseline import finite_number, fitted_values, read_fitted_json
 from ..diagnose.effects import NAMES
 from ._candidates import RIG_F_MAX_HZ, RIG_F_MIN_HZ, Grid, check_rig
 from ._information import Point
@@ -94,11 +93,12 @@ def read_fitted(path: str, spec) -> tuple[dict, dict]:
     """Fitted values (config key -> value) and the noise the fit's residuals give (channel
     -> m): the fit's residual variance per weighted sample over its channel scale."""
     vals = fitted_values(path, spec)
-    doc = json.loads(Path(path).read_text())
-    var = (doc.get("optimiser") or {}).get("residual_variance")
-    win = doc.get("windows") or {}
+    doc = read_fitted_json(path)
+    opt, win = doc.get("optimiser"), doc.get("windows")
+    var = opt.get("residual_variance") if isinstance(opt, dict) else None
+    win = win if isinstance(win, dict) else {}
     scale, chans = win.get("channel_scale_1_m"), win.get("channels")
-    if isinstance(var, bool) or not isinstance(var, int | float) or not var > 0:
+    if not finite_number(var) or not var > 0:
         raise InputError(
             f"optimiser.residual_variance must be a number > 0, got {var!r} (expected a"
             " fitted.json written by python -m fit)",
@@ -108,7 +108,8 @@ def read_fitted(path: str, spec) -> tuple[dict, dict]:
         not isinstance(scale, list)
         or not isinstance(chans, list)
         or len(scale) != len(chans)
-        or any(isinstance(s, bool) or not isinstance(s, int | float) or not s > 0 for s in scale)
+        or any(not isinstance(c, str) for c in chans)
+        or any(not finite_number(s) or not s > 0 for s in scale)
     ):
         raise InputError(
             f"windows.channel_scale_1_m must list one number > 0 per channel of"

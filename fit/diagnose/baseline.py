@@ -53,22 +53,42 @@ def _problem(model, effects, keys, bounds, prep, options):
     )
 
 
-def fitted_values(path: str, spec: FitSpec) -> dict:
-    """Fitted parameter values (config key -> value) from a `fitted.json`."""
-    p = Path(path)
+def read_fitted_json(path: str):
+    """The JSON document at `path` (a `fitted.json`), or InputError saying why it cannot be
+    read: missing, unreadable, not text, not JSON."""
     try:
-        doc = json.loads(p.read_text())
+        return json.loads(Path(path).read_text(encoding="utf-8"))
     except OSError as e:
         raise InputError(f"cannot read fitted results: {e.strerror}", where=path) from None
     except json.JSONDecodeError as e:
         raise InputError(f"not valid JSON (line {e.lineno}: {e.msg})", where=path) from None
+    except UnicodeDecodeError:
+        raise InputError("not a text file (not UTF-8): expected a fitted.json",
+                         where=path) from None
+    except RecursionError:
+        raise InputError("JSON nested too deeply: expected a fitted.json", where=path) from None
+
+
+def finite_number(v) -> bool:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:  # an integer beyond any float
+        return False
+
+
+def fitted_values(path: str, spec: FitSpec) -> dict:
+    """Fitted parameter values (config key -> value) from a `fitted.json`."""
+    doc = read_fitted_json(path)
     params = doc.get("parameters") if isinstance(doc, dict) else None
     if not isinstance(params, dict):
         raise InputError("no 'parameters' mapping (expected a fitted.json)", where=path)
     by_key = {}
     for name, entry in params.items():
         if isinstance(entry, dict) and "value" in entry:
-            by_key[entry.get("key", name)] = entry["value"]
+            key = entry.get("key", name)
+            by_key[key if isinstance(key, str) else name] = entry["value"]
     out = {}
     for key in spec.parameters:
         v = by_key.get(key, by_key.get(short_name(key)))
@@ -77,9 +97,9 @@ def fitted_values(path: str, spec: FitSpec) -> dict:
                 f"parameters has no value for {key} (the config fits {list(spec.parameters)})",
                 where=path,
             )
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        if not finite_number(v):
             raise InputError(
-                f"parameters.{key}.value must be a finite number, got {v!r}", where=path
+                f"parameters.{key}.value must be a finite number, got {v!r:.40}", where=path
             )
         lo, hi = spec.bounds[key]
         if not lo <= v <= hi:  # a fit may end at a bound (fitted.json says at_bound)
@@ -96,8 +116,8 @@ def fitted_elsewhere(path: str, ds) -> str | None:
     operating height where the file records one, or its runs differ), else None. Not an
     error: a fit of one day's records may serve as the baseline of another's."""
     try:
-        doc = json.loads(Path(path).read_text())
-    except (OSError, ValueError):
+        doc = read_fitted_json(path)
+    except InputError:
         return None  # fitted_values has said what is wrong with it
     was = doc.get("dataset") if isinstance(doc, dict) else None
     if not isinstance(was, dict):
@@ -110,7 +130,8 @@ def fitted_elsewhere(path: str, ds) -> str | None:
         differ.append(f"at {h:g} m, not {ds.operating_height_m:g} m")
     runs = doc.get("runs")
     if isinstance(runs, list):
-        had = {(r.get("id"), r.get("frequency_hz")) for r in runs if isinstance(r, dict)}
+        had = {(r.get("id"), r.get("frequency_hz")) for r in runs if isinstance(r, dict)
+               and isinstance(r.get("id"), str) and finite_number(r.get("frequency_hz"))}
         if had != {(r.id, r.frequency_hz) for r in ds.runs}:
             differ.append("other runs (ids or frequencies)")
     if not differ:

@@ -19,6 +19,9 @@ from .._geometry import delta3, height_range, theta1_from_height
 DEFAULT_GRID = (0.3, 3.4, 0.1)
 MIN_DELTA3 = 0.2  # m/rad
 
+# The most heights --range asks for.
+MAX_HEIGHTS = 100_000
+
 
 def add_height_options(p: argparse.ArgumentParser, *, default_help: str) -> None:
     """--heights H ... or --range LO HI N, and --overwrite for --plot."""
@@ -64,8 +67,9 @@ def resolve_heights(args: argparse.Namespace, cfg: Config, default=None) -> np.n
     elif args.range is not None:
         where = "--range"
         lo, hi, n = args.range
-        if not (math.isfinite(n) and n == int(n) and n >= 2):
-            raise InputError(f"N must be a whole number >= 2, got {n:g}", where=where)
+        if not (math.isfinite(n) and n == int(n) and 2 <= n <= MAX_HEIGHTS):
+            raise InputError(f"N must be a whole number from 2 to {MAX_HEIGHTS}, got {n:g}",
+                             where=where)
         if not hi > lo:
             raise InputError(f"HI ({hi:g}) must exceed LO ({lo:g})", where=where)
         hs = np.linspace(lo, hi, int(n))

@@ -44,6 +44,9 @@ _GRID_METRICS = (
     ("suspension_force_peak_N", "Fh_pk_N", "{:8.1f}"),
 )
 
+# The most parameter sets one scale study draws.
+MAX_SETS = 1_000_000
+
 
 def run(args: argparse.Namespace) -> int:
     if args.study is None:
@@ -294,8 +297,14 @@ def _run_scale(args) -> int:
     from ..studies import SCALE_FREQUENCIES, plot_grid, scale_study, write_scale
 
     cfg = load_config(args.config)
-    if args.n < 1:
-        raise InputError(f"{args.n} must be a whole number >= 1", where="--n")
+    if not 1 <= args.n <= MAX_SETS:
+        raise InputError(
+            f"{args.n} must be a whole number from 1 to {MAX_SETS} (every set's results are"
+            " kept in memory: run a larger study as several, with other --seed values)",
+            where="--n",
+        )
+    if args.seed < 0:
+        raise InputError(f"{args.seed} must be a whole number >= 0", where="--seed")
     freqs = (
         SCALE_FREQUENCIES if args.freq is None else positive(numbers(args.freq, "--freq"), "--freq")
     )

@@ -23,6 +23,9 @@ from ._types import (
     Run,
 )
 
+# The most samples per channel a digitised run is resampled to (10 minutes at 10 kHz).
+MAX_SAMPLES = 6_000_000
+
 
 def import_webplotdigitizer(
     csv_paths_by_channel: Mapping[str, str | os.PathLike],
@@ -314,6 +317,13 @@ def _build_run(
         )
     # The small tolerance keeps a grid point that lands on `stop` up to rounding.
     n = int(math.floor((stop - start) * rate + 1e-9)) + 1
+    if n > MAX_SAMPLES:
+        raise InputError(
+            f"{rate:g} Hz over the {stop - start:.6g} s the channels share makes {n:.3g}"
+            f" samples per channel, more than {MAX_SAMPLES:.0e}: a lower sample rate (a"
+            " digitised curve holds a few hundred points)",
+            where=f"run {run_id!r}",
+        )
     if n < 2:
         raise InputError(
             f"channels overlap only {stop - start:.6g} s, less than one sample at {rate:g} Hz",
