@@ -339,6 +339,18 @@ def test_csv_missing_samples_and_extra_columns_are_kept(in_tmp):
     assert run.channel("strain").dtype == np.float64
 
 
+def test_unknown_columns_are_not_judged(in_tmp):
+    """The format's contract: unknown columns are kept and ignored. A text column (a note) or
+    a column in other units used to refuse the whole run."""
+    csv = ("t_s,ram_m,head_rel_m,frame_m,note,wire_m,temp_C\n"
+           "0,0.001,0.0,0.0,start,5.0,inf\n0.002,0.002,0.001,0.0,,4.0,21\n")
+    run = load_dataset(_dataset_dir(csv=csv)).run("f06")
+    np.testing.assert_array_equal(run.channel("ram_m"), [0.001, 0.002])
+    assert np.isnan(run.channel("note")).all()
+    np.testing.assert_array_equal(run.channel("wire_m"), [5.0, 4.0])
+    np.testing.assert_array_equal(run.channel("temp_C"), [np.inf, 21.0])
+
+
 # --------------------------------------------------------------------------------------------
 # WebPlotDigitizer import
 

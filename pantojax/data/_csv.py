@@ -23,6 +23,9 @@ from ._types import (
     Run,
 )
 
+# The columns the dataset format names; any other is kept and ignored.
+_KNOWN = frozenset(("t_s", *REQUIRED_CHANNELS, *OPTIONAL_CHANNELS))
+
 
 def read_trace_csv(path: str | os.PathLike) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Read and check one run's CSV.
@@ -233,21 +236,28 @@ def _parse_cells(cells: list[str], names: list[str], line_no: np.ndarray, where:
     except ValueError:
         pass
     ncol = len(names)
+    out = np.empty(len(cells))
     for k, cell in enumerate(cells):
         try:
-            float(cell)
+            out[k] = float(cell)
         except ValueError:
             row, col = divmod(k, ncol)
+            if names[col] not in _KNOWN:  # an unknown column is kept and not judged
+                out[k] = np.nan
+                continue
             raise InputError(
                 f"column {names[col]!r}: {_excerpt(cell)} is not a number; expected a decimal "
                 "number (or an empty cell for a missing sample)",
                 where=f"{where}: line {line_no[row]}",
             ) from None
-    raise AssertionError("unreachable: numpy refused a cell that float() accepts")
+    return out
 
 
 def _check_columns(columns: Mapping[str, np.ndarray], at: Callable[[int], str]) -> None:
-    """The checks shared by reading and writing; `at(k)` says where sample k lives."""
+    """The checks shared by reading and writing; `at(k)` says where sample k lives. Columns
+    the format does not name are kept as they are, not judged (their cells that are not
+    numbers read as NaN)."""
+    columns = {k: v for k, v in columns.items() if k in _KNOWN}
     for name, values in columns.items():
         inf = np.flatnonzero(np.isinf(values))
         if inf.size:
