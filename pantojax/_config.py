@@ -119,6 +119,19 @@ def _check_range(dotted: str, x: float, unit: str, check: str, source: str) -> N
     )
 
 
+def check_value(dotted: str, x: float, where: str) -> None:
+    """The checks a config key's value passes when read (sign, angle, physical range), for a
+    value given elsewhere (a study's --param); InputError at `where`. Keys that are not
+    config keys pass."""
+    sec, _, key = dotted.partition(".")
+    if key not in SCHEMA.get(sec, {}):
+        return
+    _, unit, check = SCHEMA[sec][key]
+    if check == ANGLE and not -math.pi <= x <= math.pi:
+        raise InputError(f"{dotted} must be an angle in [-pi, pi] rad, got {x!r}", where=where)
+    _check_range(dotted, x, unit, check, where)
+
+
 def read_yaml(path: Path, what: str = "config") -> Any:
     """Read a UTF-8 YAML file; one-line errors naming the file and line (syntax errors,
     duplicate keys with both lines, non-UTF-8 bytes)."""

@@ -195,7 +195,13 @@ def test_bad_fit_options(tiny, tmp_path, capsys, argv, causes):
         (["linear", "--heights", "9"], ["9"]),
         (["static", "--range", "1", "2", "100000000"], ["--range", "from 2 to 100000"]),
         (["study", "scale", "--seed", "-1", "--n", "1"], ["--seed", "-1", ">= 0"]),
-        (["study", "scale", "--n", "100000000"], ["--n", "from 1 to 1000000"]),
+        (["study", "scale", "--n", "100000000"], ["--n", "at most 1000000"]),
+        (["study", "grid", "--param", "head.w=5", "--freq", "6"], ["--param", "head.w",
+                                                                   "physical range"]),
+        (["study", "grid", "--param", "frame.r1=5", "--freq", "6"], ["frame.r1 = 5",
+                                                                     "below frame.l1"]),
+        (["study", "grid", "--param", "head.K_hstf=100", "--freq", "6"], ["head.K_h = 9580",
+                                                                          "head.K_hstf = 100"]),
     ],
 )
 def test_bad_model_command_options(tmp_path, capsys, argv, causes):

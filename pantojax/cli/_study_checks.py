@@ -6,6 +6,7 @@ import sys
 
 import numpy as np
 
+from .._config import check_value
 from .._errors import InputError
 from .._geometry import height_range
 from .._keys import key_check
@@ -27,12 +28,36 @@ def param(text: str, where: str = "--param") -> tuple[str, list[float]]:
     except InputError as e:
         raise InputError(str(e).split(": ", 1)[1] + f" (in {text!r})", where=where) from None
     values = numbers(vals, f"{where} {key}")
+    for v in values:
+        check_value(key, v, where)
     check = key_check(key)
     if key in ("wire.stiffness", "operating.height") or check == "positive":
         positive(values, f"{where} {key}")
     elif key == "wire.damping" or check == "non-negative":
         positive(values, f"{where} {key}", allow_zero=True)
     return key, values
+
+
+# Config keys whose values must stay below another's (`pantojax._config`'s relations): a
+# centre of mass on its link, the stops stiffer than the break-away spring.
+_BELOW = (("frame.r1", "frame.l1"), ("frame.r2", "frame.l2"), ("head.K_h", "head.K_hstf"))
+
+
+def check_relations(model, params: dict, where: str = "--param") -> None:
+    """Each grid value of a key in `_BELOW` against the other key's values (its --param
+    values, else the config's): a point the config would refuse is refused here too."""
+    from .._keys import model_leaf
+
+    def vals(key):
+        return params.get(key, [float(model_leaf(model, key))])
+
+    for lo, hi in _BELOW:
+        if lo in params or hi in params:
+            a, b = max(vals(lo)), min(vals(hi))
+            if not a < b:
+                raise InputError(
+                    f"{lo} = {a:g} must stay below {hi} = {b:g} at every grid point", where=where
+                )
 
 
 def out_dir(path: str | None, overwrite: bool) -> str | None:

@@ -19,6 +19,7 @@ from ._parser import check_new_file, emit_json
 from ._study_checks import (
     amplitudes,
     check_contact,
+    check_relations,
     check_times,
     chunk_size,
     cluster_of,
@@ -115,6 +116,7 @@ def _run_grid(args) -> int:
     params = dict(param(t) for t in args.param)
     if len(params) != len(args.param):
         raise InputError("a key is given twice", where="--param")
+    check_relations(cfg.model, params)
     freqs = positive(numbers(args.freq, "--freq"), "--freq")
     amps = amplitudes(args, numbers(args.amplitude, "--amplitude"), allow_zero=True)
     chunk, height, opts, out = run_options(args, cfg)
@@ -299,8 +301,8 @@ def _run_scale(args) -> int:
     cfg = load_config(args.config)
     if not 1 <= args.n <= MAX_SETS:
         raise InputError(
-            f"{args.n} must be a whole number from 1 to {MAX_SETS} (every set's results are"
-            " kept in memory: run a larger study as several, with other --seed values)",
+            f"{args.n} must be a whole number >= 1 and at most {MAX_SETS} (every set's results"
+            " are kept in memory: run a larger study as several, with other --seed values)",
             where="--n",
         )
     if args.seed < 0:
