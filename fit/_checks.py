@@ -83,6 +83,8 @@ def check_runs(spec, ds) -> None:
                 got = (
                     "no samples (every cell empty or NaN)"
                     if x.size == 0
+                    else f"only {x.size} samples, fewer than the {MIN_CHANNEL_SAMPLES} a fit needs"
+                    if x.size == r.n_samples
                     else f"only {x.size} of {r.n_samples} samples (the rest empty or NaN)"
                 )
                 raise InputError(

@@ -70,6 +70,13 @@ class _Setup:
 def _setup(args, log) -> _Setup:
     """Everything checked before any work: config, dataset, plausibility, windows, output
     folder, checkpoint."""
+    if args.out is not None and not str(args.out).strip():
+        raise InputError("is empty: give a folder", where="--out")
+    if args.resume and args.out:
+        raise InputError(
+            "does not apply with --resume: a resumed fit writes into the folder it resumes",
+            where="--out",
+        )
     cfg = load_config(str(args.config))
     if args.resume:
         outdir = Path(args.resume)

@@ -146,6 +146,8 @@ def _resolve_dataset(raw: str, config_path: str) -> Path:
 
 
 def _dataset(cfg: Config, raw: dict, override: str | None) -> Path:
+    if override is not None and not override.strip():
+        raise InputError("is empty: give a dataset folder", where="--data")
     ds = override or raw.get("dataset")
     if ds is None:
         raise InputError("missing key fit.dataset (or pass --data DIR)", where=cfg.path)
@@ -156,6 +158,14 @@ def _dataset(cfg: Config, raw: dict, override: str | None) -> Path:
 
 def _bounds(where: str, key: str, body, value: float) -> tuple[float, float]:
     body = _mapping(where, f"fit.parameters.{key}", body or {}, ["bounds"])
+    if "bounds" not in body and key not in DEFAULT_PARAMETERS and not value > 0:
+        raise InputError(
+            f"fit.parameters.{key}: its starting value (from the config) is {value:g}, and a"
+            " fitted value lives in log space between positive bounds: give the config a"
+            f" positive starting value, or give bounds ({{{key}: {{bounds: [lo, hi]}}}})"
+            " around one",
+            where=where,
+        )
     lo, hi = DEFAULT_PARAMETERS.get(key, (value / 10.0, value * 10.0))
     if "bounds" in body:
         b = body["bounds"]

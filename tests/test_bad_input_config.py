@@ -157,6 +157,8 @@ def test_an_unreachable_operating_height_names_the_reachable_range(tmp_path, cap
         (lambda d: d["fit"].update(channels=["frame_m", "frame_m"]), ["fit.channels",
                                                                       "twice"]),
         (lambda d: d["fit"]["split"].update(fit_min_hz=-5.0), ["fit.split.fit_min_hz", ">= 0"]),
+        (lambda d: d["fit"].update(parameters=["head.K_h", "rig.c_f"]),
+         ["fit.parameters.rig.c_f", "starting value", "is 0", "positive"]),
     ],
 )
 def test_bad_fit_section_values(tiny, tmp_path, capsys, edit, causes):
@@ -175,6 +177,9 @@ def test_bad_fit_section_values(tiny, tmp_path, capsys, edit, causes):
         (["--data", "no/such/dataset"], ["no/such/dataset", "not found"]),
         (["--resume"], ["--resume", "expected one argument"]),
         (["--frobnicate"], ["unrecognized arguments: --frobnicate"]),
+        (["--data", ""], ["--data", "is empty"]),
+        (["--out", " "], ["--out", "is empty"]),
+        (["--resume", "somewhere", "--out", "elsewhere"], ["--out", "does not apply with"]),
     ],
 )
 def test_bad_fit_options(tiny, tmp_path, capsys, argv, causes):
