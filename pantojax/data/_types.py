@@ -39,7 +39,9 @@ class Run:
         t_s: sample times, s, strictly increasing, shape (n,).
         channels: channel name -> float64 array of shape (n,); NaN marks a missing sample.
             Holds `ram_m`, `head_rel_m`, `frame_m` (when loaded), the optional `base_m`,
-            `accel_m_s2`, and any unknown columns, in file order.
+            `accel_m_s2`, and any unknown columns, in file order. Unknown columns are kept
+            and not judged: their cells that are not numbers read as NaN, and neither the
+            millimetre nor the finiteness check applies to them.
         notes: free text from the manifest entry.
         actual_frequency_hz: measured excitation frequency, Hz, when the manifest gives one.
 
