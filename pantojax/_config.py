@@ -38,7 +38,7 @@ _MAX_BY_UNIT = {
     "m/s^2": 100.0,
     "rad": math.pi,
 }
-_MAX_BY_KEY = {"head.w": 0.1, "smoothing.contact": 0.1}
+_MAX_BY_KEY = {"head.w": 0.1, "smoothing.contact": 0.1, "operating.calibrate_uplift": 2000.0}
 _PASSTHROUGH = ("fit", "diagnose", "study")
 _ENTRY_KEYS = ("value", "unit", "note", "initial_guess")
 

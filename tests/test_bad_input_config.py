@@ -101,6 +101,8 @@ def test_a_yaml_syntax_error_names_the_line(tmp_path, capsys):
          "head.w.value = 5"),
         ("g: {value: 9.81", "g: {value: 1.0e+4", "environment.g.value = 10000"),
         ("{value: 65000.0, unit: N/m", "{value: 1.0e+15, unit: N/m", "frame.K_b.value = 1e+15"),
+        ("calibrate_uplift: {value: 90.0", "calibrate_uplift: {value: 900000.0",
+         "operating.calibrate_uplift.value = 900000"),
     ],
 )
 def test_values_outside_a_physical_range_name_the_range(tmp_path, capsys, old, new, cause):
