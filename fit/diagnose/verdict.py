@@ -450,7 +450,8 @@ def _swaps(best, ranking, outcomes, parts, ctx, cands, prev, before, noise_rss, 
         meta[name] = (c, off)
     if not jobs:
         return [], {}
-    log(f"  {len(jobs)} candidates refitted in place of the effects their refits switched off ...")
+    log(f"  {len(jobs)} candidate{'s' if len(jobs) > 1 else ''} refitted in place of the"
+        " effects their refits switched off ...")
     out = refit_all(jobs, ctx, log)
     e_before = max(before.rss - noise_rss, 0.0)
     entries = []
