@@ -52,7 +52,7 @@ class DiagnoseOptions:
     max_effects: int = 4
     # where no single refit of a step removes `explained_fraction` of the excess, the pairs
     # of this many leading candidates are also refitted together, and a pair that the
-    # held-out runs confirm both ways (`verdict.pair_entry`) is added in one step: a ram
+    # held-out runs confirm both ways (`entries.pair_entry`) is added in one step: a ram
     # delay beside impact damping each made the held-out fit worse alone (the baseline's
     # parameters dragged to stand in for the other) and explained 0.97 of it together
     # (benchmarks/README_diagnose.md; 0 or 1: off)
