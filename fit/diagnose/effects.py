@@ -131,8 +131,11 @@ class Leaf:
 STIFF_STEPS = 10
 
 
-def stiff_options(options):
-    """`options` with `STIFF_STEPS` times its step budget."""
+def stiff_options(options, cands):
+    """`options` for a solve with candidates `cands` in: `STIFF_STEPS` times its step budget
+    when one of them is stiff (`own_solve`), else as they are."""
+    if not any(c.own_solve for c in cands):
+        return options
     return dataclasses.replace(options, max_steps=STIFF_STEPS * options.max_steps)
 
 

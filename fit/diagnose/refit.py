@@ -213,8 +213,7 @@ def refit_joint(parts, *, base_model, base_keys, base_vals, spec, prep_like, W_t
         keys += ks
         bounds += [(lf.lo, lf.hi) for lf in leaves]
         start += list(p.leaves)
-    if any(p.cand.own_solve for p in parts):
-        options = _effects.stiff_options(options)
+    options = _effects.stiff_options(options, [p.cand for p in parts])
     prob = _problem(base_model, tuple(effects), keys, bounds, prep_like, options)
     if alts:  # a start from the data where the one-step estimate does not lead
         V0 = _nuisance0(W_train, n_state)

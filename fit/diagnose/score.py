@@ -187,8 +187,9 @@ def score_candidates(cands, base_prob, u, V, W, log=print):
     def solve(group):
         setters, effects = _bank_setters(group, model, effects0)
         prob = eqx.tree_at(lambda p: p.base, base_prob, (model, effects))
-        if any(c.own_solve for c in group):
-            prob = dataclasses.replace(prob, options=_effects.stiff_options(prob.options))
+        options = _effects.stiff_options(prob.options, group)
+        if options is not prob.options:
+            prob = dataclasses.replace(prob, options=options)
         return score_jacobians(prob, u, V, W, setters)
 
     solved = thread_map(solve, [g for g, _ in groups])
