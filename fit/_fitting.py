@@ -18,7 +18,7 @@ import numpy as np
 
 from pantojax import Config, Dataset, InputError, load_config, load_dataset
 
-from . import _artefacts
+from . import _artefacts, _offsets
 from ._artefacts import Artefacts
 from ._checks import check_dataset, window_notes
 from ._optimise import FitFailed, LMResult, LMState
@@ -35,6 +35,7 @@ from ._run import (
     prepare,
     run_lm,
     short_name,
+    start_nuisance,
     total_gap,
 )
 from ._spec import FitSpec, parse_fit_spec
@@ -114,6 +115,9 @@ class Solved:
     result: LMResult
     ev_fit: Evaluation
     ev_held: Evaluation | None
+    # the windows as compared (the sensors' offsets taken out where they were kept)
+    prepared: Prepared | None = None
+    offsets: _offsets.SensorOffsets | None = None
 
     @property
     def u(self):
@@ -159,14 +163,26 @@ def solve(
         raise InputError(f"{e}; check the starting values and bounds",
                          where=inputs.config.path) from None
     log(f"optimiser: {res.reason} after {res.n_iterations} iterations ({res.seconds:.1f} s)")
+    offsets = _offsets.SensorOffsets(False, reason="not looked for (fit.artefacts: none)")
+    V_held = None  # the held-out nuisance, where the offsets' test has refitted it
+    if inputs.artefacts.mode != "none":
+        offsets, res, prep, V_held = _offsets.resolve(prob, res, prep, spec, start_nuisance,
+                                                      log)
+        log(offsets.line())
     u = res.state.u
     ev_fit = evaluate(prob, u, prep.W_fit, V=res.state.V, refine=False)
     ev_held = (
-        evaluate(prob, u, prep.W_held, offsets=spec.start_offsets)
+        evaluate(prob, u, prep.W_held, V=V_held, refine=V_held is None,
+                 offsets=spec.start_offsets)
         if prep.W_held is not None
         else None
     )
-    return Solved(prob, res, ev_fit, ev_held)
+    return Solved(prob, res, ev_fit, ev_held, prep, offsets)
+
+
+def _prepared(inputs: FitInputs, solved: Solved) -> Prepared:
+    """The windows as the solved fit compared them (offsets taken out where kept)."""
+    return solved.prepared if solved.prepared is not None else inputs.prepared
 
 
 def _roles(prep: Prepared) -> dict:
@@ -176,7 +192,7 @@ def _roles(prep: Prepared) -> dict:
 def fit_figures(inputs: FitInputs, solved: Solved, outdir: Path) -> list[str]:
     """The fitted model against the data, run by run, and the spectra (file names under
     `outdir`, like the thesis's Figs 3.8-3.27)."""
-    spec, ds, prep = inputs.spec, inputs.dataset, inputs.prepared
+    spec, ds, prep = inputs.spec, inputs.dataset, _prepared(inputs, solved)
     rate = spec.rate_hz or float(min(r.sample_rate_hz for r in ds.runs))
     roles = _roles(prep)
     # the free runs in the order of `roles` (fitted, then held out), as the spectra read them
@@ -239,7 +255,7 @@ def fit_result(
     """The `FitResult` of a solved fit (the schema of `fitted.json` lives here)."""
     from .design._identify import fitted_identifiability
 
-    spec, ds, prep, res = inputs.spec, inputs.dataset, inputs.prepared, solved.result
+    spec, ds, prep, res = inputs.spec, inputs.dataset, _prepared(inputs, solved), solved.result
     params, corr = _parameters(inputs, solved)
     names = list(params)
     W_held, ev_held = prep.W_held, solved.ev_held
@@ -278,7 +294,9 @@ def fit_result(
             "channels": list(spec.channels),
             "channel_scale_1_m": prep.scale.tolist(),
         },
-        artefacts=inputs.artefacts.to_json(),
+        artefacts={**inputs.artefacts.to_json(),
+                   "sensor_offsets": None if solved.offsets is None
+                   else solved.offsets.to_json()},
         notes=dict(NOTES),
         identifiability=fitted_identifiability(solved.prob, solved.u, res.cov_u, names),
         figures=figures,

@@ -121,6 +121,9 @@ class LMResult:
     covariance: Covariance = dataclasses.field(
         default_factory=lambda: Covariance(True, 1.0, [], "")
     )
+    # the residual and its Jacobians at the end, (r, A, B), for tests of further globals at
+    # the fitted point (`fit._offsets`); None when not finite
+    final: tuple | None = dataclasses.field(default=None, repr=False)
 
 
 def _blocks(r, A, B):
@@ -153,6 +156,35 @@ def _step(blocks, lam):
     return du, dV
 
 
+class _Residual:
+    """The residual r(u, V) and its linearisation, with `linear` (K, m, Q) columns of
+    further globals that enter it linearly (`fit._offsets`: the sensors' offsets): u then
+    holds the problem's P globals followed by their Q coefficients."""
+
+    def __init__(self, prob, W, linear=None):
+        self.prob, self.W, self.linear = prob, W, linear
+        self.Q = 0 if linear is None else int(linear.shape[-1])
+
+    def params(self, u):
+        return np.asarray(self.prob.to_params(jnp.asarray(u)[: len(u) - self.Q]))
+
+    def residuals(self, u, V):
+        u = jnp.asarray(u)
+        r, ok = (np.asarray(x) for x in residuals(self.prob, u[: u.shape[0] - self.Q], V, self.W))
+        if self.Q:
+            r = r + self.linear @ np.asarray(u[u.shape[0] - self.Q:])
+        return r, ok
+
+    def linearize(self, u, V):
+        u = jnp.asarray(u)
+        r, A, B, ok = (np.asarray(x) for x in linearize(self.prob, u[: u.shape[0] - self.Q],
+                                                          V, self.W))
+        if self.Q:
+            r = r + self.linear @ np.asarray(u[u.shape[0] - self.Q:])
+            A = np.concatenate([A, self.linear], axis=2)
+        return r, A, B, ok
+
+
 def levenberg_marquardt(
     prob,
     W,
@@ -162,6 +194,7 @@ def levenberg_marquardt(
     tolerance: float,
     progress=None,
     checkpoint=None,
+    linear=None,
 ) -> LMResult:
     """Minimise 1/2 |r|^2 over (u, V) from `state`; Ctrl-C writes `checkpoint` and re-raises.
 
@@ -172,10 +205,14 @@ def levenberg_marquardt(
         progress: called with (iteration, cost, lam, params) after each iteration.
         checkpoint: called with the state's JSON document after each accepted step (and on
             Ctrl-C), to keep a checkpoint.
+        linear: (K, m, Q) columns of further globals entering the weighted residual
+            linearly (the sensors' offsets, `fit._offsets`); `state.u` then ends with their
+            Q coefficients, and the covariances cover all P + Q globals.
     """
     t0 = time.perf_counter()
+    fn = _Residual(prob, W, linear)
     u, V = jnp.asarray(state.u), jnp.asarray(state.V)
-    r, A, B, ok = (np.asarray(x) for x in linearize(prob, u, V, W))
+    r, A, B, ok = fn.linearize(u, V)
     if not ok.all():
         bad = np.flatnonzero(~ok).tolist()
         raise FitFailed(f"the model could not be simulated in windows {bad[:5]} at the start")
@@ -188,7 +225,7 @@ def levenberg_marquardt(
     try:
         while state.iteration < max_iterations:
             accepted, du, un, Vn, cn, lam = _damped_step(
-                prob, W, _blocks(r, A, B), u, V, cost=cost, lam=lam
+                fn, _blocks(r, A, B), u, V, cost=cost, lam=lam
             )
             if not accepted:
                 converged, reason = True, "no further decrease (damping exhausted)"
@@ -203,7 +240,7 @@ def levenberg_marquardt(
             if checkpoint is not None:
                 checkpoint(state.to_json())
             if progress is not None:
-                progress(state.iteration, cost, lam, np.asarray(prob.to_params(u)))
+                progress(state.iteration, cost, lam, fn.params(u))
             small_step = float(np.max(np.abs(du))) < 1e-6
             if rel < tolerance or small_step:
                 converged = True
@@ -213,7 +250,7 @@ def levenberg_marquardt(
                     else "step below 1e-6"
                 )
                 break
-            r, A, B, ok = (np.asarray(x) for x in linearize(prob, u, V, W))
+            r, A, B, ok = fn.linearize(u, V)
             if not _finite(r, A, B):
                 converged = False
                 reason = f"the Jacobian is not finite after iteration {state.iteration}"
@@ -222,17 +259,16 @@ def levenberg_marquardt(
         if checkpoint is not None:
             checkpoint(state.to_json())
         raise
-    return _result(prob, W, state, u, V, converged=converged, reason=reason, t0=t0)
+    return _result(fn, state, u, V, converged=converged, reason=reason, t0=t0)
 
 
-def _damped_step(prob, W, blocks, u, V, *, cost: float, lam: float):
+def _damped_step(fn: _Residual, blocks, u, V, *, cost: float, lam: float):
     """The Levenberg-Marquardt step from (u, V), the damping raised fourfold until the cost
     falls (at most 12 tries): (accepted, du, u_new, V_new, cost_new, lam)."""
     for _ in range(12):
         du, dV = _step(blocks, lam)
         un, Vn = np.asarray(u) + du, np.asarray(V) + dV
-        rn, okn = residuals(prob, jnp.asarray(un), jnp.asarray(Vn), W)
-        rn, okn = np.asarray(rn), np.asarray(okn)
+        rn, okn = fn.residuals(jnp.asarray(un), jnp.asarray(Vn))
         cn = 0.5 * float(np.sum(rn * rn)) if okn.all() else math.inf
         if cn < cost:
             return True, du, un, Vn, cn, lam
@@ -240,14 +276,15 @@ def _damped_step(prob, W, blocks, u, V, *, cost: float, lam: float):
     return False, du, un, Vn, cn, lam
 
 
-def _result(prob, W, state: LMState, u, V, *, converged: bool, reason: str, t0: float):
+def _result(fn: _Residual, state: LMState, u, V, *, converged: bool, reason: str, t0: float):
     """The `LMResult` at the end: residual variance, covariances, how it ended."""
-    r, A, B, ok = (np.asarray(x) for x in linearize(prob, u, V, W))
-    n = int(np.sum(np.asarray(W["mask"])))
+    r, A, B, ok = fn.linearize(u, V)
+    n = int(np.sum(np.asarray(fn.W["mask"])))
     K, P = V.shape[0], u.shape[0]
     dof = max(n - P - V.shape[1] * K, 1)
     sigma2 = float(np.sum(r * r)) / dof
-    cov, cov_robust, covariance = _covariance(_blocks(r, A, B), sigma2, K, _finite(r, A, B))
+    finite = _finite(r, A, B)
+    cov, cov_robust, covariance = _covariance(_blocks(r, A, B), sigma2, K, finite)
     return LMResult(
         state=state,
         cov_u=cov,
@@ -259,6 +296,7 @@ def _result(prob, W, state: LMState, u, V, *, converged: bool, reason: str, t0: 
         n_iterations=state.iteration,
         seconds=time.perf_counter() - t0,
         covariance=covariance,
+        final=(r, A, B) if finite else None,
     )
 
 

@@ -37,6 +37,11 @@ ARTEFACTS = (
     dict(aa_hz=62.5, bits=14, pickup_m=1e-5, pickup_hz=60.0, drift_m=5e-5),
     dict(aa_hz=70.0, bits=12, pickup_m=0.0, pickup_hz=50.0, drift_m=2e-5),
 )
+# sensors' zeros off the rig's rest, m per channel (fit/_offsets.py is tested by them)
+ZEROS = (
+    dict(zero_m={"frame_m": 2e-4, "head_rel_m": -1e-4}),
+    dict(zero_m={"frame_m": -1.2e-4, "head_rel_m": 6e-5}, aa_hz=70.0, bits=12),
+)
 HEIGHTS = (1.3, 2.6)
 OUTSIDE = {
     "air_drag": (300.0, 1500.0),  # N s^2/m^2
@@ -104,6 +109,11 @@ def cases(*, quick=False, nulls=None, seed_offset=0) -> list[dict]:
             for v in vals:
                 add("outside", _name(kind, v), [(kind, v)])
         n_null = 6 if nulls is None else nulls
+        # a sensor zeroed off the rig's rest (a constant in every run), alone and behind
+        # a recorder; seeds after every other case's, so theirs stay as they were
+        for i, rec in enumerate(ZEROS):
+            out.append(dict(group="artefact", name=f"zero-{i}", effects=[],
+                            seed=6000 + i, recorder=rec))  # fmt: skip
     for j in range(n_null):  # ram noise 5 and 10 um, alternately
         noise = 5e-6 if j % 2 == 0 else 1e-5
         out.append(dict(group="null", name=f"null-{j}-ram{noise * 1e6:g}um", effects=[],

@@ -178,7 +178,8 @@ def recorded(sims, t, ci, case, cfg):
     out = {}
     for name, x in (("ram_m", ram), ("head_rel_m", ch["head_rel_m"]), ("frame_m", ch["frame_m"])):
         y = _record.channel(
-            x, rate=OUT_RATE_HZ, step=step, sigma=sig[name], rng=rng, rec=rec, t=t[None, :]
+            x, rate=OUT_RATE_HZ, step=step, sigma=sig[name], rng=rng, rec=rec, t=t[None, :],
+            name=name,
         )
         out[name] = y[:, start // step : start // step + n_rec]
     ts = np.round(np.arange(n_rec) / RATE_HZ, 6)

@@ -34,12 +34,13 @@ def lag(x, tau, rate):
     return signal.lfilter([1 - r * (1 - a), r * (1 - a) - a], [1, -a], x, axis=-1)
 
 
-def channel(x, *, rate, step, sigma, rng, rec, t):
+def channel(x, *, rate, step, sigma, rng, rec, t, name=None):
     """One channel (lanes, samples at `rate`) through the recorder `rec` -> (lanes, n/step).
 
-    rec: dict with optional aa_hz, bits, pickup_m, pickup_hz, drift_m (None: ideal)."""
+    rec: dict with optional aa_hz, bits, pickup_m, pickup_hz, drift_m, and zero_m (channel
+    name -> the sensor's constant offset from the rig's rest, m) (None: ideal)."""
     rec = rec or {}
-    x = np.array(x, dtype=float)
+    x = np.array(x, dtype=float) + (rec.get("zero_m") or {}).get(name, 0.0)
     if rec.get("pickup_m"):
         ph = rng.uniform(-np.pi, np.pi, (x.shape[0], 1))
         x = x + rec["pickup_m"] * np.sin(2 * np.pi * rec["pickup_hz"] * t + ph)

@@ -38,6 +38,9 @@ class Baseline:
     at_bounds: tuple = ()
     ill_conditioned: bool = False
     note: str | None = None
+    # the optimiser's end (fit._optimise.LMResult), for tests at the fitted point; None when
+    # read from a file or stopped early
+    result: object = dataclasses.field(default=None, repr=False, compare=False)
 
 
 def _problem(model, effects, keys, bounds, prep, options):
@@ -76,6 +79,30 @@ def finite_number(v) -> bool:
         return math.isfinite(float(v))
     except OverflowError:  # an integer beyond any float
         return False
+
+
+def fitted_offsets(path: str, spec: FitSpec) -> dict:
+    """The sensors' offsets (channel -> m) that the fit in a `fitted.json` kept and took out
+    of the records (`artefacts.sensor_offsets`, fit/_offsets.py); {} when it kept none or
+    the file predates them."""
+    doc = read_fitted_json(path)
+    arte = doc.get("artefacts") if isinstance(doc, dict) else None
+    so = arte.get("sensor_offsets") if isinstance(arte, dict) else None
+    if not isinstance(so, dict) or so.get("kept") is not True:
+        return {}
+    offs = so.get("offsets_m")
+    if not isinstance(offs, dict):
+        raise InputError("artefacts.sensor_offsets.offsets_m must be a mapping of channels",
+                         where=path)
+    out = {}
+    for c, v in offs.items():
+        if c not in spec.channels:
+            continue
+        if not finite_number(v):
+            raise InputError(f"artefacts.sensor_offsets.offsets_m.{c} must be a finite number,"
+                             f" got {v!r:.40}", where=path)
+        out[c] = float(v)
+    return out
 
 
 def fitted_values(path: str, spec: FitSpec) -> dict:
@@ -162,7 +189,7 @@ def baseline_fit(cfg, prep, W_fit, options, *, fitted=None, log=print,
     V0 = start_nuisance(W_fit, spec.start_offsets)
     state = LMState(u=u0, V=V0, lam=1e-2, iteration=0, cost=math.nan, history=[])
     t0 = time.perf_counter()
-    note = None
+    note = res = None
     try:
         res = run_lm(dataclasses.replace(prob, free_offsets=free_offsets), start, W_fit, spec,
                      state=state)
@@ -192,7 +219,8 @@ def baseline_fit(cfg, prep, W_fit, options, *, fitted=None, log=print,
     if at_bounds or ill:
         how = f"at the bounds of {', '.join(at_bounds)}" if at_bounds else "ill-conditioned"
         log(f"  the baseline fit ended {how}; the diagnosis goes on from there")
-    return Baseline(prob, u, vals, "fitted", iterations, secs, at_bounds, bool(ill), note)
+    return Baseline(prob, u, vals, "fitted", iterations, secs, at_bounds, bool(ill), note,
+                    res)
 
 
 def refit_baseline(base: Baseline, W_fit, spec: FitSpec, log=print,

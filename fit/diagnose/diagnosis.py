@@ -23,24 +23,28 @@ import dataclasses
 import math
 import time
 
+import jax.numpy as jnp
 import numpy as np
 
 from pantojax import InputError
 
+from .. import _offsets
 from .._run import (
     band_gaps,
     channel_gaps_of,
     missed_channel_warning,
     prepare,
     short_name,
+    start_nuisance,
     total_gap,
     window_solver_options,
 )
 from .._spec import FitSpec
 from . import drift as _drift
 from . import effects as _effects
+from . import noise as _noise
 from . import recorder as _recorder
-from .baseline import baseline_fit, fixed_model, refit_baseline
+from .baseline import baseline_fit, fitted_offsets, fixed_model, refit_baseline
 from .noise_model import (
     _noise_rss,
     noise_model,
@@ -119,6 +123,24 @@ def _fitted_baseline(cfg, spec: FitSpec, ds, opts, *, fitted, log) -> _Fitted:
     # mean shift: the baseline is fitted up to them first (found and removed below)
     base = baseline_fit(cfg, prep, W_fit, options, fitted=fitted, log=log,
                         free_offsets=bool(drift0))
+    found_off = []
+    if fitted is not None:  # the offsets that fit took out, taken out here too
+        found_off = _offset_entries(fitted_offsets(fitted, spec), {}, None)
+        if found_off:
+            log(f"sensor offsets of {fitted}: " + ", ".join(
+                f"{e['channel']} {e['offset_m'] * 1e3:+.3f} mm" for e in found_off)
+                + ", taken out of the records as that fit did")
+    elif not drift0 and base.result is not None and spec.artefacts != "none":
+        # offsets common to every run of a sensor (its zero), tested at the baseline
+        found_off, base = _sensor_offsets(base, dataclasses.replace(
+            prep, W_fit=W_fit, W_held=seen(W_held)), spec, log)
+    if found_off:
+        artefacts = artefacts + found_off
+        ds = _noise.clean_dataset(ds, {(r.id, e["channel"]): e["offset_m"]
+                                       for r in ds.runs for e in found_off})
+        prep = dataclasses.replace(prepare(spec, ds), scale=prep.scale)
+        W_fit = seen(_cut(spec, ds, prep.fit_ids, rate, burn))
+        W_held = _cut(spec, ds, prep.heldout_ids, rate, burn)
     W_all = concat_windows(W_fit, seen(W_held))
     log(f"nuisance rates and noise model on {W_all.n_windows} windows of {len(ds.runs)} runs ...")
     ev_all = _evaluate(base.prob, base.u, W_all, _nuisance0(W_all, 0), freqs)
@@ -143,6 +165,37 @@ def _fitted_baseline(cfg, spec: FitSpec, ds, opts, *, fitted, log) -> _Fitted:
                             ev_all.model, recorder=recorder)
     return _Fitted(ds, prep, rate, burn, options, freqs, artefacts, base, W_all, ev_all,
                    recorder, noise, drift0, alone)
+
+
+def _sensor_offsets(base, prep, spec, log):
+    """(where entries, baseline): the sensors' offsets common to all runs
+    (`fit._offsets.resolve`) at the baseline; where they are kept, one artefact entry per
+    channel and the baseline continued with them (its values and u)."""
+    so, res, _, _ = _offsets.resolve(base.prob, base.result, prep, spec, start_nuisance, log)
+    log(so.line())
+    if not so.kept:
+        return [], base
+    p = np.asarray(base.prob.to_params(jnp.asarray(res.state.u)))
+    base = dataclasses.replace(
+        base, u=res.state.u, values={k: float(v) for k, v in zip(spec.parameters, p)},
+        iterations=res.n_iterations, seconds=res.seconds, result=None)
+    return _offset_entries(so.offsets_m, so.stderr_m, so.p_value), base
+
+
+def _offset_entries(offsets: dict, stderr: dict, p_value) -> list:
+    """`where` entries of the sensors' offsets (channel -> m) taken out of the records."""
+    return [{
+        "kind": "artefact",
+        "what": "sensor offset",
+        "frequency_hz": None,
+        "channel": c,
+        "run": "all",
+        "amplitude_m": abs(v),
+        "offset_m": v,
+        "stderr_m": stderr.get(c),
+        "p_value": p_value,
+        "seen_in": "residual",
+    } for c, v in offsets.items()]
 
 
 def _slow_motion(entries) -> list:
