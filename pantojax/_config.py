@@ -119,6 +119,23 @@ def _check_range(dotted: str, x: float, unit: str, check: str, source: str) -> N
     )
 
 
+def _check_calibrated(p: float, height: float, target: float, values: dict,
+                      source: str) -> None:
+    """A PRETEN calibrated to the static uplift must be a tension the base spring can
+    carry: a geometry whose spring arm points the wrong way needs a pushing spring
+    (theta0 = -3 rad: PRETEN -11 kN) or an absurd one (2.5 rad: 293 kN)."""
+    hi = _MAX_BY_KEY.get("frame.PRETEN", _MAX_BY_UNIT.get("N", math.inf))
+    if 0 < p <= hi:
+        return
+    raise InputError(
+        f"operating.calibrate_uplift: {target:g} N at {height:g} m needs frame.PRETEN ="
+        f" {p:.4g} N, {'a spring that pushes' if p <= 0 else 'beyond a spring'}"
+        f" (0 < PRETEN <= {hi:g} N): check frame.theta0 (= {values['frame']['theta0']:g}"
+        " rad), frame.rb and the masses",
+        where=source,
+    )
+
+
 def check_value(dotted: str, x: float, where: str) -> None:
     """The checks a config key's value passes when read (sign, angle, physical range), for a
     value given elsewhere (a study's --param); InputError at `where`. Keys that are not
@@ -183,6 +200,7 @@ def parse_config(doc: Any, source: str = "<config>") -> Config:
     preten = values["frame"]["PRETEN"]
     if target is not None:
         model = calibrate_preten(model, height, target)
+        _check_calibrated(float(model.frame.preten), height, target, values, source)
     F = float(uplift(model, height))
     if not F > 0:
         raise InputError(

@@ -113,6 +113,15 @@ def test_values_outside_a_physical_range_name_the_range(tmp_path, capsys, old, n
     assert "]" in line  # the range itself is spelled out
 
 
+def test_a_calibrated_preten_that_would_push_names_the_geometry(tmp_path, capsys):
+    """theta0 = -3 rad calibrated PRETEN to -11 kN (a spring that pushes) without a word."""
+    old = "theta0: {value: 0.97,"
+    assert old in SHIPPED
+    cfg = _write(tmp_path, SHIPPED.replace(old, "theta0: {value: -3.0,", 1))
+    refused(capsys, pj_main, ["static", "--config", cfg], "frame.PRETEN = -1.109e+04 N",
+            "a spring that pushes", "frame.theta0 (= -3 rad)", roots=[tmp_path])
+
+
 def test_an_unreachable_operating_height_names_the_reachable_range(tmp_path, capsys):
     cfg = _write(tmp_path, SHIPPED.replace("height: {value: 2.0,", "height: {value: 5.0,"))
     refused(capsys, pj_main, ["static", "--config", cfg], "operating.height.value = 5.0",

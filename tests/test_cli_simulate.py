@@ -156,3 +156,14 @@ def test_a_ram_trace_off_its_rest_is_a_warning(capsys, tmp_path):
     assert rc == 0, err
     (w,) = [s for s in err.splitlines() if s.startswith("warning")]
     assert "--ram-trace" in w and "mean is 10" in w and "change from rest" in w
+
+
+@pytest.mark.parametrize("sine", [("--freq", "9"), ("--amplitude", "0.002", "--phase", "1")])
+def test_a_sine_option_beside_a_ram_trace_is_refused(capsys, tmp_path, sine):
+    """`--ram-trace FILE --freq 9` ran the trace and dropped the 9 Hz without a word."""
+    trace = tmp_path / "ram.csv"
+    _write_trace(trace, np.arange(101) / 200.0, np.zeros(101))
+    rc, out, err = _run(capsys, "--ram-trace", str(trace), *sine)
+    assert rc == 2 and out == ""
+    line = one_error(err)
+    assert line.startswith(f"error: {sine[0]}:") and "--ram-trace" in line

@@ -590,6 +590,20 @@ def test_digitize_command_bad_input(in_tmp, capsys, args, match):
     assert re.match(match, captured.err)
 
 
+def test_digitize_checks_its_output_folder_first_and_names_its_own_flag(in_tmp, capsys):
+    """A new dataset into a folder holding files: refused before any point list is read
+    (the list here does not exist), and the message names --overwrite; it used to name
+    the library's `overwrite=True`, after reading the lists."""
+    Path("fig7").mkdir()
+    Path("fig7/notes.txt").write_text("mine")
+    args = ["--run-id", "f02", "--operating-height", "2", "--channel", "ram_m=nope.csv"]
+    assert digitize_main(ARGS + args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: fig7: folder exists and is not empty") and "--overwrite" in err
+    assert "overwrite=True" not in err and err.count("\n") == 1
+    assert Path("fig7/notes.txt").read_text() == "mine"
+
+
 def test_digitize_refuses_to_append_to_a_synthetic_set(in_tmp, capsys):
     _write(folder="fig7", synthetic=True)
     Path("ram.csv").write_text("0,0\n1,0.1\n")

@@ -130,6 +130,7 @@ def _run(args: argparse.Namespace) -> int:
         raise InputError("--append and --overwrite exclude each other")
     if bool(args.channel) == bool(args.multi):
         raise InputError("give either --channel CHANNEL=FILE ... or --multi FILE --series ...")
+    _check_out(args)
     options = dict(
         run_id=args.run_id,
         frequency_hz=args.frequency,
@@ -191,6 +192,23 @@ def _run(args: argparse.Namespace) -> int:
             overwrite=args.overwrite,
         )
     return 0
+
+
+def _check_out(args: argparse.Namespace) -> None:
+    """The output folder, before any point list is read: a new dataset is not written into
+    a folder that holds files unless --overwrite; --append needs a dataset there."""
+    out = Path(args.out)
+    if args.append:
+        if not (out / "manifest.yaml").is_file():
+            raise InputError("dataset not found to append to (no manifest.yaml); leave out"
+                             " --append to start one", where=args.out)
+        return
+    if out.exists() and not out.is_dir():
+        raise InputError("exists and is not a folder; not overwriting it", where=args.out)
+    if out.is_dir() and any(out.iterdir()) and not args.overwrite:
+        raise InputError("folder exists and is not empty; not writing into it (--overwrite"
+                         " replaces its manifest and CSVs, --append adds a run)",
+                         where=args.out)
 
 
 def _describe(mapping: dict[str, str]) -> str:

@@ -36,11 +36,9 @@ COLUMNS = (
 
 def build(p: argparse.ArgumentParser) -> None:
     add_common(p)
-    p.add_argument("--freq", type=float, default=6.0, help="ram frequency, Hz (default 6)")
-    p.add_argument(
-        "--amplitude", type=float, default=0.005, help="ram amplitude, m (default 0.005)"
-    )
-    p.add_argument("--phase", type=float, default=0.0, help="ram phase, rad (default 0)")
+    p.add_argument("--freq", type=float, help="ram frequency, Hz (default 6)")
+    p.add_argument("--amplitude", type=float, help="ram amplitude, m (default 0.005)")
+    p.add_argument("--phase", type=float, help="ram phase, rad (default 0)")
     p.add_argument("--duration", type=float, help="simulated time, s (default 20, or the trace)")
     p.add_argument(
         "--sample-rate", type=float, default=500.0, help="saved samples per second (default 500)"
@@ -67,7 +65,17 @@ def _finite(where: str, x: float, what: str) -> None:
 
 
 def _check_args(args: argparse.Namespace) -> None:
-    """Every command-line value, before anything is computed or written."""
+    """Every command-line value, before anything is computed or written (the sine's
+    defaults filled in)."""
+    sine = {"--freq": args.freq, "--amplitude": args.amplitude, "--phase": args.phase}
+    if args.ram_trace is not None and any(v is not None for v in sine.values()):
+        given = [k for k, v in sine.items() if v is not None]
+        raise InputError(f"{' and '.join(given)} set{'s' if len(given) == 1 else ''} the sine"
+                         " ram, and --ram-trace drives the ram with a trace instead; give"
+                         " one or the other", where=given[0])
+    args.freq = 6.0 if args.freq is None else args.freq
+    args.amplitude = 0.005 if args.amplitude is None else args.amplitude
+    args.phase = 0.0 if args.phase is None else args.phase
     _finite("--freq", args.freq, "Hz")
     if not args.freq > 0:
         raise InputError(f"the frequency must be > 0 Hz, got {args.freq:g}", where="--freq")
