@@ -13,9 +13,13 @@ weighted residual linearly. It is tested at the fitted point, by a score test wh
 variance is clustered by window (a misfit within a window is correlated), against
 chi-square with one degree of freedom per channel. Where it is significant, the fit is
 continued with the offsets as further globals (`levenberg_marquardt(linear=...)`), and
-they are kept only when they also lower the held-out runs' cost (their own nuisance
-refitted): a model error whose mean shift changes from run to run is not a sensor's
-offset, and a constant fitted to it on the fit runs does not carry to the others. Kept
+they are kept only when they also take at least half as large a share off the held-out
+runs' cost (their own nuisance refitted) as off the fit runs', and at least half of the
+held-out cost itself: a model error whose mean shift changes from run to run is not a
+sensor's offset, and a constant fitted to it on the fit runs does not carry to the
+others; and beside a physical effect whose static signature does carry (a stop, friction
+at the pivot), a constant would take part of that effect, so offsets are taken out only
+where they are most of what the model misses. Kept
 offsets are taken out of both window sets, so what follows (the evaluation, the gaps, the
 figures' windows) compares the model with the corrected records.
 
@@ -37,8 +41,14 @@ from ._stats import chi2_sf
 
 ALPHA = 1e-3  # the score test's level
 # kept when they take at least this share of what they take off the fit runs' cost off the
-# held-out runs' (a sensor's offset is in every run alike)
+# held-out runs' (a sensor's offset is in every run alike) ...
 TRANSFER = 0.5
+# ... and at least this share of the held-out runs' cost itself: taken out only where they
+# are most of what the model misses. Beside a physical effect a constant takes part of the
+# effect's static signature, and that carries to other runs too: on 57 rigsim cases with
+# physical effects and no offset, the transfer rule alone kept offsets of 3-240 um in 9,
+# taking 13-72 % of the held-out cost; with this one, in 1
+DOMINANT = 0.5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,6 +82,12 @@ class SensorOffsets:
         """One line for the progress log."""
         vals = ", ".join(f"{c} {v * 1e3:+.3f} mm" for c, v in self.offsets_m.items())
         return f"sensor offsets: {vals + ': ' if vals else ''}{self.reason}"
+
+
+def carries(share_fit: float, share_heldout: float) -> bool:
+    """Whether offsets that take `share_fit` off the fit runs' cost and `share_heldout` off
+    the held-out runs' are the sensors' (kept), not part of a model error."""
+    return share_heldout >= max(TRANSFER * share_fit, DOMINANT)
 
 
 def columns(W) -> np.ndarray:
@@ -189,13 +205,13 @@ def resolve(prob, res, prep, spec, start_nuisance, log):
     gain_fit = 1.0 - r1.state.cost / max(res.state.cost, 1e-300)
     gain_held = 1.0 - with_ / max(without, 1e-300)
     held.update(share_fit=gain_fit, share_heldout=gain_held)
-    if not gain_held >= TRANSFER * gain_fit:
+    if not carries(gain_fit, gain_held):
         return dataclasses.replace(
             base, heldout_cost=held,
             reason=f"significant on the fit runs (p = {p:.2g}) but not kept: they take"
             f" {gain_fit:.1%} off the fit runs' cost and {gain_held:.1%} off the held-out"
-            f" runs' ({better} of {c0.size} windows lower); a model error, not a sensor's"
-            " offset"), res, prep, V_without
+            f" runs' ({better} of {c0.size} windows lower); a model error more than a"
+            " sensor's offset"), res, prep, V_without
     keep = [i for i in r1.covariance.not_identified if i < P]
     cut = dataclasses.replace(
         r1,

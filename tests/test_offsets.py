@@ -9,7 +9,7 @@ import yaml
 
 import pantojax as pj
 from fit import fit
-from fit._offsets import ALPHA, _moved_start, columns, score_test, shifted
+from fit._offsets import ALPHA, _moved_start, carries, columns, score_test, shifted
 from fit._windows import cut_windows
 
 K, C, N, P = 24, 2, 40, 3  # windows, channels, samples per channel, globals
@@ -42,6 +42,17 @@ def test_the_score_test_holds_its_level_and_finds_an_offset():
     # a tenth of the noise's sd on one channel, in all 24 x 40 samples: found
     _, p = score_test(*_linear_fit(rng, np.array([0.1, 0.0])))
     assert p < ALPHA, p
+
+
+@pytest.mark.parametrize("share_fit, share_heldout, kept", [
+    (0.977, 0.996, True),  # rigsim zero-0: the offsets are all that is wrong
+    (0.030, 0.009, False),  # bs129-sweep: they do not carry to the held-out runs
+    (0.070, 0.373, False),  # rigsim impact damping 400: they carry, but are a part of it
+    (0.900, 0.400, False),
+])
+def test_offsets_are_kept_when_they_carry_and_are_most_of_the_misfit(share_fit, share_heldout,
+                                                                     kept):
+    assert carries(share_fit, share_heldout) is kept
 
 
 def test_offsets_leave_the_windows_and_move_into_the_start_offsets():
