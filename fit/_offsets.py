@@ -19,7 +19,8 @@ held-out cost itself: a model error whose mean shift changes from run to run is 
 sensor's offset, and a constant fitted to it on the fit runs does not carry to the
 others; and beside a physical effect whose static signature does carry (a stop, friction
 at the pivot), a constant would take part of that effect, so offsets are taken out only
-where they are most of what the model misses. Kept
+where they are most of what the model misses, and not where the fit with them still ends
+at a parameter's bound. Kept
 offsets are taken out of both window sets, so what follows (the evaluation, the gaps, the
 figures' windows) compares the model with the corrected records.
 
@@ -37,6 +38,7 @@ import numpy as np
 
 from ._loss import residuals, window_arrays
 from ._optimise import LMState, _blocks, _schur, fit_nuisance, levenberg_marquardt, psd_pinv
+from ._run import at_bound
 from ._stats import chi2_sf
 
 ALPHA = 1e-3  # the score test's level
@@ -47,7 +49,8 @@ TRANSFER = 0.5
 # are most of what the model misses. Beside a physical effect a constant takes part of the
 # effect's static signature, and that carries to other runs too: on 57 rigsim cases with
 # physical effects and no offset, the transfer rule alone kept offsets of 3-240 um in 9,
-# taking 13-72 % of the held-out cost; with this one, in 1
+# taking 13-72 % of the held-out cost; with this one, in 1 (a stiff stop, whose fit with
+# the offsets ends at K_h's bound: offsets are not kept where it does)
 DOMINANT = 0.5
 
 
@@ -205,6 +208,14 @@ def resolve(prob, res, prep, spec, start_nuisance, log):
     gain_fit = 1.0 - r1.state.cost / max(res.state.cost, 1e-300)
     gain_held = 1.0 - with_ / max(without, 1e-300)
     held.update(share_fit=gain_fit, share_heldout=gain_held)
+    names = [k.split(".")[-1] for k in spec.parameters] + [f"extra {i}" for i in range(P)]
+    pinned = [names[i] for i, b in enumerate(at_bound(prob, r1.state.u[:P])) if b]
+    if pinned:  # the model with them taken out still cannot follow the records
+        return dataclasses.replace(
+            base, heldout_cost=held,
+            reason=f"significant on the fit runs (p = {p:.2g}) but not kept: the fit with"
+            f" them ends at a bound of {', '.join(pinned)}; the"
+            " model misses more than a sensor's offset"), res, prep, V_without
     if not carries(gain_fit, gain_held):
         return dataclasses.replace(
             base, heldout_cost=held,
