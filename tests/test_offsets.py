@@ -138,3 +138,19 @@ def test_a_fitted_json_s_kept_offsets_are_read_back(tmp_path):
         offsets({**kept, "offsets_m": {"frame_m": "0.2 mm"}})
     with pytest.raises(InputError, match="offsets_m must be a mapping"):
         offsets({**kept, "offsets_m": [0.1]})
+
+
+def test_the_report_gives_a_sensor_offset_its_sign():
+    """A kept offset is one constant in every run: the report says so, with its sign (it
+    printed 'run all, 99.9 um' for -99.9 um)."""
+    from fit.diagnose.report import summary
+
+    where = [{"kind": "artefact", "what": "sensor offset", "frequency_hz": None,
+              "channel": c, "run": "all", "amplitude_m": abs(v), "offset_m": v,
+              "stderr_m": 1e-7, "p_value": 0.0, "seen_in": "residual"}
+             for c, v in (("frame_m", 2.004e-4), ("head_rel_m", -9.99e-5))]
+    doc = {"verdict": "no_significant_gap", "chosen": [], "heldout_gap_before": None,
+           "ranking": [], "effects": [], "where": where, "baseline": {}}
+    text = summary(doc)
+    assert "sensor offset in frame_m, all runs, +200.4 um" in text
+    assert "sensor offset in head_rel_m, all runs, -99.9 um" in text

@@ -437,9 +437,11 @@ def diagnose(
     )
     after = rf.final if rf.effects else None
     for e in b.artefacts:
+        size = (f"{e['offset_m'] * 1e6:+.1f} um" if e["what"] == "sensor offset"
+                else f"{e['amplitude_m'] * 1e6:.1f} um")
         log(f"  artefact: {e['what']} in {e['channel']}"
             + (f" at {e['frequency_hz']:g} Hz" if e["frequency_hz"] else f" (run {e['run']})")
-            + f", {e['amplitude_m'] * 1e6:.1f} um")
+            + f", {size}")
     doc = {
         "format": "pantojax-diagnose/1",
         "verdict": verdict,

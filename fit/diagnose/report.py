@@ -88,9 +88,11 @@ def summary(doc) -> str:
             )
         for w in [w for w in doc["where"] if w.get("kind") == "artefact"]:
             at = f"{w['frequency_hz']:g} Hz" if w.get("frequency_hz") else f"run {w['run']}"
+            size = f"{w['amplitude_m'] * 1e6:.1f} um"
+            if w["what"] == "sensor offset":  # one constant in every run: its sign matters
+                at, size = "all runs", f"{w['offset_m'] * 1e6:+.1f} um"
             lines.append(
-                f"  measurement artefact (removed): {w['what']} in {w['channel']}, {at},"
-                f" {w['amplitude_m'] * 1e6:.1f} um"
+                f"  measurement artefact (removed): {w['what']} in {w['channel']}, {at}, {size}"
             )
     return "\n".join(lines)
 
