@@ -189,7 +189,9 @@ def resolve(prob, res, prep, spec, start_nuisance, log):
     theta = r1.state.u[P:]
     sd = np.sqrt(np.maximum(np.diag(r1.cov_u)[P:], 0.0))
     offs = {c: float(theta[i] / prep.scale[i]) for i, c in enumerate(W.channels)}
-    ses = {c: float(sd[i] / prep.scale[i]) for i, c in enumerate(W.channels)}
+    # a direction the data do not fix has no standard error (JSON null, not NaN)
+    ses = {c: float(sd[i] / prep.scale[i]) if np.isfinite(sd[i]) else None
+           for i, c in enumerate(W.channels)}
     base = SensorOffsets(True, statistic=stat, p_value=p, offsets_m=offs, stderr_m=ses)
     if prep.W_held is None:
         return dataclasses.replace(base, reason=f"significant (p = {p:.2g}) but not kept:"
@@ -201,6 +203,11 @@ def resolve(prob, res, prep, spec, start_nuisance, log):
     # in the refit and hence here
     pos = V0.shape[1] >= 4
     c1, V_with = heldout_cost(prob, r1.state.u[:P], shifted(Wh, offs, positions=pos), V0)
+    if not (np.all(np.isfinite(c0)) and np.all(np.isfinite(c1))):
+        return dataclasses.replace(
+            base, reason=f"significant on the fit runs (p = {p:.2g}) but not kept: the"
+            " model could not be simulated in some held-out windows, with or without them"
+        ), res, prep, None
     without, with_ = float(np.sum(c0)), float(np.sum(c1))
     better = int(np.sum(c1 < c0))
     held = {"without": without, "with": with_, "windows_better": better,

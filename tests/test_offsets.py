@@ -154,3 +154,22 @@ def test_the_report_gives_a_sensor_offset_its_sign():
     text = summary(doc)
     assert "sensor offset in frame_m, all runs, +200.4 um" in text
     assert "sensor offset in head_rel_m, all runs, -99.9 um" in text
+
+
+def test_held_out_windows_that_cannot_be_simulated_keep_no_offsets(tiny, tmp_path,
+                                                                   monkeypatch):
+    """Where the held-out windows cannot be simulated, the offsets are not judged on them
+    (an inf cost once read as 'all of it removed'), and fitted.json stays valid JSON."""
+    import json
+
+    import fit._offsets as offsets
+
+    def failing(prob, u, W, start_V):
+        return np.full(W.n_windows, np.inf), start_V
+
+    monkeypatch.setattr(offsets, "heldout_cost", failing)
+    doc = fit(_offset_copy(tiny, tmp_path, {"frame_m": 1.5e-4, "head_rel_m": -8e-5})).to_json()
+    so = doc["artefacts"]["sensor_offsets"]
+    assert so["p_value"] < ALPHA and not so["kept"]
+    assert "could not be simulated in some held-out windows" in so["reason"]
+    json.dumps(doc, allow_nan=False)
