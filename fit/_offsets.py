@@ -9,20 +9,22 @@ and -0.1 mm on `head_rel_m` moved K_h by -17 % on a null sweep of the independen
 simulator, with nothing in the log.
 
 An offset common to every run of a channel is one global per channel that enters the
-weighted residual linearly. It is tested at the fitted point, by a score test whose
-variance is clustered by window (a misfit within a window is correlated), against
-chi-square with one degree of freedom per channel. Where it is significant, the fit is
-continued with the offsets as further globals (`levenberg_marquardt(linear=...)`), and
-they are kept only when they also take at least half as large a share off the held-out
-runs' cost (their own nuisance refitted) as off the fit runs', and at least half of the
-held-out cost itself: a model error whose mean shift changes from run to run is not a
-sensor's offset, and a constant fitted to it on the fit runs does not carry to the
-others; and beside a physical effect whose static signature does carry (a stop, friction
-at the pivot), a constant would take part of that effect, so offsets are taken out only
-where they are most of what the model misses, and not where the fit with them still ends
-at a parameter's bound. Kept
-offsets are taken out of both window sets, so what follows (the evaluation, the gaps, the
-figures' windows) compares the model with the corrected records.
+weighted residual linearly:
+
+1. it is tested at the fitted point by a score test whose variance is clustered by window
+   (a misfit within a window is correlated), against chi-square with one degree of
+   freedom per channel;
+2. where it is significant, the fit is continued with the offsets as further globals
+   (`levenberg_marquardt(linear=...)`);
+3. they are kept only when they take at least half as large a share off the held-out
+   runs' cost (their nuisance refitted) as off the fit runs' (a model error whose mean
+   shift changes from run to run does not carry to other runs), at least half of the
+   held-out cost itself (beside a physical effect whose static signature does carry, a
+   stop or friction at the pivot, a constant would take part of that effect), and when
+   the fit with them does not end at a parameter's bound.
+
+Kept offsets are taken out of both window sets, so what follows (the evaluation, the gaps,
+the figures' windows) compares the model with the corrected records.
 
 Records that drift are already compared up to a constant per window
 (`Problem.free_offsets`); offsets common to all runs are not looked for there.
