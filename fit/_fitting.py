@@ -116,8 +116,8 @@ class Solved:
     ev_fit: Evaluation
     ev_held: Evaluation | None
     # the windows as compared (the sensors' offsets taken out where they were kept)
-    prepared: Prepared | None = None
-    offsets: _offsets.SensorOffsets | None = None
+    prepared: Prepared
+    offsets: _offsets.SensorOffsets
 
     @property
     def u(self):
@@ -180,11 +180,6 @@ def solve(
     return Solved(prob, res, ev_fit, ev_held, prep, offsets)
 
 
-def _prepared(inputs: FitInputs, solved: Solved) -> Prepared:
-    """The windows as the solved fit compared them (offsets taken out where kept)."""
-    return solved.prepared if solved.prepared is not None else inputs.prepared
-
-
 def _roles(prep: Prepared) -> dict:
     return {rid: "fit" for rid in prep.fit_ids} | {rid: "heldout" for rid in prep.heldout_ids}
 
@@ -192,7 +187,7 @@ def _roles(prep: Prepared) -> dict:
 def fit_figures(inputs: FitInputs, solved: Solved, outdir: Path) -> list[str]:
     """The fitted model against the data, run by run, and the spectra (file names under
     `outdir`, like the thesis's Figs 3.8-3.27)."""
-    spec, ds, prep = inputs.spec, inputs.dataset, _prepared(inputs, solved)
+    spec, ds, prep = inputs.spec, inputs.dataset, solved.prepared
     rate = spec.rate_hz or float(min(r.sample_rate_hz for r in ds.runs))
     roles = _roles(prep)
     # the free runs in the order of `roles` (fitted, then held out), as the spectra read them
@@ -209,7 +204,7 @@ def fit_figures(inputs: FitInputs, solved: Solved, outdir: Path) -> list[str]:
 
 
 def _runs(inputs: FitInputs, solved: Solved) -> list:
-    roles = _roles(inputs.prepared)
+    roles = _roles(solved.prepared)
     runs = []
     for r in inputs.dataset.runs:
         ev = solved.ev_fit if roles[r.id] == "fit" else solved.ev_held
@@ -255,7 +250,7 @@ def fit_result(
     """The `FitResult` of a solved fit (the schema of `fitted.json` lives here)."""
     from .design._identify import fitted_identifiability
 
-    spec, ds, prep, res = inputs.spec, inputs.dataset, _prepared(inputs, solved), solved.result
+    spec, ds, prep, res = inputs.spec, inputs.dataset, solved.prepared, solved.result
     params, corr = _parameters(inputs, solved)
     names = list(params)
     W_held, ev_held = prep.W_held, solved.ev_held
@@ -295,8 +290,7 @@ def fit_result(
             "channel_scale_1_m": prep.scale.tolist(),
         },
         artefacts={**inputs.artefacts.to_json(),
-                   "sensor_offsets": None if solved.offsets is None
-                   else solved.offsets.to_json()},
+                   "sensor_offsets": solved.offsets.to_json()},
         notes=dict(NOTES),
         identifiability=fitted_identifiability(solved.prob, solved.u, res.cov_u, names),
         figures=figures,

@@ -40,7 +40,7 @@ import numpy as np
 
 from ._loss import residuals, window_arrays
 from ._optimise import LMState, _blocks, _schur, fit_nuisance, levenberg_marquardt, psd_pinv
-from ._run import at_bound
+from ._run import at_bound, short_name
 from ._stats import chi2_sf
 
 ALPHA = 1e-3  # the score test's level
@@ -67,7 +67,8 @@ class SensorOffsets:
     p_value: float | None = None
     offsets_m: dict = dataclasses.field(default_factory=dict)  # channel -> m, as fitted
     stderr_m: dict = dataclasses.field(default_factory=dict)
-    heldout_cost: dict | None = None  # {"without": , "with": } when the refit ran
+    # the held-out costs without and with them, windows improved, both shares (refit ran)
+    heldout_cost: dict | None = None
     reason: str = ""
 
     def to_json(self) -> dict:
@@ -217,8 +218,8 @@ def resolve(prob, res, prep, spec, start_nuisance, log):
     gain_fit = 1.0 - r1.state.cost / max(res.state.cost, 1e-300)
     gain_held = 1.0 - with_ / max(without, 1e-300)
     held.update(share_fit=gain_fit, share_heldout=gain_held)
-    names = [k.split(".")[-1] for k in spec.parameters] + [f"extra {i}" for i in range(P)]
-    pinned = [names[i] for i, b in enumerate(at_bound(prob, r1.state.u[:P])) if b]
+    pinned = [short_name(spec.parameters[i]) if i < len(spec.parameters) else f"global {i}"
+              for i, b in enumerate(at_bound(prob, r1.state.u[:P])) if b]
     if pinned:  # the model with them taken out still cannot follow the records
         return dataclasses.replace(
             base, heldout_cost=held,

@@ -165,22 +165,27 @@ class _Residual:
         self.prob, self.W, self.linear = prob, W, linear
         self.Q = 0 if linear is None else int(linear.shape[-1])
 
+    def _split(self, u):
+        """(the problem's globals, the linear coefficients) of u."""
+        u = jnp.asarray(u)
+        P = u.shape[0] - self.Q
+        return u[:P], np.asarray(u[P:])
+
     def params(self, u):
-        return np.asarray(self.prob.to_params(jnp.asarray(u)[: len(u) - self.Q]))
+        return np.asarray(self.prob.to_params(self._split(u)[0]))
 
     def residuals(self, u, V):
-        u = jnp.asarray(u)
-        r, ok = (np.asarray(x) for x in residuals(self.prob, u[: u.shape[0] - self.Q], V, self.W))
+        g, c = self._split(u)
+        r, ok = (np.asarray(x) for x in residuals(self.prob, g, V, self.W))
         if self.Q:
-            r = r + self.linear @ np.asarray(u[u.shape[0] - self.Q:])
+            r = r + self.linear @ c
         return r, ok
 
     def linearize(self, u, V):
-        u = jnp.asarray(u)
-        r, A, B, ok = (np.asarray(x) for x in linearize(self.prob, u[: u.shape[0] - self.Q],
-                                                          V, self.W))
+        g, c = self._split(u)
+        r, A, B, ok = (np.asarray(x) for x in linearize(self.prob, g, V, self.W))
         if self.Q:
-            r = r + self.linear @ np.asarray(u[u.shape[0] - self.Q:])
+            r = r + self.linear @ c
             A = np.concatenate([A, self.linear], axis=2)
         return r, A, B, ok
 

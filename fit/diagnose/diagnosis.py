@@ -20,31 +20,25 @@ Stages (docs/diagnose.md gives the reasoning and every threshold):
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 
-import jax.numpy as jnp
 import numpy as np
 
 from pantojax import InputError
 
-from .. import _offsets
 from .._run import (
-    band_gaps,
-    channel_gaps_of,
     missed_channel_warning,
     prepare,
-    short_name,
-    start_nuisance,
-    total_gap,
     window_solver_options,
 )
 from .._spec import FitSpec
+from . import document as _doc
 from . import drift as _drift
 from . import effects as _effects
 from . import noise as _noise
+from . import offsets as _sensor_offsets
 from . import recorder as _recorder
-from .baseline import baseline_fit, fitted_offsets, fixed_model, refit_baseline
+from .baseline import baseline_fit, fixed_model, refit_baseline
 from .noise_model import (
     _noise_rss,
     noise_model,
@@ -55,8 +49,9 @@ from .noise_model import (
 )
 from .options import DEFAULTS, DiagnoseOptions
 from .refit import _evaluate, _fit_and_judge, _nuisance0, split_test
+from .report import artefact_size
 from .score import column_stats, project, rank_families, score_candidates
-from .stats import estimate_frequency, pooled_gap, signal_power
+from .stats import estimate_frequency
 from .verdict import _entry, decide, sequential
 from .where import where_analysis
 from .windows import _cut, _skip_start, concat_windows
@@ -123,17 +118,11 @@ def _fitted_baseline(cfg, spec: FitSpec, ds, opts, *, fitted, log) -> _Fitted:
     # mean shift: the baseline is fitted up to them first (found and removed below)
     base = baseline_fit(cfg, prep, W_fit, options, fitted=fitted, log=log,
                         free_offsets=bool(drift0))
-    found_off = []
-    if fitted is not None:  # the offsets that fit took out, taken out here too
-        found_off = _offset_entries(fitted_offsets(fitted, spec), {}, None)
-        if found_off:
-            log(f"sensor offsets of {fitted}: " + ", ".join(
-                f"{e['channel']} {e['offset_m'] * 1e3:+.3f} mm" for e in found_off)
-                + ", taken out of the records as that fit did")
-    elif not drift0 and base.result is not None and spec.artefacts != "none":
-        # offsets common to every run of a sensor (its zero), tested at the baseline
-        found_off, base = _sensor_offsets(base, dataclasses.replace(
-            prep, W_fit=W_fit, W_held=seen(W_held)), spec, log)
+    # offsets common to every run of a sensor (its zero): tested at the baseline, or those
+    # the fitted file's fit took out
+    found_off, base = _sensor_offsets.at_baseline(
+        base, dataclasses.replace(prep, W_fit=W_fit, W_held=seen(W_held)), spec,
+        fitted=fitted, drifting=bool(drift0), log=log)
     if found_off:
         artefacts = artefacts + found_off
         ds = _noise.clean_dataset(ds, {(r.id, e["channel"]): e["offset_m"]
@@ -165,41 +154,6 @@ def _fitted_baseline(cfg, spec: FitSpec, ds, opts, *, fitted, log) -> _Fitted:
                             ev_all.model, recorder=recorder)
     return _Fitted(ds, prep, rate, burn, options, freqs, artefacts, base, W_all, ev_all,
                    recorder, noise, drift0, alone)
-
-
-def _sensor_offsets(base, prep, spec, log):
-    """(where entries, baseline): the sensors' offsets common to all runs
-    (`fit._offsets.resolve`) at the baseline; where they are kept, one artefact entry per
-    channel and the baseline continued with them (its values and u)."""
-    so, res, _, _ = _offsets.resolve(base.prob, base.result, prep, spec, start_nuisance, log)
-    log(so.line())
-    if not so.kept:
-        return [], base
-    p = np.asarray(base.prob.to_params(jnp.asarray(res.state.u)))
-    base = dataclasses.replace(
-        base, u=res.state.u, values={k: float(v) for k, v in zip(spec.parameters, p)},
-        iterations=res.n_iterations, seconds=res.seconds, result=None)
-    return _offset_entries(so.offsets_m, so.stderr_m, so.p_value), base
-
-
-def _offset_entries(offsets: dict, stderr: dict, p_value) -> list:
-    """`where` entries of the sensors' offsets (channel -> m) taken out of the records."""
-    return [{
-        "kind": "artefact",
-        "what": "sensor offset",
-        "frequency_hz": None,
-        "channel": c,
-        "run": "all",
-        "amplitude_m": abs(v),
-        "offset_m": v,
-        "stderr_m": stderr.get(c),
-        "p_value": p_value,
-        "seen_in": "residual",
-    } for c, v in offsets.items()]
-
-
-def _slow_motion(entries) -> list:
-    return [{k: e[k] for k in ("run", "channel", "amplitude_m", "p_value")} for e in entries]
 
 
 def _seen_through(recorder, freqs, opts):
@@ -330,70 +284,12 @@ def _ranking(sc: _Scores, rf: _Refits, spec: FitSpec, opts, freqs) -> list:
     return ranking
 
 
-def _where_doc(artefacts: list, where_all: list) -> list:
-    where_sig = sorted((e for e in where_all if e["model_error"]), key=lambda e: -e["excess_gap"])
-    return artefacts + [
-        {
-            "kind": "model_error",
-            "run": e["run"],
-            "frequency_hz": e["frequency_hz"],
-            "channel": e["channel"],
-            "gap": e["gap"],
-            "excess_gap": e["excess_gap"],
-            "noise_floor": e["noise_floor"],
-            "role": e["role"],
-            "dominant": max(e["components"], key=e["components"].get),
-        }
-        for e in where_sig
-    ]
-
-
 _EFFECT_KEYS = ("effect", "share_of_excess", "heldout_gap_after", "title", "step", "score",
                 "explained_fraction", "penalised_improvement", "fitted", "aliases", "joint_with",
                 "replaces")
 _STEP_KEYS = ("effect", "score", "significant", "refitted", "valid", "share_of_excess",
               "explained_fraction", "heldout_gap_after", "penalised_improvement", "margin_ok",
               "invalid_because", "members", "replaces")
-
-
-def _heldout_doc(rf: _Refits, after, excess_before, scale) -> dict:
-    before, noise_rss_test = rf.before, rf.noise_rss_test
-    return {
-        "runs": list(rf.test_ids),
-        "training_runs": list(rf.train_ids),
-        "noise_floor_gap": (
-            math.sqrt(noise_rss_test / max(signal_power(rf.W_test, scale), 1e-300))
-            if noise_rss_test is not None
-            else None
-        ),
-        "excess_power_fraction_before": (
-            excess_before / before.rss if before is not None else None
-        ),
-        "by_band_before": before.by_band if before is not None else None,
-        "by_band_after": after.by_band if after is not None else None,
-        "per_run_before": before.per_run if before is not None else None,
-        "per_run_after": after.per_run if after is not None else None,
-    }
-
-
-def _baseline_doc(b: _Fitted, spec: FitSpec) -> dict:
-    base = b.base
-    return {
-        "source": base.source,
-        "parameters": {short_name(k): v for k, v in base.values.items()},
-        "iterations": base.iterations,
-        "seconds": base.seconds,
-        "fit_runs": list(b.prep.fit_ids),
-        "heldout_runs": list(b.prep.heldout_ids),
-        "gap_all_runs": total_gap(b.ev_all),
-        "gap_fit_runs": pooled_gap(b.ev_all, b.prep.fit_ids),
-        "at_bounds": list(base.at_bounds),
-        "ill_conditioned": base.ill_conditioned,
-        "note": base.note,
-        "by_band_all_runs": band_gaps(spec, b.ds, b.ev_all),
-        # channels the baseline misses by more than their own signal on the fit runs
-        "missed_channels": _missed(b),
-    }
 
 
 def diagnose(
@@ -414,7 +310,7 @@ def diagnose(
     t_start = time.perf_counter()
     opts = DEFAULTS if opts is None else DiagnoseOptions.from_mapping(opts)
     b = _fitted_baseline(cfg, spec, ds, opts, fitted=fitted, log=log)
-    for c, g in _missed(b).items():  # a wrong name, sign, unit or zero, not physics
+    for c, g in _doc.missed(b).items():  # a wrong name, sign, unit or zero, not physics
         log(missed_channel_warning(c, g))
     sc = _scores(b, spec, opts, only, log)
     scale = np.asarray(b.prep.scale)
@@ -437,15 +333,13 @@ def diagnose(
     )
     after = rf.final if rf.effects else None
     for e in b.artefacts:
-        size = (f"{e['offset_m'] * 1e6:+.1f} um" if e["what"] == "sensor offset"
-                else f"{e['amplitude_m'] * 1e6:.1f} um")
         log(f"  artefact: {e['what']} in {e['channel']}"
             + (f" at {e['frequency_hz']:g} Hz" if e["frequency_hz"] else f" (run {e['run']})")
-            + f", {size}")
+            + f", {artefact_size(e)}")
     doc = {
         "format": "pantojax-diagnose/1",
         "verdict": verdict,
-        "where": _where_doc(b.artefacts, where_all),
+        "where": _doc.where_doc(b.artefacts, where_all),
         "ranking": ranking,
         "chosen": chosen,
         "effects": [{k: e[k] for k in _EFFECT_KEYS} for e in rf.effects],
@@ -456,7 +350,7 @@ def diagnose(
         ],
         "heldout_gap_before": before.gap if before is not None else None,
         "heldout_gap_after": (after or before).gap if before is not None else None,
-        "heldout": _heldout_doc(rf, after, excess_before, scale),
+        "heldout": _doc.heldout_doc(rf, after, excess_before, scale),
         "gap_map": where_all,
         "noise": {
             "consistent_with_noise": noise_ok,
@@ -465,9 +359,9 @@ def diagnose(
             "recorder_filter": b.recorder.summary() if b.recorder is not None else None,
             # drift (or a slow settling) seen in the records: the baseline was then fitted
             # up to the sensors' offsets; what it was is in `where` ("seen_in": "residual")
-            "records_drift": _slow_motion(b.record_drift),
+            "records_drift": _doc.slow_motion(b.record_drift),
             # a slow motion in one run of a sensor alone: taken for settling, not drift
-            "records_settling": _slow_motion(b.record_settling),
+            "records_settling": _doc.slow_motion(b.record_settling),
         },
         "scores": {
             "columns": sc.cols,
@@ -476,7 +370,7 @@ def diagnose(
             "dof": sc.dof,
             "mode_grid_hz": list(sc.grid),
         },
-        "baseline": _baseline_doc(b, spec),
+        "baseline": _doc.baseline_doc(b, spec),
         "thresholds": opts.to_json(),
         "dataset": {"path": str(spec.dataset), "name": b.ds.name, "synthetic": b.ds.synthetic},
         "config": cfg.path,
@@ -491,9 +385,3 @@ def diagnose(
         "freqs": b.freqs,
     }
     return doc
-
-
-def _missed(b: _Fitted) -> dict:
-    """Channel -> gap on the fit runs, for the channels the baseline misses by more than
-    their own signal."""
-    return {c: g for c, g in channel_gaps_of(b.ev_all, b.prep.fit_ids).items() if g > 1.0}

@@ -22,6 +22,13 @@ VERDICT_TEXT = {
 }
 
 
+def artefact_size(w) -> str:
+    """An artefact entry's size; a sensor's offset, one constant in every run, signed."""
+    if w["what"] == "sensor offset":
+        return f"{w['offset_m'] * 1e6:+.1f} um"
+    return f"{w['amplitude_m'] * 1e6:.1f} um"
+
+
 def verdict_text(doc) -> str:
     """The verdict in words; for `unexplained`, how far the effects added one after another
     (or, with none, the best valid refit) got; a baseline that ended at its bounds or
@@ -88,12 +95,10 @@ def summary(doc) -> str:
             )
         for w in [w for w in doc["where"] if w.get("kind") == "artefact"]:
             at = f"{w['frequency_hz']:g} Hz" if w.get("frequency_hz") else f"run {w['run']}"
-            size = f"{w['amplitude_m'] * 1e6:.1f} um"
-            if w["what"] == "sensor offset":  # one constant in every run: its sign matters
-                at, size = "all runs", f"{w['offset_m'] * 1e6:+.1f} um"
-            lines.append(
-                f"  measurement artefact (removed): {w['what']} in {w['channel']}, {at}, {size}"
-            )
+            if w["what"] == "sensor offset":
+                at = "all runs"
+            lines.append(f"  measurement artefact (removed): {w['what']} in {w['channel']},"
+                         f" {at}, {artefact_size(w)}")
     return "\n".join(lines)
 
 
