@@ -211,7 +211,7 @@ def weighed_jacfwd(f, argnums):
     """`jax.jacfwd(f, argnums, has_aux=True)` for `f` returning (r, aux), also returning r:
     the residual and its Jacobian from one trace and one solve (the primal of the
     forward-mode pass), where `r, aux = f(...)` beside `jacfwd` traces and runs the solve
-    twice. That primal is not bit for bit the plain solve's (see `_linearize_one`)."""
+    twice. That primal is not bit for bit the plain solve's (see `_jacobian_one`)."""
 
     def g(*args):
         r, aux = f(*args)
@@ -235,12 +235,13 @@ def _simulate_one(vw, pu):
     return _weigh(prob, ch, ok, w), ok, ch
 
 
-def _linearize_one(vw, pu):
-    """The residual by the plain solve (the solve `residuals` runs, bit for bit, so the fit's
-    costs compare like with like), its Jacobians by forward mode. The forward-mode pass's own
-    primal takes its steps in another program and differs from the plain solve by up to the
-    solver's tolerance (4e-6 of the residual in a window with impacts), enough to change the
-    fit's last steps (`weighed_jacfwd` serves where that does not matter)."""
+def _jacobian_one(vw, pu):
+    """One window's Jacobians dr/du and dr/dv by forward mode. The residual itself comes
+    from the plain solve (`_simulate_one`, the solve `residuals` runs), so the fit's costs
+    compare like with like: the forward-mode pass's own primal takes its steps in another
+    program and differs from the plain solve by up to the solver's tolerance (4e-6 of the
+    residual in a window with impacts), enough to change the fit's last steps
+    (`weighed_jacfwd` serves where that does not matter)."""
     prob, u = pu
     v, w = vw
     fwd = _forward(prob)
@@ -248,9 +249,7 @@ def _linearize_one(vw, pu):
     def f(uu, vv):
         return window_residual(prob, uu, vv, w, fwd)[0]
 
-    r, ok = window_residual(prob, u, v, w, fwd)
-    A, B = jax.jacfwd(f, argnums=(0, 1))(u, v)
-    return r, A, B, ok
+    return jax.jacfwd(f, argnums=(0, 1))(u, v)
 
 
 @eqx.filter_jit
@@ -259,13 +258,13 @@ def _simulate(prob: Problem, u, V, W):
 
 
 @eqx.filter_jit
-def _linearize(prob: Problem, u, V, W):
-    return _map(lambda v, w: _linearize_one((v, w), (prob, u)), V, W)
+def _jacobians(prob: Problem, u, V, W):
+    return _map(lambda v, w: _jacobian_one((v, w), (prob, u)), V, W)
 
 
 # The per-window function behind each chunked call, for spreading a chunk over the host's
 # CPU devices (pantojax._parallel); a function without one here runs on one device.
-_PER_WINDOW = {_simulate: _simulate_one, _linearize: _linearize_one}
+_PER_WINDOW = {_simulate: _simulate_one, _jacobians: _jacobian_one}
 
 
 def _chunked(fn, prob, u, V, W, *, one=None, shared=None):
@@ -300,10 +299,14 @@ def residuals(prob: Problem, u, V, W):
     return r, ok
 
 
-def linearize(prob: Problem, u, V, W):
+def linearize(prob: Problem, u, V, W, known=None):
     """r (K, m), A = dr/du (K, m, P), B = dr/dv (K, m, N), ok (K,), by forward mode (N = 2
-    nuisance rates per window, or more: see `simulate_window`)."""
-    return _chunked(_linearize, prob, u, V, W)
+    nuisance rates per window, or more: see `simulate_window`). `known`: (r, ok) at this
+    very (u, V, W) from `residuals` (an optimiser's accepted trial), so that only the
+    Jacobians are solved for; the result is the same bit for bit."""
+    r, ok = residuals(prob, u, V, W) if known is None else known
+    A, B = _chunked(_jacobians, prob, u, V, W)
+    return r, A, B, ok
 
 
 def window_channels(prob: Problem, u, V, W):

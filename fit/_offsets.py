@@ -205,7 +205,10 @@ def resolve(prob, res, prep, spec, start_nuisance, log):
     # without start-position offsets, the model starts from the positions as measured,
     # in the refit and hence here
     pos = V0.shape[1] >= 4
-    c1, V_with = heldout_cost(prob, r1.state.u[:P], shifted(Wh, offs, positions=pos), V0)
+    # from the nuisance just fitted, moved to the same starts: the offsets are small, so a
+    # step or two settles it (from V0 it takes the whole refinement again)
+    c1, V_with = heldout_cost(prob, r1.state.u[:P], shifted(Wh, offs, positions=pos),
+                              _moved_start(V_without, offs) if pos else V_without)
     if not (np.all(np.isfinite(c0)) and np.all(np.isfinite(c1))):
         return dataclasses.replace(
             base, reason=f"significant on the fit runs (p = {p:.2g}) but not kept: the"

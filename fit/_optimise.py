@@ -181,11 +181,18 @@ class _Residual:
             r = r + self.linear @ c
         return r, ok
 
-    def linearize(self, u, V):
+    def linearize(self, u, V, known=None):
+        """(r, A, B, ok) at (u, V); `known`: (r, ok) there from `residuals`, so that only
+        the Jacobians are solved for."""
         g, c = self._split(u)
-        r, A, B, ok = (np.asarray(x) for x in linearize(self.prob, g, V, self.W))
+        if known is not None:
+            r, ok = known
+            _, A, B, _ = (np.asarray(x) for x in linearize(self.prob, g, V, self.W, (r, ok)))
+        else:
+            r, A, B, ok = (np.asarray(x) for x in linearize(self.prob, g, V, self.W))
+            if self.Q:
+                r = r + self.linear @ c
         if self.Q:
-            r = r + self.linear @ c
             A = np.concatenate([A, self.linear], axis=2)
         return r, A, B, ok
 
@@ -218,6 +225,7 @@ def levenberg_marquardt(
     fn = _Residual(prob, W, linear)
     u, V = jnp.asarray(state.u), jnp.asarray(state.V)
     r, A, B, ok = fn.linearize(u, V)
+    known = (r, ok)  # the residual at (u, V), for the Jacobians there
     if not ok.all():
         bad = np.flatnonzero(~ok).tolist()
         raise FitFailed(f"the model could not be simulated in windows {bad[:5]} at the start")
@@ -229,7 +237,7 @@ def levenberg_marquardt(
     converged, reason = False, "max_iterations reached"
     try:
         while state.iteration < max_iterations:
-            accepted, du, un, Vn, cn, lam = _damped_step(
+            accepted, du, un, Vn, cn, lam, known_n = _damped_step(
                 fn, _blocks(r, A, B), u, V, cost=cost, lam=lam
             )
             if not accepted:
@@ -238,7 +246,7 @@ def levenberg_marquardt(
             rel = (cost - cn) / max(cost, 1e-300)
             lam = max(lam / 3.0, 1e-9)
             u, V = jnp.asarray(un), jnp.asarray(Vn)
-            cost = cn
+            cost, known = cn, known_n
             state.iteration += 1
             state.u, state.V, state.lam, state.cost = np.asarray(u), np.asarray(V), lam, cost
             state.history.append({"iteration": state.iteration, "cost": cost, "lam": lam})
@@ -255,7 +263,7 @@ def levenberg_marquardt(
                     else "step below 1e-6"
                 )
                 break
-            r, A, B, ok = fn.linearize(u, V)
+            r, A, B, ok = fn.linearize(u, V, known)
             if not _finite(r, A, B):
                 converged = False
                 reason = f"the Jacobian is not finite after iteration {state.iteration}"
@@ -264,26 +272,28 @@ def levenberg_marquardt(
         if checkpoint is not None:
             checkpoint(state.to_json())
         raise
-    return _result(fn, state, u, V, converged=converged, reason=reason, t0=t0)
+    return _result(fn, state, u, V, known, converged=converged, reason=reason, t0=t0)
 
 
 def _damped_step(fn: _Residual, blocks, u, V, *, cost: float, lam: float):
     """The Levenberg-Marquardt step from (u, V), the damping raised fourfold until the cost
-    falls (at most 12 tries): (accepted, du, u_new, V_new, cost_new, lam)."""
+    falls (at most 12 tries): (accepted, du, u_new, V_new, cost_new, lam, (r_new, ok_new))."""
     for _ in range(12):
         du, dV = _step(blocks, lam)
         un, Vn = np.asarray(u) + du, np.asarray(V) + dV
         rn, okn = fn.residuals(jnp.asarray(un), jnp.asarray(Vn))
         cn = 0.5 * float(np.sum(rn * rn)) if okn.all() else math.inf
         if cn < cost:
-            return True, du, un, Vn, cn, lam
+            return True, du, un, Vn, cn, lam, (rn, okn)
         lam *= 4.0
-    return False, du, un, Vn, cn, lam
+    return False, du, un, Vn, cn, lam, (rn, okn)
 
 
-def _result(fn: _Residual, state: LMState, u, V, *, converged: bool, reason: str, t0: float):
-    """The `LMResult` at the end: residual variance, covariances, how it ended."""
-    r, A, B, ok = fn.linearize(u, V)
+def _result(fn: _Residual, state: LMState, u, V, known, *, converged: bool, reason: str,
+            t0: float):
+    """The `LMResult` at the end: residual variance, covariances, how it ended; `known`:
+    the residual (r, ok) at (u, V)."""
+    r, A, B, ok = fn.linearize(u, V, known)
     n = int(np.sum(np.asarray(fn.W["mask"])))
     K, P = V.shape[0], u.shape[0]
     dof = max(n - P - V.shape[1] * K, 1)
@@ -346,10 +356,16 @@ def fit_nuisance(prob, u, V, W, *, iterations: int = 8) -> np.ndarray:
     """Refine only the per-window initial rates with the globals fixed (held-out windows):
     at most `iterations` damped Gauss-Newton steps per window, ending early once no window
     improves or the summed cost falls by less than NUISANCE_RTOL of itself (what is left is
-    rounding: on the diagnosis's refits, 5-10 further iterations moved it by 1e-11)."""
+    rounding: on the diagnosis's refits, 5-10 further iterations moved it by 1e-11).
+
+    The windows are independent and the damping is fixed, so a window whose step failed
+    would take the very same step again: only the windows that improved in the last
+    iteration are linearised and tried again (the result is the one every window's
+    iteration gives, bit for bit, at a fraction of the solves once most have settled)."""
     u = jnp.asarray(u)
-    V = np.asarray(V, dtype=float)
+    V = np.array(V, dtype=float)
     lam = 1e-3
+    act = np.arange(V.shape[0])  # the windows still improving
     r, A, B, ok = (np.asarray(x) for x in linearize(prob, u, jnp.asarray(V), W))
     cost_k = 0.5 * np.sum(r * r, axis=1)
     for _ in range(iterations):
@@ -360,14 +376,26 @@ def fit_nuisance(prob, u, V, W, *, iterations: int = 8) -> np.ndarray:
         if not _finite(BtB, Btr):
             break
         Minv, _, _ = psd_pinv(BtB + lam * np.einsum("ki,ij->kij", D, eye))
-        Vn = V - np.einsum("kij,kj->ki", Minv, Btr)
-        rn, okn = (np.asarray(x) for x in residuals(prob, u, jnp.asarray(Vn), W))
+        Vn = V[act] - np.einsum("kij,kj->ki", Minv, Btr)
+        Wn = _take(W, act)
+        rn, okn = (np.asarray(x) for x in residuals(prob, u, jnp.asarray(Vn), Wn))
         cn = 0.5 * np.sum(rn * rn, axis=1)
-        better = okn & (cn < cost_k)
-        V = np.where(better[:, None], Vn, V)
+        better = okn & (cn < cost_k[act])
         before = float(np.sum(cost_k))
-        cost_k = np.where(better, cn, cost_k)
+        V[act[better]] = Vn[better]
+        cost_k[act[better]] = cn[better]
         if not better.any() or before - float(np.sum(cost_k)) <= NUISANCE_RTOL * before:
             break
-        r, A, B, ok = (np.asarray(x) for x in linearize(prob, u, jnp.asarray(V), W))
+        act = act[better]
+        r, A, B, ok = (np.asarray(x) for x in linearize(
+            prob, u, jnp.asarray(V[act]), _take(Wn, np.flatnonzero(better)),
+            (rn[better], okn[better])))
     return V
+
+
+def _take(W: dict, idx: np.ndarray) -> dict:
+    """The windows `idx` of window arrays (all of them when idx is every index in order)."""
+    n = next(iter(W.values())).shape[0]
+    if idx.size == n and np.array_equal(idx, np.arange(n)):
+        return W
+    return {k: np.asarray(v)[idx] for k, v in W.items()}

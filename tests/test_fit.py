@@ -280,6 +280,10 @@ def test_window_programs_agree_on_the_residual_and_the_jacobian(selfmade):
     assert ok.all() and ok0.all() and ok1.all()
     # the fit's costs compare like with like: linearize's residual is the plain solve's
     np.testing.assert_array_equal(r, r0)
+    # given that residual (an accepted trial's), it solves for the Jacobians alone: the same
+    _, Ak, Bk, _ = _loss.linearize(prob, u, V, W, (r0, ok0))
+    np.testing.assert_array_equal(Ak, A)
+    np.testing.assert_array_equal(Bk, B)
     # residuals and channels are one program: the channels are what the residual compares
     k, c = 1, prob.channels[0]
     n = W["t"].shape[1]
@@ -301,3 +305,57 @@ def test_window_programs_agree_on_the_residual_and_the_jacobian(selfmade):
     assert bool(ok2)
     np.testing.assert_allclose(r1, r0[k], rtol=0, atol=1e-5 * np.abs(r0[k]).max())
     np.testing.assert_allclose(A1, Aw, rtol=0, atol=1e-6 * np.abs(Aw).max())
+
+
+def test_nuisance_refinement_of_settled_windows_only_is_every_windows_bit_for_bit(selfmade,
+                                                                                 monkeypatch):
+    """fit_nuisance re-linearises only the windows whose last step helped (a failed window
+    would take the very same step again): the result is that of stepping every window in
+    every iteration, written out here."""
+    from fit import _loss
+    from fit import _optimise as O
+    from fit._run import start_nuisance
+
+    cfg = pj.load_config(str(selfmade["config"]))
+    spec = parse_fit_spec(cfg)
+    prep = prepare(spec, pj.load_dataset(spec.dataset))
+    prob, start = build_problem(cfg, prep)
+    u = jnp.asarray(prob.from_params(jnp.asarray(start * 1.02)))
+    V0 = start_nuisance(prep.W_fit, spec.start_offsets)
+    W = _loss.window_arrays(prep.W_fit)
+
+    def every_window(V, iterations):
+        V = np.array(V, dtype=float)
+        r, _, B, _ = (np.asarray(x) for x in _loss.linearize(prob, u, jnp.asarray(V), W))
+        cost = 0.5 * np.sum(r * r, axis=1)
+        steps = 0
+        for _ in range(iterations):
+            BtB = np.einsum("kmp,kmq->kpq", B, B)
+            D = np.maximum(np.einsum("kii->ki", BtB), 1e-30)
+            M = O.psd_pinv(BtB + 1e-3 * np.einsum("ki,ij->kij", D, np.eye(BtB.shape[-1])))[0]
+            Vn = V - np.einsum("kij,kj->ki", M, np.einsum("kmp,km->kp", B, r))
+            rn, okn = (np.asarray(x) for x in _loss.residuals(prob, u, jnp.asarray(Vn), W))
+            cn = 0.5 * np.sum(rn * rn, axis=1)
+            better = okn & (cn < cost)
+            before = float(np.sum(cost))
+            V, cost = np.where(better[:, None], Vn, V), np.where(better, cn, cost)
+            steps += 1
+            if not better.any() or before - float(np.sum(cost)) <= O.NUISANCE_RTOL * before:
+                break
+            r, _, B, _ = (np.asarray(x) for x in _loss.linearize(prob, u, jnp.asarray(V), W))
+        return V, steps
+
+    sizes = []
+
+    def counted(prob_, u_, V_, W_, *a):
+        sizes.append(int(np.shape(V_)[0]))
+        return _loss.residuals(prob_, u_, V_, W_, *a)
+
+    for iterations in (1, 3, 20):
+        want, steps = every_window(V0, iterations)
+        monkeypatch.setattr(O, "residuals", counted)
+        got = O.fit_nuisance(prob, u, V0, W, iterations=iterations)
+        monkeypatch.setattr(O, "residuals", _loss.residuals)
+        np.testing.assert_array_equal(got, want)
+    assert steps > 1 and not np.array_equal(want, V0)  # the refinement did move
+    assert min(sizes) < V0.shape[0]  # and settled windows were left out of later steps

@@ -79,7 +79,9 @@ def test_spread_fit_windows_equal_one_device_bit_for_bit(tiny):
     u = u + 0.05
     W = _loss.window_arrays(Wset)
     spread = _loss.linearize(prob, u, V, W)  # chunks spread over the devices
-    one = _loss._linearize(prob, jnp.asarray(u), jnp.asarray(V), W)
+    uj, Vj = jnp.asarray(u), jnp.asarray(V)
+    one = (*_loss._simulate(prob, uj, Vj, W)[:1], *_loss._jacobians(prob, uj, Vj, W),
+           _loss._simulate(prob, uj, Vj, W)[1])
     for a, b in zip(spread, one):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 

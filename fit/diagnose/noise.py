@@ -123,17 +123,34 @@ def _harmonic_cols(t, f, rate, near=(), span=10.0, top=8, cache=None):
     for fl in near:
         lo, hi = max(1, int((fl - span) / (f / 2))), int((fl + span) / (f / 2)) + 1
         ks |= set(range(lo, hi + 1))
+    cache = {} if cache is None else cache
     cols = []
     for k in sorted(ks):
         if k * f / 2 < 0.45 * rate:
-            pair = None if cache is None else cache.get(k)
+            pair = cache.get(k)
             if pair is None:
-                w = 2 * np.pi * k * f / 2 * (t - t[0])
-                pair = (np.cos(w), np.sin(w))
-                if cache is not None:
-                    cache[k] = pair
+                pair = _harmonic(t, f, k, cache)
+                cache[k] = pair
             cols += pair
     return cols
+
+
+_EXACT_EVERY = 8  # `_harmonic`: cos / sin evaluated directly at every 8th order
+
+
+def _harmonic(t, f, k, cache):
+    """cos / sin of harmonic k of f / 2: from harmonic k - 1 by angle addition when the
+    cache holds it (a few multiplications per sample where a direct order costs two
+    transcendental calls), directly at k = 1 and every `_EXACT_EVERY`-th order so the
+    rounding cannot build up: as close to cos / sin of k w in extended precision as
+    np.cos(k * w) itself (4.6e-13 at k w = 6 300 rad, where rounding k w costs that
+    much)."""
+    prev, one = cache.get(k - 1), cache.get(1)
+    if prev is None or one is None or k % _EXACT_EVERY == 0:
+        w = 2 * np.pi * k * f / 2 * (t - t[0])
+        return np.cos(w), np.sin(w)
+    (c, s), (c1, s1) = prev, one
+    return c * c1 - s * s1, s * c1 + c * s1
 
 
 def _line_cols(t, fl):
