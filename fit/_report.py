@@ -76,7 +76,8 @@ def free_runs(prob, u, ds, ids, rate_hz: float):
     rams = jnp.asarray(np.stack([d["ram_m"] for d in data]))
     f0 = jnp.asarray([d["frame_m"][0] for d in data])
     h0 = jnp.asarray([d["head_rel_m"][0] for d in data])
-    fields, y0 = eqx.filter_vmap(build)(rams, f0, h0)
+    # one compiled program, where the vmap run op by op compiled each of its ~50 operations
+    fields, y0 = eqx.filter_jit(eqx.filter_vmap(build))(rams, f0, h0)
     sim = simulate_batch(fields, ts=grid, y0=y0, throw=False)
     ch = {k: np.asarray(v) for k, v in sim.channels.items()}
     return grid, data, ch, np.asarray(sim.ok())
@@ -97,10 +98,20 @@ def amplitude_spectrum(x, rate_hz):
     return np.fft.rfftfreq(len(x), 1.0 / rate_hz), np.abs(X)
 
 
-def _save(fig, outdir: Path, p: Path) -> str:
+# Fixed margins (fractions of the figure) for each figure kind, where `tight_layout` would
+# measure every tick label first: the spectra figures took 0.34 s each with it, 0.18 s
+# without (most of a results folder's 35 figures' time)
+_MARGINS = {
+    "run": dict(left=0.11, right=0.97, top=0.93, bottom=0.09, hspace=0.12),
+    "spectra": dict(left=0.11, right=0.97, top=0.92, bottom=0.10, hspace=0.12),
+    "gap": dict(left=0.12, right=0.97, top=0.96, bottom=0.13),
+}
+
+
+def _save(fig, outdir: Path, p: Path, kind: str) -> str:
     import matplotlib.pyplot as plt
 
-    fig.tight_layout()
+    fig.subplots_adjust(**_MARGINS[kind])
     fig.savefig(p, dpi=80)
     plt.close(fig)
     return str(p.relative_to(outdir))
@@ -129,7 +140,7 @@ def _run_figures(outdir: Path, ds, wset, evn, roles) -> list[str]:
         axs[2].set_xlabel(f"time from {wset.t[k][0]:.2f} s (s)")
         run = ds.run(rid)
         fig.suptitle(f"{rid}: {run.frequency_hz:g} Hz ({roles[rid]}) - data vs model")
-        written.append(_save(fig, outdir, outdir / "runs" / f"{rid}.png"))
+        written.append(_save(fig, outdir, outdir / "runs" / f"{rid}.png", "run"))
     return written
 
 
@@ -138,21 +149,24 @@ def _spectra_figures(outdir: Path, free, roles, rate_hz) -> list[str]:
     import matplotlib.pyplot as plt
 
     _, data, model_free, _ = free
+    top = min(60.0, rate_hz / 2)  # the band shown; only it is drawn (and scaled to)
     written = []
     for i, rid in enumerate(roles):
         fig, axs = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
         for ax, c, lab in ((axs[0], "ram_m", "ram"), (axs[1], "frame_m", "frame")):
             f, a = amplitude_spectrum(data[i][c], rate_hz)
-            ax.semilogy(f, a * 1e3, "k-", lw=1, label="data")
+            shown = f <= top
+            ax.semilogy(f[shown], a[shown] * 1e3, "k-", lw=1, label="data")
             if c != "ram_m":
                 fm, am = amplitude_spectrum(model_free[c][i], rate_hz)
-                ax.semilogy(fm, am * 1e3, "r--", lw=1, label="model (free run)")
+                shown = fm <= top
+                ax.semilogy(fm[shown], am[shown] * 1e3, "r--", lw=1, label="model (free run)")
             ax.set_ylabel(f"{lab} (mm)")
-            ax.set_xlim(0, min(60.0, rate_hz / 2))
+            ax.set_xlim(0, top)
         axs[1].legend(fontsize=8)
         axs[1].set_xlabel("frequency (Hz)")
         fig.suptitle(f"{rid}: frequency content of ram and frame ({roles[rid]})")
-        written.append(_save(fig, outdir, outdir / "spectra" / f"{rid}.png"))
+        written.append(_save(fig, outdir, outdir / "spectra" / f"{rid}.png", "spectra"))
     return written
 
 
@@ -183,7 +197,7 @@ def _gap_figure(outdir: Path, ds, ev) -> str:
     ax.set_ylabel("relative gap (residual RMS / signal RMS)")
     ax.set_yscale("log")
     ax.legend(fontsize=8)
-    return _save(fig, outdir, outdir / "residual_by_frequency.png")
+    return _save(fig, outdir, outdir / "residual_by_frequency.png", "gap")
 
 
 def figures(outdir: Path, *, ds, windows, evaluations, roles, free, rate_hz) -> list[str]:
