@@ -322,6 +322,35 @@ def test_sweep_compiles_once_per_shape(model):
     assert TRACE_COUNT["solve"] == n0 + 2
 
 
+def test_a_solve_traces_the_vector_field_once(model, monkeypatch):
+    """The vector field is one compiled function (`_simulate._vector_field`): tracing a
+    solve traces the field once, not at each of the solver's uses of it (the stages, the
+    first step's size, the dense output); before, it was traced three times per solve, most
+    of a solve's tracing. The same field structure traced again is not traced at all."""
+    from pantojax import _rig
+
+    calls = []
+    real = _rig.PantographField.__call__
+
+    def counted(self, t, y, args):
+        calls.append(1)
+        return real(self, t, y, args)
+
+    monkeypatch.setattr(_rig.PantographField, "__call__", counted)
+    ts = jnp.linspace(0.0, 0.2, 11)
+
+    def solve(K_h):
+        m = _set(model, head__K_h=K_h)
+        field = pj.make_field(m, pj.RamLoad(pj.Sine(0.005, 3.0)), HEIGHT)
+        y0 = field.rest_state()
+        return pj.solve_states(field, y0, 0.0, 0.2, ts, pj.SolverOptions())[1]["x"]
+
+    jax.make_jaxpr(solve)(9000.0)
+    assert len(calls) == 1
+    jax.make_jaxpr(solve)(9500.0)
+    assert len(calls) == 1
+
+
 def test_sweep_over_params_matches_separate_runs(model):
     kw = dict(height=HEIGHT, **GRID)
     values = [8000.0, 9000.0, 11000.0]
