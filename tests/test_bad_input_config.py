@@ -218,6 +218,9 @@ def test_bad_fit_options(tiny, tmp_path, capsys, argv, causes):
                                                                      "below frame.l1"]),
         (["study", "grid", "--param", "head.K_hstf=100", "--freq", "6"], ["head.K_h = 9580",
                                                                           "head.K_hstf = 100"]),
+        # not a solve that does not finish, with advice to raise --max-steps
+        (["study", "grid", "--param", "operating.height=5", "--freq", "6"],
+         ["--param", "operating.height = 5 m", "reachable range"]),
     ],
 )
 def test_bad_model_command_options(tmp_path, capsys, argv, causes):

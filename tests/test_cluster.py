@@ -139,6 +139,7 @@ def test_cli_failed_chunk_is_one_error_line(plain, capsys, monkeypatch):
         ("local:3", ("local", 3)),
         ("tcp://10.0.0.5:8786", ("tcp://10.0.0.5:8786", None)),
         ("sched.example.org:8786", ("tcp://sched.example.org:8786", None)),
+        ("tls://[::1]:8786", ("tls://[::1]:8786", None)),
     ],
 )
 def test_cluster_specs(spec, want):
@@ -151,6 +152,9 @@ def test_cluster_specs(spec, want):
         (["--cluster", "local:0"], "--cluster", "local:N needs a whole number"),
         (["--cluster", "local:two"], "--cluster", "local:N needs a whole number"),
         (["--cluster", "my cluster"], "--cluster", "expected local, local:N or a scheduler"),
+        # refused before any connection: Dask's half-built Client printed a traceback
+        (["--cluster", "bogus://x"], "--cluster", "expected local, local:N or a scheduler"),
+        (["--cluster", "tcp://127.0.0.1"], "--cluster", "expected local, local:N or a scheduler"),
         (["--cluster", "local", "--cluster-timeout", "0"], "--cluster-timeout", "> 0"),
     ],
 )

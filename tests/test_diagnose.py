@@ -195,6 +195,9 @@ def test_bad_input_paths_exit_2_with_one_line(null_case, tmp_path, capsys):
     assert "fitted.json" in line
     line = _one_error(capsys, ["diagnose", "--config", str(cfg_path), "--only", "air_drag"])
     assert "--only" in line and "air_drag" in line
+    for empty in ("", " , "):  # not read as "every candidate"
+        line = _one_error(capsys, ["diagnose", "--config", str(cfg_path), "--only", empty])
+        assert line.startswith("error: --only: names no candidate") and "link_mode" in line
     line = _one_error(capsys, ["diagnose", "--bogus"])
     assert "unrecognized arguments" in line
     bad = yaml.safe_load(Path(cfg_path).read_text())

@@ -34,11 +34,13 @@ def check_only(only: str | Sequence[str], *, where: str = "only") -> tuple[str, 
         names = tuple(n.strip() for n in only.split(",") if n.strip())
     else:
         names = tuple(only)
+    if not names:
+        raise InputError(f"names no candidate: give comma-separated names from:"
+                         f" {', '.join(NAMES)}", where=where)
     bad = [n for n in names if n not in NAMES]
-    if bad or not names:
+    if bad:
         raise InputError(
-            f"unknown candidate {bad[0] if bad else only!r} (expected names from:"
-            f" {', '.join(NAMES)})",
+            f"unknown candidate {bad[0]!r} (expected names from: {', '.join(NAMES)})",
             where=where,
         )
     return names

@@ -61,7 +61,7 @@ def _check_out(args, spec, cfg_path) -> Path:
 def run(args) -> int:
     log = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     cfg = load_config(args.config)
-    only = check_only(args.only, where="--only") if args.only else None
+    only = check_only(args.only, where="--only") if args.only is not None else None
     inputs = DiagnoseInputs.load(
         cfg,
         dataset=args.data,

@@ -51,6 +51,14 @@ def check_relations(model, params: dict, where: str = "--param") -> None:
     def vals(key):
         return params.get(key, [float(model_leaf(model, key))])
 
+    if "operating.height" in params:  # the frame must reach every grid height
+        low, high = height_range(model.frame)
+        for h in params["operating.height"]:
+            if not low < h < high:
+                raise InputError(
+                    f"operating.height = {h:g} m is outside the reachable range {low:.3f} <"
+                    f" y_c < {high:.3f} m of the config's frame", where=where
+                )
     for lo, hi in _BELOW:
         if lo in params or hi in params:
             a, b = max(vals(lo)), min(vals(hi))

@@ -83,7 +83,12 @@ def parse_spec(spec: str, *, where: str = "cluster") -> tuple[str, int | None]:
         if not m.group(1).isdigit() or int(m.group(1)) < 1:
             raise InputError(f"{text!r}: local:N needs a whole number of workers >= 1", where=where)
         return "local", int(m.group(1))
-    if re.fullmatch(r"[a-z][a-z0-9+.-]*://\S+", text):
+    # Dask's network schemes need host:port (a half-formed address makes Dask's Client
+    # fail while it is being built, and its clean-up then prints a traceback); inproc is
+    # Dask's in-process transport
+    if re.fullmatch(r"(?:tcp|tls|ws|wss|ucx)://(?:\[[0-9a-fA-F:.]+\]|[\w.-]+):\d+/?", text):
+        return text, None
+    if re.fullmatch(r"inproc://\S+", text):
         return text, None
     if re.fullmatch(r"[\w.-]+:\d+", text):
         return f"tcp://{text}", None
