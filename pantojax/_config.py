@@ -82,6 +82,9 @@ class Config:
 
 def find_config(name: str | os.PathLike) -> Path:
     """Resolve a config name: as given, then in ./configs/, then in the project's configs/."""
+    if not str(name).strip():
+        raise InputError("the name is empty; give a config file such as bs129.yaml",
+                         where="config file")
     p = Path(name)
     candidates = [p]
     if not p.is_absolute() and len(p.parts) == 1:

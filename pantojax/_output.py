@@ -29,6 +29,18 @@ def _writable(folder: Path, what: str) -> None:
     os.unlink(tmp)
 
 
+NAME_MAX = 255  # bytes in one file or folder name, on the usual file systems
+
+
+def _check_names(path, what: str) -> None:
+    """Refuse a path with a name the file system cannot hold (checked before any work: the
+    fit would otherwise fail when it writes its results)."""
+    for part in Path(path).parts:
+        if len(part.encode("utf-8", "surrogateescape")) > NAME_MAX:
+            raise InputError(f"the name {part[:20]!r}... is {len(part)} characters; a file"
+                             f" system takes at most {NAME_MAX} bytes per name", where=what)
+
+
 def _existing_ancestor(p: Path) -> Path:
     a = p.absolute()
     while not a.exists() and a != a.parent:
@@ -49,6 +61,9 @@ def check_output_file(
     """
     if path is None:
         return
+    if not str(path).strip():
+        raise InputError("is empty; give a file name", where=what)
+    _check_names(path, what)
     p = Path(path)
     if suffixes is not None and p.suffix.lower() not in suffixes:
         got = repr(p.suffix) if p.suffix else "no extension"
@@ -71,6 +86,7 @@ def check_output_file(
 def check_output_dir(path, *, what: str, overwrite: bool = False, may_exist: bool = True) -> None:
     """Refuse an output folder that is a file, sits under a file, cannot be written, or (when
     not `overwrite`) already holds files; `may_exist=False` refuses an existing one too."""
+    _check_names(path, what)
     p = Path(path)
     if p.exists():
         if not p.is_dir():

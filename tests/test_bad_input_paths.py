@@ -30,6 +30,20 @@ def _cfg(tiny, tmp_path, **fit):
 # --- python -m fit -------------------------------------------------------------------------
 
 
+def test_fit_out_with_a_name_too_long_for_a_file_system(tiny, tmp_path, capsys):
+    """Refused before the fit (it failed when the results were written, exit 1)."""
+    refused(capsys, fit_main, ["--config", _cfg(tiny, tmp_path), "--out",
+                               tmp_path / ("a" * 300)], "--out", "300 characters", "255 bytes",
+            roots=[tmp_path])
+
+
+def test_empty_names_are_said_to_be_empty(tiny, tmp_path, capsys):
+    refused(capsys, fit_main, ["--config", ""], "config file", "the name is empty",
+            roots=[tmp_path])
+    refused(capsys, pj_main, ["simulate", "--freq", "6", "--duration", "0.5", "--out", ""],
+            "--out", "is empty", roots=[tmp_path])
+
+
 def test_fit_out_naming_an_existing_file(tiny, tmp_path, capsys):
     """NotADirectoryError, after the work was done."""
     f = tmp_path / "README.md"

@@ -218,6 +218,9 @@ def _run_file(file: Any, root: Path, where: str) -> Path:
             " expected a file inside it",
             where=where,
         )
+    if csv_path.is_dir():
+        raise InputError(f"file {file!r} is a folder ({csv_path}); expected the run's CSV",
+                         where=where)
     if not csv_path.is_file():
         raise InputError(
             f"file {file!r} not found (looked for {csv_path}); expected the run's CSV in "
