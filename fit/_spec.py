@@ -262,7 +262,7 @@ def _channels_and_bands(where: str, raw: dict) -> dict:
         b = raw["bands_hz"]
         if not isinstance(b, list):
             raise InputError(f"fit.bands_hz must be an increasing list, got {b!r}", where=where)
-        b = [float(_num(where, "fit.bands_hz[]", x)) for x in b]
+        b = [float(_num(where, f"fit.bands_hz[{i}]", x)) for i, x in enumerate(b)]
         if any(hi <= lo for lo, hi in zip(b, b[1:])):
             raise InputError(f"fit.bands_hz must be an increasing list, got {b!r}", where=where)
         kw["bands_hz"] = tuple(b)

@@ -587,6 +587,15 @@ def test_digitize_command_builds_and_appends(in_tmp, capsys):
              "--sample-rate", "1e12"],
             r"error: run 'f02': 1e\+12 Hz over the 1 s .* more than 6e\+06",
         ),
+        (
+            ["--run-id", "f02", "--operating-height", "2", "--channel", "bogus=ram.csv"],
+            r"error: --channel: 'bogus' is not a channel; expected one of ram_m, head_rel_m",
+        ),
+        (
+            ["--run-id", "f02", "--operating-height", "2", "--channel", "ram_m=ram.csv",
+             "--sample-rate", "0"],
+            r"error: --sample-rate: 0: expected a rate > 0",
+        ),
     ],
 )
 def test_digitize_command_bad_input(in_tmp, capsys, args, match):
@@ -637,3 +646,9 @@ def test_a_folder_named_like_the_runs_csv_is_said_to_be_a_folder(in_tmp):
     (root / "f06.csv").mkdir()
     with pytest.raises(InputError, match="'f06.csv' is a folder"):
         load_dataset(root)
+
+
+def test_a_plain_file_given_as_the_dataset_is_said_to_be_a_file(in_tmp):
+    Path("notes.txt").write_text("not a dataset")
+    with pytest.raises(InputError, match="notes.txt: is a file, not a dataset"):
+        load_dataset("notes.txt")

@@ -18,6 +18,7 @@ from ..data import (
     load_dataset,
     write_dataset,
 )
+from ..data._types import OPTIONAL_CHANNELS, REQUIRED_CHANNELS
 from ._parser import Parser, guarded
 
 _EPILOG = """\
@@ -37,6 +38,17 @@ def _pair(text: str, what: str) -> tuple[str, str]:
     if not sep or not key.strip() or not value.strip():
         raise InputError(f"{what} {text!r}: expected NAME=VALUE")
     return key.strip(), value.strip()
+
+
+_CHANNELS = (*REQUIRED_CHANNELS, *OPTIONAL_CHANNELS)
+
+
+def _channel(name: str, what: str) -> str:
+    """A channel name the dataset format knows, or one error naming the option."""
+    if name not in _CHANNELS:
+        raise InputError(f"{name!r} is not a channel; expected one of {', '.join(_CHANNELS)}",
+                         where=what)
+    return name
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -131,6 +143,8 @@ def _run(args: argparse.Namespace) -> int:
     if bool(args.channel) == bool(args.multi):
         raise InputError("give either --channel CHANNEL=FILE ... or --multi FILE --series ...")
     _check_out(args)
+    if not (args.sample_rate > 0 and args.sample_rate < float("inf")):
+        raise InputError(f"{args.sample_rate:g}: expected a rate > 0, Hz", where="--sample-rate")
     options = dict(
         run_id=args.run_id,
         frequency_hz=args.frequency,
@@ -143,7 +157,10 @@ def _run(args: argparse.Namespace) -> int:
     if args.multi:
         if not args.series:
             raise InputError("--multi needs --series SERIES=CHANNEL (at least the ram_m one)")
-        mapping = dict(_pair(text, "--series") for text in args.series)
+        mapping = {}
+        for text in args.series:
+            series, channel = _pair(text, "--series")
+            mapping[series] = _channel(channel, "--series")
         files = Path(args.multi).name
         run = import_webplotdigitizer_multi(
             args.multi,
@@ -155,6 +172,7 @@ def _run(args: argparse.Namespace) -> int:
         paths = {}
         for text in args.channel:
             channel, file = _pair(text, "--channel")
+            _channel(channel, "--channel")
             if channel in paths:
                 raise InputError(f"--channel {channel} given twice")
             paths[channel] = file

@@ -45,6 +45,9 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
                 where=str(path),
             )
     elif path.is_file():
+        if path.suffix.lower() not in (".yaml", ".yml"):
+            raise InputError("is a file, not a dataset; expected a dataset folder or its"
+                             " manifest.yaml", where=str(path))
         root, manifest_path = path.parent, path
     else:
         raise InputError(
