@@ -218,6 +218,7 @@ def test_bad_fit_options(tiny, tmp_path, capsys, argv, causes):
                                                                      "below frame.l1"]),
         (["study", "grid", "--param", "head.K_hstf=100", "--freq", "6"], ["head.K_h = 9580",
                                                                           "head.K_hstf = 100"]),
+        (["study", "sensitivity", "--top", "0"], ["--top", "0 must be a whole number >= 1"]),
         # not a solve that does not finish, with advice to raise --max-steps
         (["study", "grid", "--param", "operating.height=5", "--freq", "6"],
          ["--param", "operating.height = 5 m", "reachable range"]),

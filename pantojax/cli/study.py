@@ -224,6 +224,8 @@ def _run_sensitivity(args) -> int:
     freqs = positive(numbers(args.freq, "--freq"), "--freq")
     amplitudes(args, [args.amplitude])
     positive([args.force_width], "--force-width")
+    if args.top < 1:  # the tables would come out empty
+        raise InputError(f"{args.top} must be a whole number >= 1", where="--top")
     check_times(args)
     check_contact(args)
     chunk = chunk_size(args)
