@@ -317,9 +317,20 @@ def check_artefacts(spec, ds, warn) -> None:
                 )
 
 
+def check_calibrated_fit(cfg, spec, warn) -> None:
+    """A fitted PRETEN beside `operating.calibrate_uplift`: the calibration only sets the
+    start, and the fitted PRETEN no longer gives the calibrated uplift."""
+    target = getattr(cfg, "uplift_target_N", None)
+    if target is not None and "frame.PRETEN" in spec.parameters:
+        warn(f"warning: {cfg.path}: frame.PRETEN is fitted while operating.calibrate_uplift"
+             f" sets it to give {target:g} N: the calibrated value is only the fit's start,"
+             " and the fitted PRETEN no longer gives that uplift (take one of the two out)")
+
+
 def check_dataset(cfg, spec, ds, warn) -> None:
     """Every plausibility check of a dataset for this fit; warnings go to `warn`."""
     check_height(cfg, ds, warn)
+    check_calibrated_fit(cfg, spec, warn)
     check_runs(spec, ds)
     check_frequencies(ds, warn)
     check_artefacts(spec, ds, warn)

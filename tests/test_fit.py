@@ -359,3 +359,22 @@ def test_nuisance_refinement_of_settled_windows_only_is_every_windows_bit_for_bi
         np.testing.assert_array_equal(got, want)
     assert steps > 1 and not np.array_equal(want, V0)  # the refinement did move
     assert min(sizes) < V0.shape[0]  # and settled windows were left out of later steps
+
+
+def test_a_fitted_preten_beside_its_calibration_is_warned_of(tiny, tmp_path):
+    """operating.calibrate_uplift sets PRETEN; fitting it too undoes the calibration."""
+    import yaml
+
+    from fit._fitting import FitInputs
+
+    doc = json.loads(json.dumps(tiny["doc"]))
+    cfg = tmp_path / "c.yaml"
+    said = []
+    for fitted in (False, True):
+        if fitted:
+            doc["fit"]["parameters"]["frame.PRETEN"] = {"bounds": [1000.0, 50000.0]}
+        cfg.write_text(yaml.safe_dump(doc))
+        FitInputs.load(str(cfg), warn=said.append)
+        hits = [m for m in said if "frame.PRETEN is fitted" in m]
+        assert len(hits) == (1 if fitted else 0), said
+    assert "calibrate_uplift" in hits[0] and "90 N" in hits[0]
