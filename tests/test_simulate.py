@@ -336,12 +336,15 @@ def test_a_solve_traces_the_vector_field_once(model, monkeypatch):
         calls.append(1)
         return real(self, t, y, args)
 
+    class FreshLoad(pj.RamLoad):  # a structure no other test has compiled
+        pass
+
     monkeypatch.setattr(_rig.PantographField, "__call__", counted)
     ts = jnp.linspace(0.0, 0.2, 11)
 
     def solve(K_h):
         m = _set(model, head__K_h=K_h)
-        field = pj.make_field(m, pj.RamLoad(pj.Sine(0.005, 3.0)), HEIGHT)
+        field = pj.make_field(m, FreshLoad(pj.Sine(0.005, 3.0)), HEIGHT)
         y0 = field.rest_state()
         return pj.solve_states(field, y0, 0.0, 0.2, ts, pj.SolverOptions())[1]["x"]
 
