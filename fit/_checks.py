@@ -320,7 +320,7 @@ def check_artefacts(spec, ds, warn) -> None:
 def check_calibrated_fit(cfg, spec, warn) -> None:
     """A fitted PRETEN beside `operating.calibrate_uplift`: the calibration only sets the
     start, and the fitted PRETEN no longer gives the calibrated uplift."""
-    target = getattr(cfg, "uplift_target_N", None)
+    target = cfg.uplift_target_N
     if target is not None and "frame.PRETEN" in spec.parameters:
         warn(f"warning: {cfg.path}: frame.PRETEN is fitted while operating.calibrate_uplift"
              f" sets it to give {target:g} N: the calibrated value is only the fit's start,"

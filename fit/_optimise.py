@@ -187,7 +187,7 @@ class _Residual:
         g, c = self._split(u)
         if known is not None:
             r, ok = known
-            _, A, B, _ = (np.asarray(x) for x in linearize(self.prob, g, V, self.W, (r, ok)))
+            A, B = (np.asarray(x) for x in linearize(self.prob, g, V, self.W, known)[1:3])
         else:
             r, A, B, ok = (np.asarray(x) for x in linearize(self.prob, g, V, self.W))
             if self.Q:

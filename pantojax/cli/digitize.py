@@ -7,6 +7,7 @@ that says, in its manifest and in every CSV, that the numbers were read off a pl
 from __future__ import annotations
 
 import argparse
+import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -143,7 +144,7 @@ def _run(args: argparse.Namespace) -> int:
     if bool(args.channel) == bool(args.multi):
         raise InputError("give either --channel CHANNEL=FILE ... or --multi FILE --series ...")
     _check_out(args)
-    if not (args.sample_rate > 0 and args.sample_rate < float("inf")):
+    if not (math.isfinite(args.sample_rate) and args.sample_rate > 0):
         raise InputError(f"{args.sample_rate:g}: expected a rate > 0, Hz", where="--sample-rate")
     options = dict(
         run_id=args.run_id,

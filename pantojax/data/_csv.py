@@ -227,14 +227,15 @@ def _clean_name(cell: str) -> str:
 def _parse_cells(cells: list[str], names: list[str], line_no: np.ndarray, where: str):
     # Python's float reads "1_0" as 10: a digit separator is no decimal number, so such a
     # cell takes the cell-by-cell path below, which names it
-    if not any("_" in cell for cell in cells):
+    plain = not any("_" in cell for cell in cells)
+    if plain:
         try:
             return np.array(cells, dtype=np.float64)
         except ValueError:
             pass
     # Slow path, only when something is not a plain number: empty cells are missing samples.
     cells = [cell if cell.strip() else "nan" for cell in cells]
-    if not any("_" in cell for cell in cells):
+    if plain:
         try:
             return np.array(cells, dtype=np.float64)
         except ValueError:
@@ -293,17 +294,15 @@ def _check_columns(columns: Mapping[str, np.ndarray], at: Callable[[int], str]) 
         if not name.endswith("_m") or np.all(np.isnan(values)):
             continue
         k = int(np.nanargmax(np.abs(values)))
-        over = np.abs(values) > MAX_DISPLACEMENT_M
-        if (abs(values[k]) > MAX_DISPLACEMENT_M and values.size >= 100
-                and over.sum() <= max(1, 0.001 * values.size)):
-            raise InputError(  # one wild sample among plausible ones: not a unit
-                f"column {name!r} has a sample of {float(values[k])!r} m while all but"
-                f" {int(over.sum())} of its {values.size} samples stay below"
-                f" {MAX_DISPLACEMENT_M} m: a glitch in the record? Blank the cell (a missing"
-                " sample) or correct it",
-                where=at(k),
-            )
         if abs(values[k]) > MAX_DISPLACEMENT_M:
+            over = int(np.sum(np.abs(values) > MAX_DISPLACEMENT_M))
+            if values.size >= 100 and over <= max(1, 0.001 * values.size):
+                raise InputError(  # one wild sample among plausible ones: not a unit
+                    f"column {name!r} has a sample of {float(values[k])!r} m while all but"
+                    f" {over} of its {values.size} samples stay below {MAX_DISPLACEMENT_M} m:"
+                    " a glitch in the record? Blank the cell (a missing sample) or correct it",
+                    where=at(k),
+                )
             raise InputError(
                 f"column {name!r} reaches {float(values[k])!r} m, which looks like millimetres "
                 f"rather than metres (a rig displacement stays below {MAX_DISPLACEMENT_M} m); "
