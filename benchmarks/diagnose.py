@@ -199,7 +199,7 @@ def summarise(results, truth) -> str:
     rank1 = sum(r["top1"] in r["expected"][0] for r in det)
     L.append(f"single effects, D >= {DETECTABLE:g}: named first {_pct(top1, len(det))}"
              f" [target >= 95 %]; top of the ranking {_pct(rank1, len(det))}")  # fmt: skip
-    for grp in ("single", "flex", "stop", "height"):
+    for grp in ("single", "flex", "stop", "height", "recorded"):
         g = [r for r in det if r["group"] == grp]
         if g:
             k = sum(_first_ok(r) for r in g)

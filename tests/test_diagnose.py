@@ -32,9 +32,11 @@ NOISE_M = 1.5e-5
 
 
 def _dataset(root: Path, effects=(), seed=0, height=2.0, amplitude=0.0015, model=None,
-             ram_noise=NOISE_M) -> Path:
+             ram_noise=NOISE_M, duration=2.4, drift_m=0.0) -> Path:
     """Four short model-made runs (ideal sine ram slightly off the nominal frequency, white
-    noise on every channel, the ram's included), written in the contract format."""
+    noise on every channel, the ram's included), written in the contract format. With
+    `drift_m`, every channel of every run also drifts: a ramp of that size over the run and
+    half of it as a slow swing (0.1-0.2 Hz), a recorder's zero wandering."""
     model = pj.load_config("bs129.yaml").model if model is None else model
     rng = np.random.default_rng(seed)
     f = np.asarray(FREQS) + rng.uniform(-0.1, 0.1, len(FREQS))
@@ -45,7 +47,7 @@ def _dataset(root: Path, effects=(), seed=0, height=2.0, amplitude=0.0015, model
         amplitudes=amplitude,
         phases=ph,
         height=height,
-        duration=2.4,
+        duration=duration,
         sample_rate=200.0,
         effects=effects,
     )
@@ -57,6 +59,10 @@ def _dataset(root: Path, effects=(), seed=0, height=2.0, amplitude=0.0015, model
             + rng.normal(0, NOISE_M if c != "ram_m" else ram_noise, t.shape)
             for c in ("ram_m", "head_rel_m", "frame_m")
         }
+        if drift_m:
+            for c in ch:
+                sgn, fd, phd = rng.choice((-1.0, 1.0)), rng.uniform(0.1, 0.2), rng.uniform(0, 6.3)
+                ch[c] = ch[c] + drift_m * (sgn * t / t[-1] + 0.5 * np.sin(2 * np.pi * fd * t + phd))
         runs.append(dict(id=f"f{int(fn):02d}", frequency_hz=fn, t_s=t, channels=ch))
     return pj.write_dataset(
         root,
@@ -585,6 +591,26 @@ def test_sequential_selection_finds_a_planted_pair(tmp_path):
     fitted = doc["effects"][-1]["fitted"]
     assert fitted["ram_delay"]["delay"]["value"] == pytest.approx(0.002, rel=0.25)
     assert fitted["link_mode"]["f_l"]["value"] == pytest.approx(14.0, rel=0.1)
+
+
+@pytest.mark.slow
+def test_a_missing_effect_is_found_behind_drifting_sensors(tmp_path):
+    """Head-suspension friction (20 N) in records whose sensors drift. The offsets read from
+    the baseline's residual hold the missing friction's mean shift; with them taken out of
+    the data and the refits comparing the windows as they are, no candidate could win that
+    part back (on rigsim's head_friction-8 behind its first recorder: `unexplained`, head
+    stiction, a head mode, a stop, impact damping and link mode named one after another).
+    Every model is now compared up to a constant per window and channel."""
+    import equinox as eqx
+
+    model = eqx.tree_at(lambda m: m.head.Bhc, pj.load_config("bs129.yaml").model, 20.0)
+    data = _dataset(tmp_path / "data", seed=9, model=model, duration=4.4, drift_m=4e-5)
+    doc = _run_diagnose(_config(tmp_path, data))
+    assert doc["noise"]["records_drift"]  # the records drift: the precondition
+    assert doc["verdict"] == "explained", doc["effects"]
+    assert len(doc["chosen"]) == 1 and doc["chosen"][0] in ("head_friction", "head_stiction"), \
+        doc["chosen"]  # before: the friction's share 0.86, and a second effect beside it
+    assert doc["effects"][0]["share_of_excess"] >= 0.9
 
 
 @pytest.mark.slow

@@ -42,6 +42,10 @@ ZEROS = (
     dict(zero_m={"frame_m": 2e-4, "head_rel_m": -1e-4}),
     dict(zero_m={"frame_m": -1.2e-4, "head_rel_m": 6e-5}, aa_hz=70.0, bits=12),
 )
+# a catalogued effect recorded through one of the recorders above (effect, recorder index)
+RECORDED = (
+    ("head_friction", 0), ("impact_damping", 1), ("link_mode", 2), ("stop_element", 3),
+)
 HEIGHTS = (1.3, 2.6)
 OUTSIDE = {
     "air_drag": (300.0, 1500.0),  # N s^2/m^2
@@ -114,6 +118,11 @@ def cases(*, quick=False, nulls=None, seed_offset=0) -> list[dict]:
         for i, rec in enumerate(ZEROS):
             out.append(dict(group="artefact", name=f"zero-{i}", effects=[],
                             seed=6000 + i, recorder=rec))  # fmt: skip
+        # a physical effect behind a recorder's artefacts (seeds after all the others')
+        for i, (kind, r) in enumerate(RECORDED):
+            out.append(dict(group="recorded", name=f"{_name(kind, MEDIUM[kind])}-rec{r}",
+                            effects=[(kind, MEDIUM[kind])], seed=6100 + i,
+                            recorder=ARTEFACTS[r]))  # fmt: skip
     for j in range(n_null):  # ram noise 5 and 10 um, alternately
         noise = 5e-6 if j % 2 == 0 else 1e-5
         out.append(dict(group="null", name=f"null-{j}-ram{noise * 1e6:g}um", effects=[],

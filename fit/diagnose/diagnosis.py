@@ -152,6 +152,12 @@ def _fitted_baseline(cfg, spec: FitSpec, ds, opts, *, fitted, log) -> _Fitted:
         ev_all = _evaluate(base.prob, base.u, W_all, _nuisance0(W_all, 0), freqs)
         noise = noise_model(base.prob, base.u, ev_all.V, W_all, freqs, rate, opts,
                             ev_all.model, recorder=recorder)
+    if drift0:
+        # from here on (score test, refits, held-out gaps) each window is compared up to a
+        # constant per channel, for every model alike: the offsets just read are the
+        # baseline's, and at a baseline that misses an effect they hold part of it (the
+        # missing effect's mean shift), which no candidate could then win back
+        base = dataclasses.replace(base, prob=dataclasses.replace(base.prob, free_offsets=True))
     return _Fitted(ds, prep, rate, burn, options, freqs, artefacts, base, W_all, ev_all,
                    recorder, noise, drift0, alone)
 
@@ -253,7 +259,7 @@ def _refits(b: _Fitted, sc: _Scores, spec: FitSpec, opts, *, run: bool, log) -> 
     ctx = dict(
         model0=sc.model0, spec=spec, prep=b.prep, W_train=W_train, W_test=W_test,
         W_all=b.W_all, noise=b.noise, ds=ds, opts=opts, options=b.options, freqs=freqs,
-        base_values=b.base.values,
+        base_values=b.base.values, free_offsets=b.base.prob.free_offsets,
     )
     steps, pairs, effects, final = sequential(ctx, sc.ranked, sc.Et, sc.cands, before,
                                               noise_rss_test, log)

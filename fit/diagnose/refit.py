@@ -188,7 +188,7 @@ def part_from_outcome(part: Part, o: Outcome) -> Part:
 
 
 def refit_joint(parts, *, base_model, base_keys, base_vals, spec, prep_like, W_train, W_test,
-                ds, opts, options, log, freqs=None):
+                ds, opts, options, log, freqs=None, free_offsets=False):
     """Refit the baseline parameters together with every effect of `parts` on W_train
     (effects with per-window state nuisance first, so their states lead the nuisance);
     judge on W_test."""
@@ -215,6 +215,8 @@ def refit_joint(parts, *, base_model, base_keys, base_vals, spec, prep_like, W_t
         start += list(p.leaves)
     options = _effects.stiff_options(options, [p.cand for p in parts])
     prob = _problem(base_model, tuple(effects), keys, bounds, prep_like, options)
+    if free_offsets:
+        prob = dataclasses.replace(prob, free_offsets=True)
     if alts:  # a start from the data where the one-step estimate does not lead
         V0 = _nuisance0(W_train, n_state)
         V1 = np.array(V0)

@@ -157,7 +157,7 @@ def refit_all(jobs, ctx, log) -> dict:
                 base_keys=spec.parameters, base_vals=base_vals, spec=spec,
                 prep_like=ctx["prep"], W_train=ctx["W_train"], W_test=ctx["W_test"],
                 ds=ctx["ds"], opts=ctx["opts"], options=ctx["options"], log=lines.append,
-                freqs=ctx["freqs"],
+                freqs=ctx["freqs"], free_offsets=ctx.get("free_offsets", False),
             )
         except FitFailed as e:
             lines.append(f"  {name}: refit failed ({e})")
