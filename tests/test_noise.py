@@ -296,6 +296,27 @@ def test_line_on_a_half_harmonic_of_a_run_that_does_not_period_double(halves):
     assert (amp < 3e-6) == (halves == 0.0)
 
 
+def test_a_line_on_a_weak_harmonic_is_removed_with_it():
+    """50 Hz pickup in every run: in a 3.125 Hz run the line is the 16th harmonic, which a
+    rig barely drives, so the line (and that harmonic with it) is removed there too; the
+    pickup left in once failed that run's noise tests. In a 12.5 Hz run it is the 4th
+    harmonic, part of the response: that run is left as it is."""
+    rng = np.random.default_rng(11)
+    ds, freqs = _runs(rng, line=(50.0, 2e-5, ("frame_m",)), freqs_hz=(3.125, 8.9, 12.5, 17.3))
+    entries, corr = N.find_lines(ds, freqs, channels=CHANNELS)
+    assert len(entries) == 1
+    e = entries[0]
+    assert e["with_harmonic_runs"] == ["r0"] and set(e["runs"]) == {"r0", "r1", "r3"}
+    assert ("r2", "frame_m") not in corr
+    clean = N.clean_dataset(ds, corr).run("r0")
+    t = clean.t_s
+    X = np.stack([np.cos(2 * np.pi * 50.0 * t), np.sin(2 * np.pi * 50.0 * t)], axis=1)
+    before = np.linalg.lstsq(X, ds.run("r0").channel("frame_m"), rcond=None)[0]
+    after = np.linalg.lstsq(X, clean.channel("frame_m"), rcond=None)[0]
+    assert np.hypot(*before) == pytest.approx(2e-5, rel=0.15)
+    assert np.hypot(*after) < 2e-6
+
+
 def test_line_on_a_harmonic_is_not_separable():
     """A line within 2 / T of a harmonic of f / 2 cannot be told from the response."""
     assert not N._separable(12.5, 50.0, 4.5)

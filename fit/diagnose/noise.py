@@ -115,14 +115,15 @@ def _legendre(t, degree, span=None):
     return cols
 
 
-def _harmonic_cols(t, f, rate, near=(), span=10.0, top=8, cache=None):
+def _harmonic_cols(t, f, rate, near=(), span=10.0, top=8, cache=None, drop=frozenset()):
     """cos/sin of harmonics of f / 2 up to `top` (8: 4 f), and those within `span` Hz of
-    each of `near` (below 0.45 rate); `cache` (a dict kept for one t and f) keeps the
-    columns already computed."""
+    each of `near` (below 0.45 rate), less the orders in `drop`; `cache` (a dict kept for
+    one t and f) keeps the columns already computed."""
     ks = set(range(1, top + 1))
     for fl in near:
         lo, hi = max(1, int((fl - span) / (f / 2))), int((fl + span) / (f / 2)) + 1
         ks |= set(range(lo, hi + 1))
+    ks -= set(drop)
     cache = {} if cache is None else cache
     cols = []
     for k in sorted(ks):
@@ -203,9 +204,10 @@ def line_amplitude(t, x, f, fl, rate, cache=None):
     return float(math.hypot(*ab)), float(ab @ np.linalg.solve(C, ab)), float(s)
 
 
-def line_series(t, x, f, fl, rate):
-    """The line at fl in x over t (the weighted fit of `line_amplitude`)."""
-    base = _harmonic_cols(t, f, rate, near=(fl,)) + _legendre(t, DRIFT_DEGREE)
+def line_series(t, x, f, fl, rate, drop=frozenset()):
+    """The line at fl in x over t (the weighted fit of `line_amplitude`); `drop`: orders of
+    the harmonics of f / 2 left out of the regression (they and the line are then one)."""
+    base = _harmonic_cols(t, f, rate, near=(fl,), drop=drop) + _legendre(t, DRIFT_DEGREE)
     X = np.stack([np.ones_like(t), *base, *_line_cols(t, fl)], axis=1)
     w = np.hanning(t.size + 2)[1:-1]
     coef = np.linalg.solve(X.T @ (X * w[:, None]), X.T @ (w * x))
@@ -339,15 +341,42 @@ def _one_line(data, freqs, fl0, rate, level, corr, c):
         full = np.zeros(r.t_s.size)
         full[ok] = line_series(t, x, b, fl, rate)
         corr[r.id, c] = corr.get((r.id, c), 0.0) + full
+    # pickup is in every run: where the line falls on one of a run's weak harmonics only
+    # (above 8 f, which the rig barely drives: a 3.13 Hz run's 16th is 50.07 Hz), the line
+    # and those harmonics are removed together; left in, the pickup failed that run's noise
+    # tests (rigsim's artefact-0, seed offset 18000: a false alarm)
+    taken = {d[0].id for d, *_ in fits}
+    merged = []
+    for r, t, x, ok, _c in data:
+        f = freqs[r.id]
+        if r.id in taken or _coincident_weak(f, fl, t[-1] - t[0]) is None:
+            continue
+        full = np.zeros(r.t_s.size)
+        full[ok] = line_series(t, x, f, fl, rate, drop=_coincident_weak(f, fl, t[-1] - t[0]))
+        corr[r.id, c] = corr.get((r.id, c), 0.0) + full
+        merged.append(r.id)
     return {
         "kind": "artefact",
         "what": "mains pickup",
         "frequency_hz": round(fl, 3),
         "channel": c,
         "amplitude_m": amp,
-        "runs": [d[0].id for d, *_ in fits],
+        "runs": [d[0].id for d, *_ in fits] + merged,
+        "with_harmonic_runs": merged,
         "p_value": p,
     }
+
+
+def _coincident_weak(f, fl, T):
+    """The orders k of the harmonics of f / 2 that make a line at fl inseparable
+    (`_separable`) when all of them are weak ones (k > 16: above 8 f); None when the line
+    is separable or a strong harmonic lies within 2 / T of it."""
+    top = max(16, int((fl + _NEAR_HZ) / (f / 2)) + 1)
+    near = [k for k in range(1, top + 1)
+            if abs(k * f / 2 - fl) <= (2.0 if k <= 16 else 1.0) / T]  # fmt: skip
+    if not near or min(near) <= 16:
+        return None
+    return frozenset(near)
 
 
 def clean_dataset(ds, corrections):
