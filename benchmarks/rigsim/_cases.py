@@ -42,9 +42,11 @@ ZEROS = (
     dict(zero_m={"frame_m": 2e-4, "head_rel_m": -1e-4}),
     dict(zero_m={"frame_m": -1.2e-4, "head_rel_m": 6e-5}, aa_hz=70.0, bits=12),
 )
-# a catalogued effect recorded through one of the recorders above (effect, recorder index)
+# a catalogued effect recorded through one of the recorders above (effect, recorder
+# index; "z0": the first of the zeros below)
 RECORDED = (
     ("head_friction", 0), ("impact_damping", 1), ("link_mode", 2), ("stop_element", 3),
+    ("link_mode", "z0"),
 )
 HEIGHTS = (1.3, 2.6)
 OUTSIDE = {
@@ -120,9 +122,10 @@ def cases(*, quick=False, nulls=None, seed_offset=0) -> list[dict]:
                             seed=6000 + i, recorder=rec))  # fmt: skip
         # a physical effect behind a recorder's artefacts (seeds after all the others')
         for i, (kind, r) in enumerate(RECORDED):
+            rec = ZEROS[int(r[1:])] if isinstance(r, str) else ARTEFACTS[r]
             out.append(dict(group="recorded", name=f"{_name(kind, MEDIUM[kind])}-rec{r}",
                             effects=[(kind, MEDIUM[kind])], seed=6100 + i,
-                            recorder=ARTEFACTS[r]))  # fmt: skip
+                            recorder=rec))  # fmt: skip
     for j in range(n_null):  # ram noise 5 and 10 um, alternately
         noise = 5e-6 if j % 2 == 0 else 1e-5
         out.append(dict(group="null", name=f"null-{j}-ram{noise * 1e6:g}um", effects=[],
