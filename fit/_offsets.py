@@ -24,7 +24,9 @@ weighted residual linearly:
    the fit with them does not end at a parameter's bound.
 
 Kept offsets are taken out of both window sets, so what follows (the evaluation, the gaps,
-the figures' windows) compares the model with the corrected records.
+the figures' windows) compares the model with the corrected records. (The diagnosis, whose
+candidates could each move the mean, then compares every model up to a constant per
+window: `fit.diagnose.diagnosis`.)
 
 Records that drift are already compared up to a constant per window
 (`Problem.free_offsets`); offsets common to all runs are not looked for there.

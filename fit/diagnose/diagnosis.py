@@ -152,11 +152,12 @@ def _fitted_baseline(cfg, spec: FitSpec, ds, opts, *, fitted, log) -> _Fitted:
         ev_all = _evaluate(base.prob, base.u, W_all, _nuisance0(W_all, 0), freqs)
         noise = noise_model(base.prob, base.u, ev_all.V, W_all, freqs, rate, opts,
                             ev_all.model, recorder=recorder)
-    if drift0:
+    if drift0 or found_off:
         # from here on (score test, refits, held-out gaps) each window is compared up to a
-        # constant per channel, for every model alike: the offsets just read are the
-        # baseline's, and at a baseline that misses an effect they hold part of it (the
-        # missing effect's mean shift), which no candidate could then win back
+        # constant per channel, for every model alike: the offsets just read (the drift's,
+        # or the sensors' zeros) are the baseline's, and at a baseline that misses an
+        # effect they hold part of it (the missing effect's mean shift), which no candidate
+        # could then win back
         base = dataclasses.replace(base, prob=dataclasses.replace(base.prob, free_offsets=True))
     return _Fitted(ds, prep, rate, burn, options, freqs, artefacts, base, W_all, ev_all,
                    recorder, noise, drift0, alone)
