@@ -156,7 +156,7 @@ def test_selection_stops_when_no_further_effect_can_be_confirmed(monkeypatch):
                            min_excess_fraction=0.25)  # fmt: skip
     ctx = dict(model0=None, spec=NS(parameters=()), prep=NS(scale=np.ones(1)), W_train=W,
                W_test=W, W_all=W, noise=None, ds=None, opts=opts, options=None,
-               freqs={"a": 5.0}, base_values={})  # fmt: skip
+               freqs={"a": 5.0}, base_values={}, free_offsets=False)  # fmt: skip
     Et = np.ones((2, 5, 1))
     # what is left (15 - 10 = 5) is above a quarter of the residual, but below 1 % of the
     # baseline's excess (990): stop without a second score test

@@ -175,8 +175,14 @@ def _separable(f, fl, T):
     ones (up to 8 f) lies within 2 / T of it, and none of the others within `_NEAR_HZ` (the
     line regression's columns) within 1 / T, the record's resolution: a coincident one
     would take the line (a 4 Hz run's 25th harmonic of f / 2 is 50 Hz)."""
+    return not _near_harmonics(f, fl, T)
+
+
+def _near_harmonics(f, fl, T):
+    """The orders k of the harmonics of f / 2 too near a line at fl to tell it from them
+    (`_separable`): the strong ones (k <= 16) within 2 / T, the others within 1 / T."""
     top = max(16, int((fl + _NEAR_HZ) / (f / 2)) + 1)
-    return all(abs(k * f / 2 - fl) > (2.0 if k <= 16 else 1.0) / T for k in range(1, top + 1))
+    return [k for k in range(1, top + 1) if abs(k * f / 2 - fl) <= (2.0 if k <= 16 else 1.0) / T]
 
 
 def line_amplitude(t, x, f, fl, rate, cache=None):
@@ -348,11 +354,11 @@ def _one_line(data, freqs, fl0, rate, level, corr, c):
     taken = {d[0].id for d, *_ in fits}
     merged = []
     for r, t, x, ok, _c in data:
-        f = freqs[r.id]
-        if r.id in taken or _coincident_weak(f, fl, t[-1] - t[0]) is None:
+        near = _near_harmonics(freqs[r.id], fl, t[-1] - t[0])
+        if r.id in taken or not near or min(near) <= 16:
             continue
         full = np.zeros(r.t_s.size)
-        full[ok] = line_series(t, x, f, fl, rate, drop=_coincident_weak(f, fl, t[-1] - t[0]))
+        full[ok] = line_series(t, x, freqs[r.id], fl, rate, drop=frozenset(near))
         corr[r.id, c] = corr.get((r.id, c), 0.0) + full
         merged.append(r.id)
     return {
@@ -365,18 +371,6 @@ def _one_line(data, freqs, fl0, rate, level, corr, c):
         "with_harmonic_runs": merged,
         "p_value": p,
     }
-
-
-def _coincident_weak(f, fl, T):
-    """The orders k of the harmonics of f / 2 that make a line at fl inseparable
-    (`_separable`) when all of them are weak ones (k > 16: above 8 f); None when the line
-    is separable or a strong harmonic lies within 2 / T of it."""
-    top = max(16, int((fl + _NEAR_HZ) / (f / 2)) + 1)
-    near = [k for k in range(1, top + 1)
-            if abs(k * f / 2 - fl) <= (2.0 if k <= 16 else 1.0) / T]  # fmt: skip
-    if not near or min(near) <= 16:
-        return None
-    return frozenset(near)
 
 
 def clean_dataset(ds, corrections):

@@ -157,7 +157,7 @@ def refit_all(jobs, ctx, log) -> dict:
                 base_keys=spec.parameters, base_vals=base_vals, spec=spec,
                 prep_like=ctx["prep"], W_train=ctx["W_train"], W_test=ctx["W_test"],
                 ds=ctx["ds"], opts=ctx["opts"], options=ctx["options"], log=lines.append,
-                freqs=ctx["freqs"], free_offsets=ctx.get("free_offsets", False),
+                freqs=ctx["freqs"], free_offsets=ctx["free_offsets"],
             )
         except FitFailed as e:
             lines.append(f"  {name}: refit failed ({e})")
@@ -178,9 +178,9 @@ def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
     """Add effects one after another while the held-out runs confirm each (docs/diagnose.md).
 
     `ctx` holds what every refit needs (model0, spec, prep, W_train, W_test, W_all, noise,
-    ds, opts, options, freqs). Returns (steps: the ranking entries of every step, pairs: the
-    entries of the pairs refitted at every step, effects: the chosen effects in order,
-    final: the outcome with all of them, or `before`)."""
+    ds, opts, options, freqs, base_values, free_offsets). Returns (steps: the ranking
+    entries of every step, pairs: the entries of the pairs refitted at every step, effects:
+    the chosen effects in order, final: the outcome with all of them, or `before`)."""
     opts = ctx["opts"]
     spec = ctx["spec"]
     steps, pair_steps, effects, parts, prev = [], [], [], [], before
