@@ -440,6 +440,43 @@ def test_pairs_never_join_two_laws_of_one_friction():
     assert not E.same_effect("frame_stiction", "head_friction")
 
 
+def test_a_candidate_that_does_worse_alone_is_paired_with_the_lead(monkeypatch):
+    """A significant candidate refitted beyond the pairs' lead whose own refit did not earn
+    its place (penalised improvement <= 0: a ram delay beside a link mode, each dragging
+    the baseline to stand in for the other) is also refitted with each leading candidate;
+    one that improved alone, beyond the lead, is not."""
+    from types import SimpleNamespace as NS
+
+    V = importlib.import_module("fit.diagnose.verdict")
+    model = pj.load_config("bs129.yaml").model
+    cands = {c.name: c for c in E.catalogue(model, height=2.0, grid=(9.0,))}
+    names = ("link_mode", "sensor_lag_head", "head_mode", "ram_delay", "impact_damping")
+    todo = [(cands[n], {"effect": n, "column": j}) for j, n in enumerate(names)]
+    gains = {"link_mode": 1489.0, "sensor_lag_head": 3135.0, "head_mode": 1722.0,
+             "ram_delay": -109.0, "impact_damping": 40.0}
+    ranking = [{"effect": n, "refitted": True, "penalised_improvement": g}
+               for n, g in gains.items()]
+    jobs_seen = []
+    monkeypatch.setattr(V, "refit_all", lambda jobs, ctx, log: jobs_seen.extend(jobs) or {})
+    monkeypatch.setattr(V, "part_from_column", lambda c, col: c.name)
+    ctx = {"opts": DiagnoseOptions(), "W_test": None, "freqs": None}
+    before, prev = NS(rss=300.0), NS(rss=300.0)
+    best = {"explained_fraction": 0.88}
+    V._pairs(best, todo[:4], todo, ranking, [], {}, {}, ctx, [], prev, before, 100.0,
+             lambda m: None)
+    got = [name for name, _, _ in jobs_seen]
+    assert got == [
+        "link_mode+sensor_lag_head", "link_mode+head_mode", "sensor_lag_head+head_mode",
+        "link_mode+ram_delay", "sensor_lag_head+ram_delay", "head_mode+ram_delay",
+    ]
+    # without a partner, the lead's pairs alone
+    jobs_seen.clear()
+    ranking[3]["penalised_improvement"] = 12.0
+    V._pairs(best, todo[:4], todo, ranking, [], {}, {}, ctx, [], prev, before, 100.0,
+             lambda m: None)
+    assert [name for name, _, _ in jobs_seen] == got[:3]
+
+
 def test_pair_entry_needs_each_member_beside_the_other():
     """Two effects refitted together: the pair counts only where it beats the model before
     it and each member's own refit, each time by the noise margin and with a positive

@@ -101,15 +101,20 @@ def _effect_doc(e, o, step, aliases, joint_with=None):
     }
 
 
-def lead_pairs(lead):
-    """The pairs of the leading (candidate, column) entries, in order, less two laws of one
-    effect (`effects.same_effect`: the smoothed and the sticking friction at one place)."""
-    return [
+def lead_pairs(lead, partners=(), limit=None):
+    """The pairs of the leading (candidate, column) entries, in order, then each of
+    `partners` (entries refitted beyond the lead) with each leading entry, at most `limit`
+    of the partners' pairs; always less two laws of one effect (`effects.same_effect`: the
+    smoothed and the sticking friction at one place)."""
+    pairs = [
         (x, y)
         for i, x in enumerate(lead)
         for y in lead[i + 1:]
         if not _effects.same_effect(x[0].name, y[0].name)
     ]
+    more = [(x, y) for y in partners for x in lead
+            if not _effects.same_effect(x[0].name, y[0].name)]
+    return pairs + more[:limit]
 
 
 def _swap_effects(swap, ranking, effects, o, step):

@@ -55,7 +55,9 @@ class DiagnoseOptions:
     # held-out runs confirm both ways (`entries.pair_entry`) is added in one step: a ram
     # delay beside impact damping each made the held-out fit worse alone (the baseline's
     # parameters dragged to stand in for the other) and explained 0.97 of it together
-    # (benchmarks/README_diagnose.md; 0 or 1: off)
+    # (benchmarks/README_diagnose.md); a candidate refitted beyond them whose own refit did
+    # not earn its place is paired with each of them too, at most this many such pairs
+    # (0 or 1: off)
     pair_refits: int = 3
     # an added effect must lower the held-out residual power by at least this share of the
     # noise model's power on the held-out windows (the noise power is estimated to ~10 %:

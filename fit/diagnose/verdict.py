@@ -212,8 +212,8 @@ def sequential(ctx, ranked, Et, cands, before, noise_rss, log):
         ]
         steps.append(ranking)
         best = select_effect(ranking)
-        pairs, pair_out = _pairs(best, picked, todo, parts, base_vals, outcomes, ctx, cands,
-                                 prev, before, noise_rss, log)
+        pairs, pair_out = _pairs(best, picked, todo, ranking, parts, base_vals, outcomes, ctx,
+                                 cands, prev, before, noise_rss, log)
         swaps, swap_out = _swaps(best, ranking, outcomes, parts, ctx, cands, prev, before,
                                  noise_rss, log)
         pair_steps.append(pairs + swaps)
@@ -285,14 +285,17 @@ def _converged(o, parts, effects, ctx, cands, before, noise_rss, log):
     return c, [part_from_outcome(p, c) for p in parts]
 
 
-def _pairs(best, picked, todo, parts, base_vals, outcomes, ctx, cands, prev, before,
+def _pairs(best, picked, todo, ranking, parts, base_vals, outcomes, ctx, cands, prev, before,
            noise_rss, log):
     """Where neither the effects chosen so far nor any single refit of a step reaches
     `explained_fraction` and the held-out gap left is confirmed (as for the baseline,
     `min_excess_fraction`), the pairs of its
     `pair_refits` leading candidates refitted together (two effects can each make the
     held-out fit worse alone and explain it together: each alone drags the baseline's
-    parameters to stand in for the other), less two laws of one effect. Returns (entries,
+    parameters to stand in for the other), less two laws of one effect.
+    A candidate refitted beyond the lead whose own refit did not earn its place (penalised
+    improvement <= 0: the pattern of a member that needs its partner) is paired with each
+    leading candidate too, at most `pair_refits` such pairs. Returns (entries,
     name -> Outcome)."""
     opts = ctx["opts"]
     if best is not None and best["explained_fraction"] >= opts.explained_fraction:
@@ -302,11 +305,18 @@ def _pairs(best, picked, todo, parts, base_vals, outcomes, ctx, cands, prev, bef
         return [], {}  # no confirmed gap left (the verdict does not look at the refits)
     if e_before > 0 and (e_before - e_prev) / e_before >= opts.explained_fraction:
         return [], {}  # the effects chosen so far already explain enough
-    lead = todo[: min(len(picked), opts.pair_refits)]
+    n_lead = min(len(picked), opts.pair_refits)
+    lead = todo[:n_lead]
+    by = {e["effect"]: e for e in ranking}
+    partners = [
+        (c, col) for c, col in todo[n_lead:]
+        if by.get(c.name, {}).get("refitted")
+        and (by[c.name].get("penalised_improvement") or 0.0) <= 0.0
+    ] if n_lead > 1 else []
     jobs = [
         (f"{a.name}+{b.name}",
          [*parts, part_from_column(a, ca), part_from_column(b, cb)], base_vals)
-        for (a, ca), (b, cb) in lead_pairs(lead)
+        for (a, ca), (b, cb) in lead_pairs(lead, partners, limit=opts.pair_refits)
     ]
     if not jobs:
         return [], {}
