@@ -59,7 +59,8 @@ operating:
 # What `python -m fit --config bs129.yaml` fits, to which data, and how.
 fit:
   dataset: datasets/bs129-sweep        # relative to the current folder or to this file's project
-  parameters:                          # config keys; fitted in bounded log space
+  parameters:                          # config keys; fitted in bounded log space (K_h's
+                                       # upper bound at most head.K_hstf, the stops' rate)
     head.K_h:   {bounds: [1000.0, 100000.0]}
     head.B_h:   {bounds: [5.0, 5000.0]}
     head.BRKWY: {bounds: [20.0, 2000.0]}

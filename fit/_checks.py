@@ -77,6 +77,13 @@ def check_runs(spec, ds) -> None:
                 where=where,
             )
         for c in ("ram_m", *spec.channels):
+            if c not in r.channels:
+                raise InputError(
+                    f"run {r.id!r} has no channel {c!r}"
+                    f" ({'the drive' if c == 'ram_m' else 'asked for by fit.channels'});"
+                    f" this run has {', '.join(r.channels)}",
+                    where=where,
+                )
             x = r.channel(c)
             x = x[np.isfinite(x)]
             if x.size < MIN_CHANNEL_SAMPLES:
@@ -98,11 +105,13 @@ def check_runs(spec, ds) -> None:
                     " dead sensor or a ram that did not move",
                     where=where,
                 )
-        peak = float(np.max(np.abs(r.channel("ram_m"))))
+        ram = np.abs(r.channel("ram_m"))
+        peak = float(np.nanmax(ram))
         if peak > RAM_STROKE_M:
+            i = int(np.nanargmax(ram))
             raise InputError(
-                f"run {r.id!r}: ram_m reaches {peak:.3g} m, beyond the rig's ram stroke"
-                f" (|ram_m| <= {RAM_STROKE_M:g} m)",
+                f"run {r.id!r}: ram_m reaches {peak:.3g} m at t_s = {r.t_s[i]:g} s (sample"
+                f" {i + 1}), beyond the rig's ram stroke (|ram_m| <= {RAM_STROKE_M:g} m)",
                 where=where,
             )
 
@@ -176,11 +185,25 @@ def _round_rate(at_most: float, above: float) -> float:
 FREQUENCY_RATIO = 1.25
 
 
+def _longest_segment(t) -> slice:
+    """The longest stretch of a record without a gap (a step over 1.5 x the median step):
+    interpolated across a dropped stretch, a record shows the straight line drawn over it,
+    not its motion (a 6 Hz run with 2 s dropped peaked at 0.53 Hz)."""
+    dt = np.diff(t)
+    cuts = np.flatnonzero(dt > 1.5 * float(np.median(dt))) + 1
+    edges = np.concatenate([[0], cuts, [t.size]])
+    k = int(np.argmax(np.diff(edges)))
+    return slice(int(edges[k]), int(edges[k + 1]))
+
+
 def ram_peak_hz(run) -> float:
     """The recorded ram's spectral peak, Hz: over the whole band above 2 / duration (slow
     drift left out), on a uniform grid at the median step, mean and trend removed, Hann
-    taper, zero-padded eightfold."""
-    t, x = run.t_s, run.channel("ram_m")
+    taper, zero-padded eightfold; on the record's longest stretch without a gap."""
+    seg = _longest_segment(run.t_s)
+    t, x = run.t_s[seg], run.channel("ram_m")[seg]
+    if t.size < 4:
+        return float("nan")
     rate = 1.0 / float(np.median(np.diff(t)))
     grid = t[0] + np.arange(int((t[-1] - t[0]) * rate) + 1) / rate
     y = np.interp(grid, t, x)
@@ -192,8 +215,10 @@ def ram_peak_hz(run) -> float:
 
 
 def peak_floor_hz(run) -> float:
-    """The lowest frequency `ram_peak_hz` looks at: two cycles in the record."""
-    return 2.0 / max(float(run.t_s[-1] - run.t_s[0]), 1e-12)
+    """The lowest frequency `ram_peak_hz` looks at: two cycles in the record's longest
+    stretch without a gap."""
+    t = run.t_s[_longest_segment(run.t_s)]
+    return 2.0 / max(float(t[-1] - t[0]), 1e-12)
 
 
 def check_frequencies(ds, warn) -> None:

@@ -1,6 +1,7 @@
 """Results folder: fitted.json, figures like the thesis's Figs 3.8-3.27, a summary table."""
 
 import math
+import re
 from pathlib import Path
 
 import equinox as eqx
@@ -117,11 +118,30 @@ def _save(fig, outdir: Path, p: Path, kind: str) -> str:
     return str(p.relative_to(outdir))
 
 
+_UNSAFE = re.compile(r"[^A-Za-z0-9_.-]")
+
+
+def figure_stems(ids) -> dict:
+    """A file name (stem) for each run id: the id where it can name a file, else its other
+    characters replaced by '_' (the dataset format allows any id: 'a/b', 'run 1'), made
+    unique without regard to case."""
+    out, used = {}, set()
+    for rid in ids:
+        stem = _UNSAFE.sub("_", str(rid)).strip(".") or "run"
+        s, i = stem, 2
+        while s.lower() in used:
+            s, i = f"{stem}-{i}", i + 1
+        used.add(s.lower())
+        out[rid] = s
+    return out
+
+
 def _run_figures(outdir: Path, ds, wset, evn, roles) -> list[str]:
     """Data against model on each run's first window."""
     import matplotlib.pyplot as plt
 
     written = []
+    stems = figure_stems(roles)
     for ri, rid in enumerate(wset.run_ids):
         k = int(np.flatnonzero(wset.run == ri)[0])
         t = wset.t[k] - wset.t[k][0]
@@ -140,7 +160,7 @@ def _run_figures(outdir: Path, ds, wset, evn, roles) -> list[str]:
         axs[2].set_xlabel(f"time from {wset.t[k][0]:.2f} s (s)")
         run = ds.run(rid)
         fig.suptitle(f"{rid}: {run.frequency_hz:g} Hz ({roles[rid]}) - data vs model")
-        written.append(_save(fig, outdir, outdir / "runs" / f"{rid}.png", "run"))
+        written.append(_save(fig, outdir, outdir / "runs" / f"{stems[rid]}.png", "run"))
     return written
 
 
@@ -151,6 +171,7 @@ def _spectra_figures(outdir: Path, free, roles, rate_hz) -> list[str]:
     _, data, model_free, _ = free
     top = min(60.0, rate_hz / 2)  # the band shown; only it is drawn (and scaled to)
     written = []
+    stems = figure_stems(roles)
     for i, rid in enumerate(roles):
         fig, axs = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
         for ax, c, lab in ((axs[0], "ram_m", "ram"), (axs[1], "frame_m", "frame")):
@@ -166,7 +187,7 @@ def _spectra_figures(outdir: Path, free, roles, rate_hz) -> list[str]:
         axs[1].legend(fontsize=8)
         axs[1].set_xlabel("frequency (Hz)")
         fig.suptitle(f"{rid}: frequency content of ram and frame ({roles[rid]})")
-        written.append(_save(fig, outdir, outdir / "spectra" / f"{rid}.png", "spectra"))
+        written.append(_save(fig, outdir, outdir / "spectra" / f"{stems[rid]}.png", "spectra"))
     return written
 
 

@@ -199,6 +199,10 @@ def _parameters(cfg: Config, raw: dict, units: dict) -> tuple[dict, dict, dict]:
                 " {bounds: [lo, hi]}})",
                 where=where,
             )
+        twice = sorted({k for k in params if params.count(k) > 1})
+        if twice:
+            raise InputError(f"fit.parameters names {twice[0]} twice (each is fitted once)",
+                             where=where)
         params = {k: {} for k in params}
     if not isinstance(params, dict) or not params:
         raise InputError("fit.parameters must be a non-empty list or mapping", where=where)
@@ -212,6 +216,13 @@ def _parameters(cfg: Config, raw: dict, units: dict) -> tuple[dict, dict, dict]:
             )
         start[key] = float(model_leaf(cfg.model, key))
         bounds[key] = _bounds(where, key, body, start[key])
+    if "head.K_h" in bounds and "head.K_hstf" not in bounds:
+        # the stop law needs the suspension softer than its stops (the config's values are
+        # checked so); a fit free to cross them ran K_h to 5 x K_hstf without a word. The
+        # bound is lowered to K_hstf (a fit that reaches it is reported at its bound)
+        k_stf = float(model_leaf(cfg.model, "head.K_hstf"))
+        lo, hi = bounds["head.K_h"]
+        bounds["head.K_h"] = (lo, min(hi, k_stf))
     return params, bounds, start
 
 

@@ -154,7 +154,19 @@ def test_a_fitted_channel_with_no_samples_is_refused(tiny, ds, tmp_path, capsys)
 
 def test_a_ram_beyond_its_stroke_is_refused(tiny, ds, tmp_path, capsys):
     _column(ds, "f04", "ram_m", lambda t, x: 0.37 * np.sin(2 * np.pi * 4.0 * t))
-    _fit(capsys, tiny, ds, tmp_path, "run 'f04'", "ram_m reaches 0.37 m", "stroke")
+    line = _fit(capsys, tiny, ds, tmp_path, "run 'f04'", "ram_m reaches 0.37 m", "stroke")
+    assert "at t_s = " in line and "(sample " in line  # where in the record
+
+
+def test_a_fitted_channel_the_run_lacks_names_fit_channels(tiny, ds, tmp_path, capsys):
+    """fit.channels asking for base_m, which the runs do not record: the error named the
+    CSV and the channel but not why it was wanted."""
+    doc = yaml.safe_load(tiny["config"].read_text())
+    doc["fit"]["channels"] = ["frame_m", "base_m"]
+    cfg = tmp_path / "base.yaml"
+    cfg.write_text(yaml.safe_dump(doc))
+    refused(capsys, fit_main, ["--config", cfg, "--data", ds, "--quiet"],
+            "no channel 'base_m'", "asked for by fit.channels", roots=[tmp_path, tiny["root"]])
 
 
 def test_an_unreachable_dataset_height_names_the_height_and_the_range(tiny, ds, tmp_path,
@@ -415,3 +427,17 @@ def test_a_diagnosis_burn_in_too_long_for_the_runs_is_refused_naming_it(tiny, tm
     cfg.write_text(yaml.safe_dump(doc))
     refused(capsys, fit_main, ["diagnose", "--config", cfg, "--quiet", "--out", tmp_path / "o"],
             "cfg.yaml", "diagnose.burn_in_s", "too short", roots=[tmp_path, tiny["root"]])
+
+
+def test_a_record_with_dropped_samples_shows_its_own_frequency(tiny, ds):
+    """A 6 Hz run with 2 s dropped was warned about as peaking at 0.53 Hz, 'check the
+    manifest': the straight line interpolated over the gap, not the run's motion."""
+    from fit._checks import check_frequencies, ram_peak_hz
+
+    _drop(ds, "f07", 0.5, 1.9)
+    warnings = []
+    data = pj.load_dataset(ds)
+    check_frequencies(data, warnings.append)
+    assert warnings == []
+    run = data.run("f07")
+    assert ram_peak_hz(run) == pytest.approx(run.frequency_hz, rel=0.1)

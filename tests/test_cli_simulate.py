@@ -167,3 +167,19 @@ def test_a_sine_option_beside_a_ram_trace_is_refused(capsys, tmp_path, sine):
     assert rc == 2 and out == ""
     line = one_error(err)
     assert line.startswith(f"error: {sine[0]}:") and "--ram-trace" in line
+
+
+@pytest.mark.parametrize("extra, where", [(("--duration", "10"), "--duration"),
+                                          (("--sample-rate", "100"), "--sample-rate")])
+def test_a_trace_option_that_cannot_apply_is_refused(capsys, tmp_path, extra, where):
+    """`--ram-trace` of a 0.5 s trace with `--duration 10` ran 0.5 s and said nothing of
+    the 10 s asked for; `--sample-rate` was dropped the same way."""
+    trace = tmp_path / "ram.csv"
+    _write_trace(trace, np.arange(101) / 200.0, np.zeros(101))
+    out = tmp_path / "run.csv"
+    rc, stdout, err = _run(capsys, "--ram-trace", str(trace), *extra, "--out", str(out))
+    assert rc == 2 and stdout == "" and not out.exists()
+    assert one_error(err).startswith(f"error: {where}:")
+    # a duration of the trace's own length, to within a sample, is the whole trace
+    rc, _, err = _run(capsys, "--ram-trace", str(trace), "--duration", "0.5")
+    assert rc == 0, err

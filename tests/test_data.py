@@ -242,6 +242,10 @@ def test_large_csv_loads_fast(in_tmp):
             ),
             r"runs\[1\] \(id f07\)\.file: file 'f07.csv' not found",
         ),
+        (  # the OS refuses the name: an internal error before
+            _manifest(runs=[{"id": "f06", "file": "f06.csv\0", "frequency_hz": 6}]),
+            r"runs\[0\] \(id f06\)\.file: 'f06.csv\\x00' holds a NUL character",
+        ),
     ],
 )
 def test_manifest_errors(in_tmp, manifest, match):

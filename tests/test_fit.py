@@ -378,3 +378,34 @@ def test_a_fitted_preten_beside_its_calibration_is_warned_of(tiny, tmp_path):
         hits = [m for m in said if "frame.PRETEN is fitted" in m]
         assert len(hits) == (1 if fitted else 0), said
     assert "calibrate_uplift" in hits[0] and "90 N" in hits[0]
+
+
+def test_figure_names_for_ids_that_cannot_name_a_file():
+    """A run id with '/' (the dataset format allows any id) ran the whole fit, then failed
+    writing its figure: no fitted.json."""
+    from fit._report import figure_stems
+
+    got = figure_stems(["f06", "a/b", "a_b", "run 1", "..", "F06", "x\0y"])
+    assert got == {"f06": "f06", "a/b": "a_b", "a_b": "a_b-2", "run 1": "run_1", "..": "run",
+                   "F06": "F06-2", "x\0y": "x_y"}
+
+
+def test_k_h_is_bounded_by_the_stops_stiffness_and_each_parameter_named_once(tmp_path):
+    """A config whose K_hstf (9 600 N/m) was barely above K_h let the fit run K_h to
+    48 575 N/m, five times the stops' rate, without a word; a parameter listed twice was
+    fitted once silently."""
+    import yaml
+
+    from fit._spec import parse_fit_spec
+    from pantojax._config import find_config
+
+    doc = yaml.safe_load(find_config("bs129.yaml").read_text())
+    doc["head"]["K_hstf"]["value"] = 9600.0
+    p = tmp_path / "soft.yaml"
+    p.write_text(yaml.safe_dump(doc))
+    spec = parse_fit_spec(pj.load_config(str(p)))
+    assert spec.bounds["head.K_h"] == (1000.0, 9600.0)
+    doc["fit"]["parameters"] = ["head.K_h", "head.K_h", "rig.m_red"]
+    p.write_text(yaml.safe_dump(doc))
+    with pytest.raises(pj.InputError, match="names head.K_h twice"):
+        parse_fit_spec(pj.load_config(str(p)))

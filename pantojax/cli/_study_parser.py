@@ -260,7 +260,7 @@ def _scale(sub) -> None:
         "scale",
         help="N random parameter sets x 17 frequencies, timed",
         description="N random parameter sets (K_h, B_h, B_hc, BRKWY, m_h, "
-        "B_b, B_bc log-uniform within +-20 %%) x 17 frequencies "
+        "B_b, B_bc log-uniform within +-20 %) x 17 frequencies "
         "(1-9 Hz) in one chunked, vmapped call; prints the time "
         "and the process's peak memory.",
     )

@@ -41,7 +41,8 @@ def build(p: argparse.ArgumentParser) -> None:
     p.add_argument("--phase", type=float, help="ram phase, rad (default 0)")
     p.add_argument("--duration", type=float, help="simulated time, s (default 20, or the trace)")
     p.add_argument(
-        "--sample-rate", type=float, default=500.0, help="saved samples per second (default 500)"
+        "--sample-rate", type=float,
+        help="saved samples per second (default 500; a trace's run is saved at its own times)"
     )
     p.add_argument(
         "--ram-trace",
@@ -68,11 +69,16 @@ def _check_args(args: argparse.Namespace) -> None:
     """Every command-line value, before anything is computed or written (the sine's
     defaults filled in)."""
     sine = {"--freq": args.freq, "--amplitude": args.amplitude, "--phase": args.phase}
+    if args.ram_trace is not None and args.sample_rate is not None:
+        raise InputError("a --ram-trace run is saved at the trace's own times; leave"
+                         " --sample-rate out (resample the trace to change them)",
+                         where="--sample-rate")
     if args.ram_trace is not None and any(v is not None for v in sine.values()):
         given = [k for k, v in sine.items() if v is not None]
         raise InputError(f"{' and '.join(given)} set{'s' if len(given) == 1 else ''} the sine"
                          " ram, and --ram-trace drives the ram with a trace instead; give"
                          " one or the other", where=given[0])
+    args.sample_rate = 500.0 if args.sample_rate is None else args.sample_rate
     args.freq = 6.0 if args.freq is None else args.freq
     args.amplitude = 0.005 if args.amplitude is None else args.amplitude
     args.phase = 0.0 if args.phase is None else args.phase
@@ -126,6 +132,12 @@ def _simulate(args, cfg):
             if keep.sum() < 4:
                 raise InputError(
                     f"{args.duration:g} s keeps fewer than 4 samples of {args.ram_trace}",
+                    where="--duration",
+                )
+            if args.duration > (t[-1] - t[0]) + float(np.median(np.diff(t))) * 1.5:
+                raise InputError(
+                    f"{args.duration:g} s is longer than {args.ram_trace}, which lasts"
+                    f" {t[-1] - t[0]:g} s; leave --duration out to run the whole trace",
                     where="--duration",
                 )
             t, r = t[keep], r[keep]

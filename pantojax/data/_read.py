@@ -213,8 +213,14 @@ def _run_file(file: Any, root: Path, where: str) -> Path:
             f"{file!r} is an absolute path; expected a file name relative to the dataset folder",
             where=where,
         )
+    if "\0" in file:
+        raise InputError(f"{file!r} holds a NUL character; expected a file name", where=where)
     csv_path = root / file
-    inside = csv_path.resolve().is_relative_to(root.resolve())
+    try:
+        inside = csv_path.resolve().is_relative_to(root.resolve())
+    except (OSError, ValueError, RuntimeError) as e:  # a link loop, a name the OS refuses
+        raise InputError(f"{file!r} cannot be resolved ({e}); expected the run's CSV",
+                         where=where) from None
     if not inside:
         raise InputError(
             f"{file!r} resolves outside the dataset folder (after following links);"
