@@ -21,6 +21,7 @@
 
 import os
 import sys
+import threading
 from importlib.metadata import PackageNotFoundError, version
 
 _FLAG = "--xla_cpu_use_thunk_runtime=false"
@@ -122,10 +123,15 @@ def command_runtime() -> str | None:
       cache filled, 26.8 s with it empty, 28.0 s without (quiet 2-core machine,
       benchmarks/README.md). Left alone where the user set one (`jax_compilation_cache_dir`
       / `JAX_COMPILATION_CACHE_DIR`); skipped where the folder cannot be made. JAX's own
-      threshold is kept: only programs that took 1 s or more to compile are written. A
-      threshold of 0.1 s was tried: the diagnosis's threads then wrote and read the same
-      small programs' entries at once, and one thread read a half-written entry (JAX
-      writes them in place).
+      threshold of 1 s (only programs that took that long to compile are written) is
+      lowered to 0 (`_cache_every_program`): most of a command's programs compile in less,
+      and the PRETEN calibration alone compiles about 60 eager operations. With JAX's own
+      file cache a lower threshold (0.1 s) was unsafe: the diagnosis's threads wrote and
+      read the same small programs' entries at once, and one thread read a half-written
+      entry (JAX writes them in place). Entries are therefore written whole here (a
+      temporary file renamed into place), so a reader finds an entry complete or not at
+      all. A user's own `JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS` or
+      `JAX_COMPILATION_CACHE_MAX_SIZE` leaves JAX's cache and threshold as they are.
     * Equinox's runtime checks (diffrax's checks of its save times and interval) as NaN
       selects instead of host callbacks, unless `EQX_ON_ERROR` is set: JAX does not cache a
       program that holds a callback. The commands build their save times themselves, and a
@@ -153,4 +159,50 @@ def command_runtime() -> str | None:
         except ImportError:  # pragma: no cover - another equinox layout: keep its default
             pass
     jax.config.update("jax_compilation_cache_dir", d)
+    _cache_every_program(jax)
     return d
+
+
+_USER_CACHE_VARS = ("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "JAX_COMPILATION_CACHE_MAX_SIZE")
+
+
+def _cache_every_program(jax) -> bool:
+    """Every compiled program into the persistent cache (threshold 0 s), each entry written
+    whole (`command_runtime`). Left as JAX has it where the user set its threshold or a size
+    bound (JAX's eviction), or where this JAX has no file cache to replace (then only
+    programs that took 1 s to compile are written, as before). Returns whether it was set."""
+    if any(v in os.environ for v in _USER_CACHE_VARS):
+        return False
+    try:
+        from jax._src import compilation_cache, lru_cache
+    except ImportError:  # pragma: no cover - another JAX layout: its own cache and threshold
+        return False
+    base = getattr(lru_cache, "LRUCache", None)
+    suffix = getattr(lru_cache, "_CACHE_SUFFIX", None)
+    if base is None or suffix is None or not hasattr(compilation_cache, "get_file_cache"):
+        return False  # pragma: no cover
+
+    class WholeEntryCache(base):
+        """JAX's file cache (no eviction) whose entries are written to a temporary file and
+        renamed into place (atomic on one file system)."""
+
+        def put(self, key: str, val: bytes) -> None:
+            if not key:
+                raise ValueError("key cannot be empty")
+            path = self.path / f"{key}{suffix}"
+            if path.exists():
+                return
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+            try:
+                tmp.write_bytes(val)
+                os.replace(tmp, path)
+            finally:
+                if tmp.exists():
+                    tmp.unlink()
+
+    def get_file_cache(path):
+        return WholeEntryCache(path, max_size=-1), path
+
+    compilation_cache.get_file_cache = get_file_cache
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    return True

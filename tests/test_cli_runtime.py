@@ -45,14 +45,55 @@ def test_bad_input_keeps_status_2(capsys):
     assert capsys.readouterr().err.startswith("error: run.yaml: duration")
 
 
+def _cache_env(cache, **extra):
+    env = dict(os.environ, PANTOJAX_COMPILATION_CACHE=str(cache), **extra)
+    for k in ("JAX_COMPILATION_CACHE_DIR", "EQX_ON_ERROR",
+              "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "JAX_COMPILATION_CACHE_MAX_SIZE"):
+        if k not in extra:
+            env.pop(k, None)
+    return env
+
+
+_TINY = """
+import jax, jax.numpy as jnp
+from pantojax._runtime import command_runtime
+command_runtime()
+print(float(jax.jit(lambda x: jnp.sin(x) * 3.0 + 1.0)(jnp.float32(0.5))))
+print(jax.config.jax_persistent_cache_min_compile_time_secs)
+"""
+
+
+def test_a_program_that_compiles_fast_is_cached_whole(tmp_path):
+    """The commands keep every compiled program (JAX's threshold is 1 s; most of theirs
+    compile in less), each entry written to a temporary file and renamed into place, so a
+    thread or process reading the folder never finds half an entry; a second process reads
+    it back. A user's own threshold is left alone."""
+    cache = tmp_path / "xla"
+
+    def run(env):
+        p = subprocess.run([sys.executable, "-c", _TINY], cwd=ROOT, env=env,
+                           capture_output=True, text=True, timeout=120)
+        assert p.returncode == 0, p.stderr
+        return p.stdout.split()
+
+    out = run(_cache_env(cache))
+    assert out[1] == "0.0"
+    entries = sorted(p.name for p in cache.iterdir())
+    assert entries and all(n.endswith("-cache") for n in entries)  # no temporary left over
+    assert run(_cache_env(cache)) == out
+    assert sorted(p.name for p in cache.iterdir()) == entries  # read back, none new
+    # the user's own threshold: JAX's cache as it is, the fast program not written
+    other = tmp_path / "other"
+    out = run(_cache_env(other, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="30"))
+    assert out[1] == "30.0"
+    assert not [p for p in other.iterdir() if p.name.endswith("-cache")]
+
+
 def _simulate(tmp_path, cache, name):
-    # every program kept, however fast it compiled (JAX keeps only those of 1 s or more, so
-    # on an idle machine this short solve was sometimes not written): what is tested is that
-    # the solve can be cached at all (no host callback in it)
-    env = dict(os.environ, PANTOJAX_COMPILATION_CACHE=str(cache),
-               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
-    env.pop("JAX_COMPILATION_CACHE_DIR", None)
-    env.pop("EQX_ON_ERROR", None)
+    # the command keeps every program, however fast it compiled (JAX's own threshold is
+    # 1 s, and on an idle machine this short solve was sometimes not written): what is
+    # tested is that the solve can be cached at all (no host callback in it)
+    env = _cache_env(cache)
     out = tmp_path / f"{name}.csv"
     cmd = [sys.executable, "-m", "pantojax", "simulate", "--config", "bs129.yaml", "--freq",
            "6", "--amplitude", "0.005", "--duration", "0.5", "--sample-rate", "200", "--out",
