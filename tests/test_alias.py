@@ -160,7 +160,7 @@ def test_selection_stops_when_no_further_effect_can_be_confirmed(monkeypatch):
     Et = np.ones((2, 5, 1))
     # what is left (15 - 10 = 5) is above a quarter of the residual, but below 1 % of the
     # baseline's excess (990): stop without a second score test
-    steps, _, effects, final = V.sequential(ctx, [col], Et, [cand], before, 10.0, lambda m: None)
+    steps, _, effects, final, _ = V.sequential(ctx, [col], Et, [cand], before, 10.0, lambda m: None)
     assert [e["effect"] for e in effects] == ["ram_delay"] and not calls
     assert effects[0]["aliases"] == [] and final.rss == 15.0
     # with a smaller share required, the score test runs again at the augmented model

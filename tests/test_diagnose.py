@@ -425,6 +425,122 @@ def test_a_chosen_refit_stopped_at_the_cap_is_continued_before_the_next_step(mon
     assert eff == effects()
 
 
+def test_an_effect_the_later_ones_made_redundant_is_left_out(monkeypatch):
+    """Each chosen effect is refitted out of the final model; one that no longer earns its
+    place beside the others (the test that admitted it) is left out, the weakest first, and
+    the rest tested again; the shares left are scaled to what the final model explains."""
+    from types import SimpleNamespace as NS
+
+    V = importlib.import_module("fit.diagnose.verdict")
+    opts = DiagnoseOptions()
+    noise, n = 100.0, 1000
+    before = NS(rss=300.0)  # the baseline's excess: 200
+
+    def out(rss, gap):
+        return NS(rss=rss, n=n, gap=gap, params={}, keymap={})
+
+    final = out(110.0, 0.011)
+    # without a: much worse; without b: as good (b stood in for what c does); without c: worse
+    without = {"a": out(200.0, 0.03), "b": out(110.5, 0.0111), "c": out(150.0, 0.02)}
+    after_b = {"a": out(205.0, 0.031), "c": out(160.0, 0.021)}
+    calls = []
+
+    def fake_refit_all(jobs, ctx, log):
+        calls.append([name for name, _, _ in jobs])
+        table = without if len(jobs) == 3 else after_b
+        return {name: table[name.removeprefix("without ")] for name, _, _ in jobs}
+
+    monkeypatch.setattr(V, "refit_all", fake_refit_all)
+    monkeypatch.setattr(V, "_invalid", lambda *a: None)
+    monkeypatch.setattr(V, "part_from_outcome", lambda p, o: p)
+    cand = {k: NS(name=k, extra=(), state_nuisance=0) for k in "abc"}
+    parts = [NS(cand=cand[k]) for k in "abc"]
+    ctx = {"opts": opts, "spec": NS(parameters=()), "W_test": NS(n_windows=6), "freqs": None}
+    effects = [{"effect": "a", "step": 1, "share_of_excess": 0.5, "joint_with": "b",
+                "fitted": {}, "heldout_gap_after": 0.05},
+               {"effect": "b", "step": 1, "share_of_excess": 0.2, "joint_with": "a",
+                "fitted": {}, "heldout_gap_after": 0.05},
+               {"effect": "c", "step": 2, "share_of_excess": 0.25, "joint_with": None,
+                "fitted": {}, "heldout_gap_after": 0.011}]
+    got, kept, fin, left = V._pruned(effects, parts, final, ctx, [], before, noise,
+                                     lambda m: None)
+    assert calls == [["without a", "without b", "without c"], ["without a", "without c"]]
+    assert [e["effect"] for e in got] == ["a", "c"] and fin is without["b"]
+    assert [p.cand.name for p in kept] == ["a", "c"]
+    assert left == [{"effect": "b", "step": 1, "evidence": pytest.approx(
+        n * math.log(110.5 / 110.0) - math.log(n)), "heldout_gap_without": 0.0111,
+        "share_of_excess": 0.2}]
+    total = (200.0 - 10.5) / 200.0
+    assert got[0]["share_of_excess"] == pytest.approx(total * 0.5 / 0.75)
+    assert got[1]["explained_fraction"] == pytest.approx(total)
+    assert got[0]["joint_with"] is None and got[1]["heldout_gap_after"] == 0.0111
+    assert got[0]["heldout_gap_after"] is None  # measured with b in the model
+    # one effect: nothing to test
+    calls.clear()
+    one = V._pruned(effects[:1], parts[:1], final, ctx, [], before, noise, lambda m: None)
+    assert one == (effects[:1], parts[:1], final, []) and not calls
+
+
+def test_a_refit_invalid_only_beside_an_effect_left_out_is_judged_again(monkeypatch):
+    """Step 2 chose a sensor lag where the ram delay's refit, better, was invalid only
+    because the head mode chosen at step 1 (left out since) fitted an initial deflection;
+    the ram delay is refitted in the lag's place in the final model and replaces it where
+    the held-out runs prefer it by more than alias_evidence."""
+    from types import SimpleNamespace as NS
+
+    V = importlib.import_module("fit.diagnose.verdict")
+    opts = DiagnoseOptions()
+    n, noise = 1000, 100.0
+    before = NS(rss=300.0)
+    final = NS(rss=112.0, n=n, gap=0.0092, params={}, keymap={})
+    swapped = NS(rss=108.0, n=n, gap=0.0086, params={}, keymap={})
+    seen = []
+
+    def fake_refit_all(jobs, ctx, log):
+        seen.extend(name for name, _, _ in jobs)
+        return {name: swapped for name, _, _ in jobs}
+
+    monkeypatch.setattr(V, "refit_all", fake_refit_all)
+    monkeypatch.setattr(V, "_invalid", lambda *a: None)
+    monkeypatch.setattr(V, "part_from_outcome", lambda p, o: p)
+    cands = [NS(name=k, extra=(), state_nuisance=0) for k in
+             ("link_mode", "sensor_lag_both", "ram_delay", "time_base")]
+    monkeypatch.setattr(V._effects, "by_name", lambda cs, k: next(c for c in cs if c.name == k))
+    parts = [NS(cand=cands[0]), NS(cand=cands[1])]
+    ctx = {"opts": opts, "spec": NS(parameters=()), "W_test": NS(n_windows=6), "freqs": None}
+    effects = [
+        {"effect": "link_mode", "step": 1, "share_of_excess": 0.35, "explained_fraction": 0.35,
+         "joint_with": None, "replaces": [], "heldout_gap_after": None, "fitted": {}},
+        {"effect": "sensor_lag_both", "step": 2, "share_of_excess": 0.6,
+         "explained_fraction": 0.95, "joint_with": None, "replaces": [],
+         "heldout_gap_after": 0.0092, "fitted": {}, "title": "lag", "score": 5.0,
+         "penalised_improvement": 4020.0},
+    ]
+    step2 = [
+        {"effect": "sensor_lag_both", "refitted": True, "valid": True,
+         "penalised_improvement": 4020.0},
+        {"effect": "ram_delay", "refitted": True, "valid": False, "title": "ram delay",
+         "score": 4.0, "penalised_improvement": 4215.0},
+        {"effect": "time_base", "refitted": True, "valid": False,  # far worse: not retried
+         "penalised_improvement": 1316.0},
+    ]
+    steps, outs = [[], step2], [{}, {"ram_delay": NS(), "time_base": NS()}]
+    left = [{"effect": "head_mode", "step": 1}]
+    got, fin = V._rejudged(effects, parts, final, steps, outs, left, ctx, cands, before,
+                           noise, lambda m: None)
+    assert seen == ["ram_delay for sensor_lag_both"] and fin is swapped
+    assert [e["effect"] for e in got] == ["link_mode", "ram_delay"]
+    assert got[1]["replaces"] == ["sensor_lag_both"] and got[1]["heldout_gap_after"] == 0.0086
+    assert got[1]["share_of_excess"] == pytest.approx(0.6 + 4.0 / 200.0)
+    assert got[1]["explained_fraction"] == pytest.approx(0.35 + 0.6 + 0.02)
+    # not preferred by more than alias_evidence: the chosen one stays
+    seen.clear()
+    swapped.rss = 111.9
+    got, fin = V._rejudged(effects, parts, final, steps, outs, left, ctx, cands, before,
+                           noise, lambda m: None)
+    assert seen and got is effects and fin is final
+
+
 def test_pairs_never_join_two_laws_of_one_friction():
     model = pj.load_config("bs129.yaml").model
     cands = {c.name: c for c in E.catalogue(model, height=2.0, grid=(9.0,))}

@@ -229,6 +229,8 @@ class _Refits:
     effects: list = dataclasses.field(default_factory=list)
     final: object = None
     pairs: list = dataclasses.field(default_factory=list)  # per step: the pairs' entries
+    # chosen effects that those chosen after them made redundant (`verdict._pruned`)
+    left_out: list = dataclasses.field(default_factory=list)
 
 
 def _refits(b: _Fitted, sc: _Scores, spec: FitSpec, opts, *, run: bool, log) -> _Refits:
@@ -262,10 +264,10 @@ def _refits(b: _Fitted, sc: _Scores, spec: FitSpec, opts, *, run: bool, log) -> 
         W_all=b.W_all, noise=b.noise, ds=ds, opts=opts, options=b.options, freqs=freqs,
         base_values=b.base.values, free_offsets=b.base.prob.free_offsets,
     )
-    steps, pairs, effects, final = sequential(ctx, sc.ranked, sc.Et, sc.cands, before,
-                                              noise_rss_test, log)
+    steps, pairs, effects, final, left_out = sequential(ctx, sc.ranked, sc.Et, sc.cands,
+                                                        before, noise_rss_test, log)
     return _Refits(train_ids, test_ids, W_test, before, noise_rss_test, steps, effects, final,
-                   pairs)
+                   pairs, left_out)
 
 
 def _ranking(sc: _Scores, rf: _Refits, spec: FitSpec, opts, freqs) -> list:
@@ -350,6 +352,7 @@ def diagnose(
         "ranking": ranking,
         "chosen": chosen,
         "effects": [{k: e[k] for k in _EFFECT_KEYS} for e in rf.effects],
+        "left_out": rf.left_out,
         "steps": [
             [{k: e.get(k) for k in _STEP_KEYS} for e in rk if e["significant"] or e["refitted"]]
             + [{k: e.get(k) for k in _STEP_KEYS} for e in pairs]

@@ -55,6 +55,10 @@ def verdict_text(doc) -> str:
                 f" ({100 * need:.0f} % needed); the rest may be a second effect or one outside"
                 " the catalogue"
             )
+    gone = [e["effect"] for e in doc.get("left_out") or []]
+    if gone:
+        text += (f"; {', '.join(gone)} left out, redundant beside the effects chosen after"
+                 f" {'it' if len(gone) == 1 else 'them'}")
     ev_max = (doc.get("thresholds") or {}).get("alias_evidence", _alias.ALIAS_EVIDENCE)
     for e in doc.get("effects") or []:
         text += _alias.alias_sentence(e, ev_max)
@@ -256,8 +260,13 @@ def _effects_md(doc) -> list[str]:
                 f" (in place of {', '.join(e['replaces'])})" if e.get("replaces") else "")
             L.append(
                 f"| {e['step']} | {name} | {e['share_of_excess']:.2f}"
-                f" | {e['explained_fraction']:.2f} | {e['heldout_gap_after']:.4f} | {fitted} |"
+                f" | {e['explained_fraction']:.2f} | {_f(e['heldout_gap_after'], '.4f')}"
+                f" | {fitted} |"
             )
+    for e in doc.get("left_out") or []:
+        L += ["", f"{e['effect']} (step {e['step']}) was left out: beside the effects chosen"
+              f" after it, it no longer earns its place (penalised held-out evidence"
+              f" {e['evidence']:.1f}; held-out gap without it {e['heldout_gap_without']:.4f})."]
     return L
 
 

@@ -41,7 +41,8 @@ class Diagnosis:
     "explained", "unexplained" or "no_significant_gap"; `chosen` the effects added, in
     order; `where` the artefacts and run-channels with model error; `ranking` the
     candidates of the first step; `effects` the chosen effects with their share of the
-    excess held-out power. `figures` (file names) is None when none were drawn. `arrays`
+    excess held-out power; `left_out` effects chosen at a step and left out once later
+    ones made them redundant. `figures` (file names) is None when none were drawn. `arrays`
     holds what the figures are drawn from; it is not part of the document.
     """
 
@@ -51,6 +52,8 @@ class Diagnosis:
     ranking: list
     chosen: list[str]
     effects: list
+    # chosen effects that those chosen after them made redundant (an old document has none)
+    left_out: list = dataclasses.field(default_factory=list)
     steps: list
     heldout_gap_before: float | None
     heldout_gap_after: float | None
