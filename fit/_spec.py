@@ -307,8 +307,11 @@ def _switches(where: str, raw: dict) -> dict:
     if "ram_smoothing" in raw:
         v = raw["ram_smoothing"]
         if v not in RAM_MODES:
+            hint = (" (YAML reads an unquoted yes/no/on/off as true/false; write none to turn"
+                    " the smoothing off)" if isinstance(v, bool) else "")
             raise InputError(
-                f"fit.ram_smoothing must be one of {', '.join(RAM_MODES)}, got {v!r}", where=where
+                f"fit.ram_smoothing must be one of {', '.join(RAM_MODES)}, got {v!r}{hint}",
+                where=where,
             )
         kw["ram_smoothing"] = v
     if "start_offsets" in raw:

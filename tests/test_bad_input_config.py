@@ -170,6 +170,11 @@ def test_an_unreachable_operating_height_names_the_reachable_range(tmp_path, cap
         (lambda d: d["fit"]["split"].update(fit_min_hz=-5.0), ["fit.split.fit_min_hz", ">= 0"]),
         (lambda d: d["fit"].update(parameters=["head.K_h", "rig.c_f"]),
          ["fit.parameters.rig.c_f", "starting value", "is 0", "positive"]),
+        # an unquoted `off` is YAML's false: said so, not left as 'got False'
+        (lambda d: d["fit"].update(ram_smoothing=False), ["fit.ram_smoothing", "got False",
+                                                          "YAML reads", "none"]),
+        (lambda d: d["fit"].update(parameters=["head.K_h", "head.K_h"]),
+         ["fit.parameters names head.K_h twice"]),
     ],
 )
 def test_bad_fit_section_values(tiny, tmp_path, capsys, edit, causes):

@@ -124,6 +124,9 @@ def test_ram_trace_drives_the_rig(capsys, tmp_path):
         ("t_s,ram_m\n0,0\n0.1,0\n0.1,0\n0.3,0\n", "increase strictly"),
         ("t_s,ram_m\n0,0\n0.1,0.2\n0.2,0\n0.3,0\n", "stroke"),
         ("t_s,ram_m\n0,0\n0.1,0\n", "at least 4"),
+        # the dataset reader's hints (they were 'the header row names neither t_s nor ram_m')
+        ("T_s,Ram_m\n0,0\n0.1,0\n0.2,0\n0.3,0\n", "other letter case"),
+        ("t_s;ram_m\n0;0\n0.1;0\n0.2;0\n0.3;0\n", "separated by semicolons"),
     ],
 )
 def test_bad_ram_trace_names_file_and_line(capsys, tmp_path, content, says):
@@ -183,3 +186,13 @@ def test_a_trace_option_that_cannot_apply_is_refused(capsys, tmp_path, extra, wh
     # a duration of the trace's own length, to within a sample, is the whole trace
     rc, _, err = _run(capsys, "--ram-trace", str(trace), "--duration", "0.5")
     assert rc == 0, err
+
+
+def test_a_ram_trace_that_is_not_utf8_says_so(capsys, tmp_path):
+    """It was the codec's own text: "'utf-8' codec can't decode byte 0xb5 ..."."""
+    trace = tmp_path / "ram.csv"
+    trace.write_bytes(b"# \xb5m\nt_s,ram_m\n0,0\n0.1,0\n0.2,0\n0.3,0\n")
+    rc, _, err = _run(capsys, "--ram-trace", str(trace))
+    assert rc == 2
+    line = one_error(err)
+    assert str(trace) in line and "not UTF-8 text" in line and "codec" not in line

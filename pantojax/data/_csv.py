@@ -69,30 +69,8 @@ def read_trace_csv(path: str | os.PathLike) -> tuple[np.ndarray, dict[str, np.nd
         )
     missing = [name for name in ("t_s",) + REQUIRED_CHANNELS if name not in names]
     if len(missing) == 1 + len(REQUIRED_CHANNELS):
-        header = lines[header_line - 1]
-        for sep, what in ((";", "semicolons"), ("\t", "tabs"), (None, "spaces")):
-            if sep is None and "," in header:
-                continue  # 't_s [s],ram_m [m]': units, not spaces, between the commas
-            if "t_s" in [_clean_name(c) for c in header.split(sep)]:
-                raise InputError(
-                    f"the columns are separated by {what}; a trace CSV separates them by"
-                    " commas (and writes decimals with a point)",
-                    where=f"{where}: line {header_line}",
-                )
-        loose = {_loose_name(n) for n in names}
-        if {"t_s", *REQUIRED_CHANNELS} <= loose:
-            raise InputError(
-                "the header names the columns only in other letter case or with units;"
-                f" write them exactly as {', '.join(('t_s',) + REQUIRED_CHANNELS)} (the"
-                " units are fixed: seconds and metres)",
-                where=f"{where}: line {header_line}",
-            )
-        # not a trace at all: say so without echoing what the file holds
-        raise InputError(
-            "not a trace CSV: the header row names none of"
-            f" {', '.join(('t_s',) + REQUIRED_CHANNELS)}",
-            where=f"{where}: line {header_line}",
-        )
+        _unnamed_header(lines[header_line - 1], names, ("t_s",) + REQUIRED_CHANNELS,
+                        f"{where}: line {header_line}", "a trace CSV")
     for j, name in enumerate(names):
         if not name:
             trailing = " (the header ends with a comma)" if j == len(names) - 1 else ""
@@ -149,8 +127,10 @@ def read_ram_trace(path: str, *, stroke_m: float) -> tuple[np.ndarray, np.ndarra
     """
     try:
         lines = Path(path).read_text(encoding="utf-8-sig").splitlines()
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"cannot read: {getattr(e, 'strerror', None) or e}", where=path) from None
+    except UnicodeDecodeError as e:
+        raise InputError(f"not UTF-8 text ({e.reason} at byte {e.start})", where=path) from None
+    except OSError as e:
+        raise InputError(f"cannot read: {e.strerror or e}", where=path) from None
     rows = [(i, ln) for i, ln in enumerate(lines, 1) if ln.strip() and not ln.startswith("#")]
     if not rows:
         raise InputError("no header row; expected columns t_s and ram_m", where=path)
@@ -158,10 +138,8 @@ def read_ram_trace(path: str, *, stroke_m: float) -> tuple[np.ndarray, np.ndarra
     names = [c.strip().strip('"') for c in header.split(",")]
     missing = [c for c in ("t_s", "ram_m") if c not in names]
     if len(missing) == 2:  # not a trace: say so without echoing what the file holds
-        raise InputError(
-            "not a ram trace: the header row names neither t_s nor ram_m",
-            where=f"{path}: line {hline}",
-        )
+        _unnamed_header(header, names, ("t_s", "ram_m"), f"{path}: line {hline}",
+                        "a ram trace")
     if missing:
         raise InputError(
             f"missing column {', '.join(missing)} (columns:"
@@ -208,6 +186,30 @@ def _excerpt(text: str, n: int = 20) -> str:
     error never prints more than a fragment of a file that may not be a trace at all."""
     text = text.strip()
     return repr(text) if len(text) <= n else repr(text[:n]) + "..."
+
+
+def _unnamed_header(header: str, names: list, required: tuple, where: str, what: str):
+    """The InputError for a header row that names none of `required`: columns separated
+    otherwise than by commas, names in other letter case or with units, or not such a
+    file at all (then without echoing what it holds)."""
+    for sep, how in ((";", "semicolons"), ("\t", "tabs"), (None, "spaces")):
+        if sep is None and "," in header:
+            continue  # 't_s [s],ram_m [m]': units, not spaces, between the commas
+        if "t_s" in [_clean_name(c) for c in header.split(sep)]:
+            raise InputError(
+                f"the columns are separated by {how}; {what} separates them by"
+                " commas (and writes decimals with a point)",
+                where=where,
+            )
+    if set(required) <= {_loose_name(n) for n in names}:
+        raise InputError(
+            "the header names the columns only in other letter case or with units;"
+            f" write them exactly as {', '.join(required)} (the units are fixed: seconds"
+            " and metres)",
+            where=where,
+        )
+    raise InputError(f"not {what}: the header row names none of {', '.join(required)}",
+                     where=where)
 
 
 def _loose_name(name: str) -> str:
