@@ -210,15 +210,18 @@ def ram_peak_hz(run) -> float:
     y = y - np.polyval(np.polyfit(grid - grid[0], y, 1), grid - grid[0])
     X = np.abs(np.fft.rfft(y * np.hanning(y.size), 8 * y.size))
     f = np.fft.rfftfreq(8 * y.size, 1.0 / rate)
-    sel = f >= peak_floor_hz(run)
+    sel = f >= _floor_hz(t)
     return float(f[sel][np.argmax(X[sel])]) if sel.any() else float("nan")
+
+
+def _floor_hz(t) -> float:
+    return 2.0 / max(float(t[-1] - t[0]), 1e-12)
 
 
 def peak_floor_hz(run) -> float:
     """The lowest frequency `ram_peak_hz` looks at: two cycles in the record's longest
     stretch without a gap."""
-    t = run.t_s[_longest_segment(run.t_s)]
-    return 2.0 / max(float(t[-1] - t[0]), 1e-12)
+    return _floor_hz(run.t_s[_longest_segment(run.t_s)])
 
 
 def check_frequencies(ds, warn) -> None:

@@ -136,12 +136,11 @@ def figure_stems(ids) -> dict:
     return out
 
 
-def _run_figures(outdir: Path, ds, wset, evn, roles) -> list[str]:
+def _run_figures(outdir: Path, ds, wset, evn, roles, stems) -> list[str]:
     """Data against model on each run's first window."""
     import matplotlib.pyplot as plt
 
     written = []
-    stems = figure_stems(roles)
     for ri, rid in enumerate(wset.run_ids):
         k = int(np.flatnonzero(wset.run == ri)[0])
         t = wset.t[k] - wset.t[k][0]
@@ -164,14 +163,13 @@ def _run_figures(outdir: Path, ds, wset, evn, roles) -> list[str]:
     return written
 
 
-def _spectra_figures(outdir: Path, free, roles, rate_hz) -> list[str]:
+def _spectra_figures(outdir: Path, free, roles, rate_hz, stems) -> list[str]:
     """Frequency content of ram and frame, data against the free-running model."""
     import matplotlib.pyplot as plt
 
     _, data, model_free, _ = free
     top = min(60.0, rate_hz / 2)  # the band shown; only it is drawn (and scaled to)
     written = []
-    stems = figure_stems(roles)
     for i, rid in enumerate(roles):
         fig, axs = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
         for ax, c, lab in ((axs[0], "ram_m", "ram"), (axs[1], "frame_m", "frame")):
@@ -235,13 +233,14 @@ def figures(outdir: Path, *, ds, windows, evaluations, roles, free, rate_hz) -> 
 
     matplotlib.use("Agg")
 
-    written = []
+    written, stems = [], figure_stems(roles)
     (outdir / "runs").mkdir(exist_ok=True)
     (outdir / "spectra").mkdir(exist_ok=True)
     for role in ("fit", "heldout"):
         if windows[role] is not None:
-            written += _run_figures(outdir, ds, windows[role], evaluations[role], roles)
-    written += _spectra_figures(outdir, free, roles, rate_hz)
+            written += _run_figures(outdir, ds, windows[role], evaluations[role], roles,
+                                    stems)
+    written += _spectra_figures(outdir, free, roles, rate_hz, stems)
     written.append(_gap_figure(outdir, ds, evaluations))
     return written
 

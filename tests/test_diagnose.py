@@ -431,7 +431,7 @@ def test_an_effect_the_later_ones_made_redundant_is_left_out(monkeypatch):
     the rest tested again; the shares left are scaled to what the final model explains."""
     from types import SimpleNamespace as NS
 
-    V = importlib.import_module("fit.diagnose.verdict")
+    P = importlib.import_module("fit.diagnose.pruning")
     opts = DiagnoseOptions()
     noise, n = 100.0, 1000
     before = NS(rss=300.0)  # the baseline's excess: 200
@@ -450,9 +450,9 @@ def test_an_effect_the_later_ones_made_redundant_is_left_out(monkeypatch):
         table = without if len(jobs) == 3 else after_b
         return {name: table[name.removeprefix("without ")] for name, _, _ in jobs}
 
-    monkeypatch.setattr(V, "refit_all", fake_refit_all)
-    monkeypatch.setattr(V, "_invalid", lambda *a: None)
-    monkeypatch.setattr(V, "part_from_outcome", lambda p, o: p)
+    monkeypatch.setattr(P, "refit_all", fake_refit_all)
+    monkeypatch.setattr(P, "_invalid", lambda *a: None)
+    monkeypatch.setattr(P, "part_from_outcome", lambda p, o: p)
     cand = {k: NS(name=k, extra=(), state_nuisance=0) for k in "abc"}
     parts = [NS(cand=cand[k]) for k in "abc"]
     ctx = {"opts": opts, "spec": NS(parameters=()), "W_test": NS(n_windows=6), "freqs": None}
@@ -462,8 +462,8 @@ def test_an_effect_the_later_ones_made_redundant_is_left_out(monkeypatch):
                 "fitted": {}, "heldout_gap_after": 0.05},
                {"effect": "c", "step": 2, "share_of_excess": 0.25, "joint_with": None,
                 "fitted": {}, "heldout_gap_after": 0.011}]
-    got, kept, fin, left = V._pruned(effects, parts, final, ctx, [], before, noise,
-                                     lambda m: None)
+    got, kept, fin, left = P.pruned(effects, parts, final, ctx, [], before, noise,
+                                    lambda m: None)
     assert calls == [["without a", "without b", "without c"], ["without a", "without c"]]
     assert [e["effect"] for e in got] == ["a", "c"] and fin is without["b"]
     assert [p.cand.name for p in kept] == ["a", "c"]
@@ -477,7 +477,7 @@ def test_an_effect_the_later_ones_made_redundant_is_left_out(monkeypatch):
     assert got[0]["heldout_gap_after"] is None  # measured with b in the model
     # one effect: nothing to test
     calls.clear()
-    one = V._pruned(effects[:1], parts[:1], final, ctx, [], before, noise, lambda m: None)
+    one = P.pruned(effects[:1], parts[:1], final, ctx, [], before, noise, lambda m: None)
     assert one == (effects[:1], parts[:1], final, []) and not calls
 
 
@@ -488,7 +488,7 @@ def test_a_refit_invalid_only_beside_an_effect_left_out_is_judged_again(monkeypa
     the held-out runs prefer it by more than alias_evidence."""
     from types import SimpleNamespace as NS
 
-    V = importlib.import_module("fit.diagnose.verdict")
+    P = importlib.import_module("fit.diagnose.pruning")
     opts = DiagnoseOptions()
     n, noise = 1000, 100.0
     before = NS(rss=300.0)
@@ -500,12 +500,12 @@ def test_a_refit_invalid_only_beside_an_effect_left_out_is_judged_again(monkeypa
         seen.extend(name for name, _, _ in jobs)
         return {name: swapped for name, _, _ in jobs}
 
-    monkeypatch.setattr(V, "refit_all", fake_refit_all)
-    monkeypatch.setattr(V, "_invalid", lambda *a: None)
-    monkeypatch.setattr(V, "part_from_outcome", lambda p, o: p)
+    monkeypatch.setattr(P, "refit_all", fake_refit_all)
+    monkeypatch.setattr(P, "_invalid", lambda *a: None)
+    monkeypatch.setattr(P, "part_from_outcome", lambda p, o: p)
     cands = [NS(name=k, extra=(), state_nuisance=0) for k in
              ("link_mode", "sensor_lag_both", "ram_delay", "time_base")]
-    monkeypatch.setattr(V._effects, "by_name", lambda cs, k: next(c for c in cs if c.name == k))
+    monkeypatch.setattr(P._effects, "by_name", lambda cs, k: next(c for c in cs if c.name == k))
     parts = [NS(cand=cands[0]), NS(cand=cands[1])]
     ctx = {"opts": opts, "spec": NS(parameters=()), "W_test": NS(n_windows=6), "freqs": None}
     effects = [
@@ -526,8 +526,8 @@ def test_a_refit_invalid_only_beside_an_effect_left_out_is_judged_again(monkeypa
     ]
     steps, outs = [[], step2], [{}, {"ram_delay": NS(), "time_base": NS()}]
     left = [{"effect": "head_mode", "step": 1}]
-    got, fin = V._rejudged(effects, parts, final, steps, outs, left, ctx, cands, before,
-                           noise, lambda m: None)
+    got, fin = P.rejudged(effects, parts, final, steps, outs, left, ctx, cands, before,
+                          noise, lambda m: None)
     assert seen == ["ram_delay for sensor_lag_both"] and fin is swapped
     assert [e["effect"] for e in got] == ["link_mode", "ram_delay"]
     assert got[1]["replaces"] == ["sensor_lag_both"] and got[1]["heldout_gap_after"] == 0.0086
@@ -536,8 +536,8 @@ def test_a_refit_invalid_only_beside_an_effect_left_out_is_judged_again(monkeypa
     # not preferred by more than alias_evidence: the chosen one stays
     seen.clear()
     swapped.rss = 111.9
-    got, fin = V._rejudged(effects, parts, final, steps, outs, left, ctx, cands, before,
-                           noise, lambda m: None)
+    got, fin = P.rejudged(effects, parts, final, steps, outs, left, ctx, cands, before,
+                          noise, lambda m: None)
     assert seen and got is effects and fin is final
 
 

@@ -257,7 +257,7 @@ def test_run_figures_of_a_frame_only_fit_raise_no_warning(tmp_path):
     (tmp_path / "runs").mkdir()
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        files = _run_figures(tmp_path, ds, wset, evn, {"r1": "fit"})
+        files = _run_figures(tmp_path, ds, wset, evn, {"r1": "fit"}, {"r1": "r1"})
     assert files == ["runs/r1.png"] and (tmp_path / "runs" / "r1.png").is_file()
 
 

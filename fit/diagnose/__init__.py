@@ -11,6 +11,7 @@ stage:
 - `score`: the score (Lagrange-multiplier) test of every catalogue column, ranking;
 - `refit`: refits of the leading candidates, judged on held-out runs;
 - `verdict`: sequential selection and the verdict (`decide`);
+- `pruning`: the chosen effects each refitted out of the final model, the redundant left out;
 - `effects`, `effect_models`: the candidates (catalogue) and their Effect Modules;
 - `alias`: twins of a refitted candidate, aliases of a chosen effect;
 - `starts`: several starting points for a refit (the true stop's);

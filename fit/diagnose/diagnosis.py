@@ -229,7 +229,7 @@ class _Refits:
     effects: list = dataclasses.field(default_factory=list)
     final: object = None
     pairs: list = dataclasses.field(default_factory=list)  # per step: the pairs' entries
-    # chosen effects that those chosen after them made redundant (`verdict._pruned`)
+    # chosen effects that those chosen after them made redundant (`pruning.pruned`)
     left_out: list = dataclasses.field(default_factory=list)
 
 

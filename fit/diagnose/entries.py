@@ -9,6 +9,11 @@ import math
 from . import effects as _effects
 from .refit import refit_validity
 
+# At most this many swaps (a candidate refitted in place of the effects chosen before it
+# that its own refit switched off) per step of the sequential selection, and as many
+# refits judged again after pruning (`pruning.rejudged`).
+SWAP_REFITS = 2
+
 
 def _penalised(c, W_test) -> int:
     """Parameters candidate `c` adds to the penalty: its leaves, and the per-window initial

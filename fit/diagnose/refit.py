@@ -15,13 +15,14 @@ from .._loss import (
     residuals,
     window_arrays,
 )
-from .._optimise import LMState, fit_nuisance
+from .._optimise import FitFailed, LMState, fit_nuisance
 from .._run import (
     band_gaps,
     evaluate,
     run_lm,
     total_gap,
 )
+from .._threads import thread_map
 from .._windows import WindowSet
 from . import effects as _effects
 from . import starts as _starts
@@ -309,3 +310,38 @@ def split_test(prep, ds, opts):
     if not train:
         raise InputError("no run left to train on after the test split", where="diagnose")
     return train, test
+
+
+def refit_all(jobs, ctx, log) -> dict:
+    """The refits of one step, each job (name, the effects to refit jointly as `Part`s, the
+    baseline values to start from), run in a thread per core: a refit spends most of its
+    time tracing and compiling its own programs (one Python thread each) while the others'
+    solves run on the host devices. Each refit is independent, so the outcomes are those of
+    running them one after another; their log lines come in `jobs` order. Returns name ->
+    `Outcome` (failed refits left out)."""
+    spec = ctx["spec"]
+
+    def one(job):
+        name, parts, base_vals = job
+        lines = []
+        try:
+            o = refit_joint(
+                parts, base_model=ctx["model0"],
+                base_keys=spec.parameters, base_vals=base_vals, spec=spec,
+                prep_like=ctx["prep"], W_train=ctx["W_train"], W_test=ctx["W_test"],
+                ds=ctx["ds"], opts=ctx["opts"], options=ctx["options"], log=lines.append,
+                freqs=ctx["freqs"], free_offsets=ctx["free_offsets"],
+            )
+        except FitFailed as e:
+            lines.append(f"  {name}: refit failed ({e})")
+            o = None
+        return o, lines
+
+    results = thread_map(one, jobs)
+    outcomes = {}
+    for (name, _, _), (o, lines) in zip(jobs, results):
+        for line in lines:
+            log(line)
+        if o is not None:
+            outcomes[name] = o
+    return outcomes
