@@ -132,6 +132,7 @@ def test_refit_order_takes_a_significant_nonlinear_candidate_beyond_top_k():
 def test_selection_stops_when_no_further_effect_can_be_confirmed(monkeypatch):
     """After an effect leaves less of the excess than min_effect_share of the baseline's, no
     further effect can be confirmed: the score test is not re-run (a saving, not a change)."""
+    from fit.diagnose import refit as R
     from fit.diagnose import verdict as V
 
     leaf = E.Leaf("effects[{i}].x", "d", "s", 0.0, 1e-4, 1.0, True)
@@ -149,7 +150,7 @@ def test_selection_stops_when_no_further_effect_can_be_confirmed(monkeypatch):
                   model_ch={"frame_m": np.full((2, 5), 0.5)})  # fmt: skip
 
     calls = []
-    monkeypatch.setattr(V, "refit_joint", fake_refit)
+    monkeypatch.setattr(R, "refit_joint", fake_refit)
     monkeypatch.setattr(V, "rescore", lambda *a: calls.append(a) or ([], np.ones((2, 5, 1))))
     before = NS(rss=1000.0, gap=0.3, params={}, model_ch={"frame_m": np.zeros((2, 5))})
     opts = DiagnoseOptions(max_effects=4, top_k=4, step_margin=0.1, min_effect_share=0.01,
