@@ -801,7 +801,7 @@ def test_refits_in_threads_are_those_run_one_after_another(planted_case, monkeyp
 
     from fit._threads import thread_map
 
-    verdict = importlib.import_module("fit.diagnose.verdict")
+    refit = importlib.import_module("fit.diagnose.refit")  # refit_all's threads
     score = importlib.import_module("fit.diagnose.score")
 
     def steps(doc):
@@ -810,10 +810,10 @@ def test_refits_in_threads_are_those_run_one_after_another(planted_case, monkeyp
 
     cfg_path, _ = planted_case
     threaded = _run_diagnose(cfg_path)
-    for mod in (verdict, score):
+    for mod in (refit, score):
         monkeypatch.setattr(mod, "thread_map", lambda fn, xs: [fn(x) for x in xs])
     one_by_one = _run_diagnose(cfg_path)
-    assert thread_map is not verdict.thread_map
+    assert thread_map is not refit.thread_map
     assert steps(threaded) == steps(one_by_one)  # bit for bit
     assert threaded["scores"]["columns"] == one_by_one["scores"]["columns"]
     assert threaded["verdict"] == one_by_one["verdict"] == "explained"
